@@ -1,0 +1,55 @@
+"""Frame preparation shared by the calibration methods: undistort, drop unusable frames."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..observations import Frame
+from ..pose import MIN_LEDS
+
+__all__ = ["PreparedFrame", "prepare_frames"]
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    """A usable frame: its seen LEDs and their undistorted normalized image points.
+
+    Parameters
+    ----------
+    name : str
+    group : int or None
+    index : ndarray of shape (M,)
+        Indices (0-based) of the LEDs seen, M >= 4.
+    xn : ndarray of shape (M, 2)
+        Undistorted normalized image points of those LEDs.
+    uv : ndarray of shape (M, 2)
+        Their raw pixel coordinates.
+    """
+
+    name: str
+    group: int | None
+    index: np.ndarray
+    xn: np.ndarray
+    uv: np.ndarray
+
+
+def prepare_frames(camera: Camera, frames: list[Frame]) -> tuple[list[PreparedFrame], dict]:
+    """Undistort every frame; frames with fewer than 4 seen LEDs are rejected with a reason.
+
+    Returns
+    -------
+    prepared : list of PreparedFrame
+    rejected : dict of str to str
+    """
+    prepared, rejected = [], {}
+    for f in frames:
+        idx = np.flatnonzero(f.seen)
+        if idx.size < MIN_LEDS:
+            rejected[f.name] = f"only {idx.size} LEDs seen, at least {MIN_LEDS} needed"
+            continue
+        uv = f.points[idx]
+        prepared.append(PreparedFrame(f.name, f.group, idx, camera.normalize(uv), uv))
+    return prepared, rejected

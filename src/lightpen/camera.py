@@ -1,0 +1,290 @@
+"""Camera model: intrinsics, OpenCV distortion, file I/O, undistortion and projection.
+
+Files are OpenCV FileStorage YAML exactly as OpenCV's calibration writes them (keys
+``camera_matrix``, ``distortion_coefficients``, ``image_width``, ``image_height``), or the same keys
+in plain JSON. Image points are pixels with the origin at the centre of the top-left pixel; the
+camera frame is OpenCV's (x right, y down, z along the optical axis).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .errors import InputError, check_array
+from .fileio import atomic_write_text, read_text
+
+__all__ = ["Camera", "load_camera", "save_camera", "check_camera_matrix"]
+
+_DIST_LENGTHS = (0, 4, 5, 8, 12)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A calibrated pinhole camera with OpenCV's distortion model.
+
+    Parameters
+    ----------
+    camera_matrix : ndarray of shape (3, 3)
+        Intrinsic matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` in pixels.
+    dist_coeffs : ndarray of shape (M,)
+        OpenCV distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4]]])``,
+        M in {0, 4, 5, 8, 12}.
+    width, height : int
+        Image size in pixels.
+    """
+
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    width: int = 2560
+    height: int = 2048
+
+    def __post_init__(self):
+        K = check_camera_matrix(self.camera_matrix)
+        d = check_dist_coeffs(self.dist_coeffs)
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise InputError(
+                f"image size must be positive, got {self.width} x {self.height}", "camera"
+            )
+        object.__setattr__(self, "camera_matrix", K)
+        object.__setattr__(self, "dist_coeffs", d)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist_coeffs != 0))
+
+    def _dist12(self) -> np.ndarray:
+        d = np.zeros(12)
+        d[: self.dist_coeffs.size] = self.dist_coeffs
+        return d
+
+    def normalize(self, points: np.ndarray) -> np.ndarray:
+        """Undistort raw image points to normalized image coordinates.
+
+        Parameters
+        ----------
+        points : ndarray of shape (N, 2)
+            Raw pixel coordinates.
+
+        Returns
+        -------
+        ndarray of shape (N, 2)
+            Ideal normalized coordinates ``(X/Z, Y/Z)``.
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+        if pts.shape[0] == 0:
+            return np.zeros((0, 2))
+        if not self.has_distortion:
+            K = self.camera_matrix
+            y = (pts[:, 0, 1] - K[1, 2]) / K[1, 1]
+            x = (pts[:, 0, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+            return np.column_stack([x, y])
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+        out = cv2.undistortPoints(
+            pts, self.camera_matrix, self.dist_coeffs, None, None, criteria=criteria
+        )
+        return out.reshape(-1, 2)
+
+    def project(self, points_in_camera: np.ndarray, jacobian: bool = False):
+        """Project camera-frame points to raw pixel coordinates, with distortion.
+
+        Written with NumPy instead of ``cv2.projectPoints`` because the joint estimator needs the
+        Jacobian with respect to the camera-frame point for many frames at once (vectorized).
+
+        Parameters
+        ----------
+        points_in_camera : ndarray of shape (..., 3)
+            Points in the camera frame, mm.
+        jacobian : bool
+            Also return d(u, v)/d(X, Y, Z).
+
+        Returns
+        -------
+        uv : ndarray of shape (..., 2)
+        J : ndarray of shape (..., 2, 3), only if ``jacobian``
+        """
+        P = np.asarray(points_in_camera, dtype=np.float64)
+        X, Y, Z = P[..., 0], P[..., 1], P[..., 2]
+        iz = 1.0 / Z
+        x, y = X * iz, Y * iz
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self._dist12()
+        r2 = x * x + y * y
+        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        rad = a / b
+        xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) + s1 * r2 + s2 * r2 * r2
+        yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y + s3 * r2 + s4 * r2 * r2
+        K = self.camera_matrix
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        v = K[1, 1] * yd + K[1, 2]
+        uv = np.stack([u, v], axis=-1)
+        if not jacobian:
+            return uv
+        da = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        db = k4 + r2 * (2 * k5 + 3 * k6 * r2)
+        drad = (da * b - a * db) / (b * b)  # d rad / d r2
+        ts1 = s1 + 2 * s2 * r2
+        ts3 = s3 + 2 * s4 * r2
+        dxd_dx = rad + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x + 2 * x * ts1
+        dxd_dy = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y + 2 * y * ts1
+        dyd_dx = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y + 2 * x * ts3
+        dyd_dy = rad + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x + 2 * y * ts3
+        du_dx = K[0, 0] * dxd_dx + K[0, 1] * dyd_dx
+        du_dy = K[0, 0] * dxd_dy + K[0, 1] * dyd_dy
+        dv_dx = K[1, 1] * dyd_dx
+        dv_dy = K[1, 1] * dyd_dy
+        J = np.empty(P.shape[:-1] + (2, 3))
+        J[..., 0, 0] = du_dx * iz
+        J[..., 0, 1] = du_dy * iz
+        J[..., 0, 2] = -(du_dx * x + du_dy * y) * iz
+        J[..., 1, 0] = dv_dx * iz
+        J[..., 1, 1] = dv_dy * iz
+        J[..., 1, 2] = -(dv_dx * x + dv_dy * y) * iz
+        return uv, J
+
+    def pixel_scale(self) -> float:
+        """Mean focal length in pixels, for converting pixel noise to normalized units."""
+        return float(0.5 * (self.camera_matrix[0, 0] + self.camera_matrix[1, 1]))
+
+
+def check_camera_matrix(value, source: str | None = None) -> np.ndarray:
+    """Validate a 3 x 3 intrinsic matrix (positive focal lengths, last row 0 0 1)."""
+    K = check_array(value, "camera_matrix", (3, 3), source)
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise InputError(
+            f"camera_matrix is not a camera matrix: focal lengths must be positive, "
+            f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}",
+            source,
+        )
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise InputError(
+            "camera_matrix is not a camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]",
+            source,
+        )
+    return K
+
+
+def check_dist_coeffs(value, source: str | None = None) -> np.ndarray:
+    """Validate OpenCV distortion coefficients (0, 4, 5, 8 or 12 of them)."""
+    if value is None:
+        return np.zeros(5)
+    d = np.asarray(value, dtype=np.float64).ravel() if _is_numeric(value) else None
+    if d is None:
+        raise InputError("distortion_coefficients must be numeric", source)
+    if d.size not in _DIST_LENGTHS:
+        raise InputError(
+            f"distortion_coefficients must have 4, 5, 8 or 12 values, got {d.size}", source
+        )
+    if not np.all(np.isfinite(d)):
+        raise InputError("distortion_coefficients contains NaN or infinite values", source)
+    return d
+
+
+def _is_numeric(value) -> bool:
+    try:
+        np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def load_camera(path: str | os.PathLike) -> Camera:
+    """Read a camera file: OpenCV FileStorage YAML/XML, or JSON with the same keys.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, unreadable or malformed, naming the file.
+    """
+    path = os.fspath(path)
+    if path.lower().endswith(".json"):
+        text = read_text(path)
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"not valid JSON ({exc.msg} at line {exc.lineno})", path) from None
+        if not isinstance(doc, dict):
+            raise InputError("expected a JSON object with camera_matrix", path)
+        fields = {k: doc.get(k) for k in _KEYS}
+    else:
+        read_text(path)  # existence and readability, with our message
+        fields = _read_filestorage(path)
+    if fields["camera_matrix"] is None:
+        raise InputError("missing key camera_matrix", path)
+    try:
+        K = check_camera_matrix(fields["camera_matrix"], path)
+        d = check_dist_coeffs(fields["distortion_coefficients"], path)
+        w, h = (_as_size(fields[k], k, path) for k in ("image_width", "image_height"))
+        return Camera(K, d, w, h)
+    except InputError as exc:
+        if exc.source is None:
+            raise InputError(exc.message, path) from None
+        raise
+
+
+_KEYS = ("camera_matrix", "distortion_coefficients", "image_width", "image_height")
+
+
+def _as_size(value, key: str, path: str) -> int:
+    if value is None:
+        raise InputError(f"missing key {key}", path)
+    try:
+        f = float(np.asarray(value, dtype=np.float64).ravel()[0])
+    except (TypeError, ValueError, IndexError):
+        raise InputError(f"{key} must be a positive integer, got {value!r}", path) from None
+    if not np.isfinite(f) or f <= 0 or f != int(f):
+        raise InputError(f"{key} must be a positive integer, got {value!r}", path)
+    return int(f)
+
+
+def _read_filestorage(path: str) -> dict:
+    try:
+        fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_AUTO)
+    except cv2.error:
+        raise InputError("not a valid OpenCV FileStorage YAML/XML file", path) from None
+    try:
+        if not fs.isOpened():
+            raise InputError("not a valid OpenCV FileStorage YAML/XML file", path)
+        out = {}
+        for key in _KEYS:
+            node = fs.getNode(key)
+            if node.empty() or node.isNone():
+                out[key] = None
+            elif node.isMap() or node.isSeq():
+                mat = node.mat()
+                if mat is None and node.isSeq():
+                    mat = [node.at(i).real() for i in range(node.size())]
+                out[key] = mat
+            else:
+                out[key] = node.real()
+        return out
+    finally:
+        fs.release()
+
+
+def save_camera(camera: Camera, path: str | os.PathLike) -> None:
+    """Write a camera file: OpenCV FileStorage YAML (``.yaml``/``.yml``/``.xml``) or JSON."""
+    path = os.fspath(path)
+    if path.lower().endswith(".json"):
+        doc = {
+            "camera_matrix": camera.camera_matrix.tolist(),
+            "distortion_coefficients": camera.dist_coeffs.tolist(),
+            "image_width": camera.width,
+            "image_height": camera.height,
+        }
+        atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
+        return
+    tmp = path + ".tmp" + os.path.splitext(path)[1]
+    fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", camera.width)
+    fs.write("image_height", camera.height)
+    fs.write("camera_matrix", camera.camera_matrix)
+    fs.write("distortion_coefficients", camera.dist_coeffs.reshape(-1, 1))
+    fs.release()
+    os.replace(tmp, path)

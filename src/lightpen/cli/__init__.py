@@ -1,0 +1,51 @@
+"""The ``lightpen`` command line: a thin layer over the library.
+
+Each sub-command lives in ``cli/<name>_command.py`` with ``add_parser(subparsers)`` and
+``run(args) -> int``. Bad input ends with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .. import __version__
+from ..errors import InputError
+
+__all__ = ["main"]
+
+COMMANDS = ("demo", "simulate", "calibrate", "reproduce")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit status 2 (argparse's default prints the usage too)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="lightpen",
+        description="Monocular light-pen measurement and on-site probe-tip calibration.",
+    )
+    parser.add_argument("--version", action="version", version=f"lightpen {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMANDS:
+        module = importlib.import_module(f".{name.replace('-', '_')}_command", __name__)
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"lightpen {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"lightpen {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,80 @@
+"""Exceptions and boundary validators.
+
+The library raises :class:`InputError` (a ``ValueError``) for anything wrong with what the user
+gave: a file that cannot be read, a malformed document, an array of the wrong shape. The command
+line turns it into one line on stderr and exit status 2. :class:`DegenerateError` marks a
+calibration whose poses cannot observe what is asked of them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "InputError",
+    "DegenerateError",
+    "check_array",
+    "check_finite",
+]
+
+
+class InputError(ValueError):
+    """Bad user input. ``source`` names the file (or parameter) at fault."""
+
+    def __init__(self, message: str, source: str | None = None):
+        self.source = source
+        self.message = message
+        super().__init__(f"{source}: {message}" if source else message)
+
+
+class DegenerateError(InputError):
+    """The data cannot determine the requested quantity (too few frames, missing motion)."""
+
+
+def check_array(
+    value,
+    name: str,
+    shape: tuple[int | None, ...],
+    source: str | None = None,
+) -> np.ndarray:
+    """Return ``value`` as a finite float64 array of the given shape.
+
+    Parameters
+    ----------
+    value : array_like
+        The value to check.
+    name : str
+        Parameter or key name used in the error message.
+    shape : tuple of int or None
+        Expected shape; ``None`` matches any length on that axis.
+    source : str, optional
+        File the value came from, for the error message.
+
+    Raises
+    ------
+    InputError
+        If the value is not numeric, has the wrong shape, or holds NaN or infinity.
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be numeric, got {_short(value)}", source) from None
+    ok = arr.ndim == len(shape) and all(
+        want is None or got == want for got, want in zip(arr.shape, shape)
+    )
+    if not ok:
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise InputError(f"{name} must have shape {want}, got shape {arr.shape}", source)
+    check_finite(arr, name, source)
+    return arr
+
+
+def check_finite(arr: np.ndarray, name: str, source: str | None = None) -> None:
+    """Raise :class:`InputError` if ``arr`` holds NaN or infinity."""
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} contains NaN or infinite values", source)
+
+
+def _short(value, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

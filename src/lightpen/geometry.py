@@ -1,0 +1,49 @@
+"""Rotations and small frame helpers (radians inside the code).
+
+Rotation vectors and matrices go through SciPy's ``Rotation``; only the axis rotations used by
+the paper's angle conventions are written here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["rot_x", "rot_y", "rot_z", "rotvec_to_matrix", "matrix_to_rotvec", "skew"]
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=np.float64)
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=np.float64)
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
+
+
+def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
+    """Rotation vectors of shape (..., 3) to matrices of shape (..., 3, 3)."""
+    w = np.asarray(w, dtype=np.float64)
+    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices of shape (..., 3, 3) to rotation vectors of shape (..., 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of shape (..., 3, 3) for vectors of shape (..., 3)."""
+    v = np.asarray(v, dtype=np.float64)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S

@@ -1,0 +1,139 @@
+"""Observations: the image points of every LED in every frame of a session.
+
+JSON format::
+
+    {"format": "lightpen-observations", "version": 1,
+     "frames": [{"name": "g1-00", "group": 1, "points": [[1289.31, 812.07], null, ...]}]}
+
+``points[i]`` is the raw (distorted) pixel position of LED i+1, ``null`` where it was not seen.
+In memory a missing point is NaN.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import read_json, write_json
+
+__all__ = ["Frame", "load_observations", "save_observations", "frames_to_json"]
+
+FORMAT = "lightpen-observations"
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image of the target.
+
+    Parameters
+    ----------
+    name : str
+    points : ndarray of shape (N, 2)
+        Raw pixel coordinates of LED 1..N; NaN where the LED was not seen.
+    group : int or None
+        1 (in-plane rotations), 2 (tilts) or None.
+    """
+
+    name: str
+    points: np.ndarray
+    group: int | None = None
+
+    @property
+    def seen(self) -> np.ndarray:
+        """Boolean mask of shape (N,): LEDs seen in this frame."""
+        return np.all(np.isfinite(self.points), axis=1)
+
+    @property
+    def n_seen(self) -> int:
+        return int(self.seen.sum())
+
+
+def load_observations(
+    path: str | os.PathLike, n_leds: int | None = None, group: int | None = None
+) -> list[Frame]:
+    """Read an observations JSON file.
+
+    Parameters
+    ----------
+    path : path-like
+    n_leds : int, optional
+        Number of LEDs of the target; every frame must list exactly that many points.
+    group : int, optional
+        Override every frame's group (used by ``--group1`` / ``--group2``).
+    """
+    path = os.fspath(path)
+    doc = read_json(path)
+    if not isinstance(doc, dict) or "frames" not in doc:
+        raise InputError("expected a JSON object with a 'frames' list", path)
+    fmt = doc.get("format", FORMAT)
+    if fmt != FORMAT:
+        raise InputError(f"format is {fmt!r}, expected {FORMAT!r}", path)
+    if doc.get("version", 1) != 1:
+        version = doc.get("version")
+        raise InputError(f"unsupported version {version!r} (this lightpen reads 1)", path)
+    raw = doc["frames"]
+    if not isinstance(raw, list):
+        raise InputError("'frames' must be a list", path)
+    frames, names = [], set()
+    for k, fr in enumerate(raw):
+        where = f"frame {k}"
+        if not isinstance(fr, dict) or "points" not in fr:
+            raise InputError(f"{where}: expected an object with 'points'", path)
+        name = fr.get("name", f"frame-{k:03d}")
+        if not isinstance(name, str) or not name:
+            raise InputError(f"{where}: 'name' must be a non-empty string", path)
+        where = f"frame {name!r}"
+        if name in names:
+            raise InputError(f"{where}: name used twice", path)
+        names.add(name)
+        g = fr.get("group") if group is None else group
+        if g is not None and (isinstance(g, bool) or g not in (1, 2)):
+            raise InputError(f"{where}: group must be 1, 2 or absent, got {g!r}", path)
+        pts = fr["points"]
+        if not isinstance(pts, list):
+            raise InputError(f"{where}: 'points' must be a list", path)
+        if n_leds is not None and len(pts) != n_leds:
+            raise InputError(
+                f"{where}: has {len(pts)} points but the target has {n_leds} LEDs", path
+            )
+        arr = np.full((len(pts), 2), np.nan)
+        for i, p in enumerate(pts):
+            if p is None:
+                continue
+            ok = (
+                isinstance(p, list)
+                and len(p) == 2
+                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+            )
+            if not ok:
+                raise InputError(
+                    f"{where}: point of LED {i + 1} must be [u, v] or null, got {p!r}", path
+                )
+            if not all(np.isfinite(p)):
+                raise InputError(f"{where}: point of LED {i + 1} is not finite", path)
+            arr[i] = p
+        frames.append(Frame(name, arr, g))
+    if not frames:
+        raise InputError("has no frames", path)
+    return frames
+
+
+def frames_to_json(frames: list[Frame]) -> dict:
+    """The JSON document for a list of frames."""
+    out = []
+    for f in frames:
+        pts = [None if not np.all(np.isfinite(p)) else [float(p[0]), float(p[1])] for p in f.points]
+        d = {"name": f.name}
+        if f.group is not None:
+            d["group"] = int(f.group)
+        d["points"] = pts
+        out.append(d)
+    return {"format": FORMAT, "version": 1, "frames": out}
+
+
+def save_observations(frames: list[Frame], path: str | os.PathLike) -> None:
+    """Write an observations JSON file (atomically)."""
+    write_json(path, frames_to_json(frames))

@@ -1,0 +1,141 @@
+"""Pose of the target in one frame: ``target2camera`` (R, t) with X_cam = R X_target + t.
+
+Two solvers, both on undistorted, normalized image points (see :meth:`Camera.normalize`) and on
+any subset of at least 4 seen LEDs:
+
+* :func:`homography_pose`, the paper's planar solution, eqs (2)-(4): a homography with a33 = 1 by
+  linear least squares, then T from the first column's norm and a rotation by orthonormalizing.
+* :func:`pnp_pose`, OpenCV's IPPE (made for planar targets) refined by Levenberg-Marquardt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["Pose", "homography_pose", "pnp_pose", "pnp_candidates", "MIN_LEDS"]
+
+MIN_LEDS = 4
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A target2camera pose.
+
+    Parameters
+    ----------
+    R : ndarray of shape (3, 3)
+    t : ndarray of shape (3,)
+        Position of the target-frame origin in the camera frame, mm.
+    rms : float
+        RMS reprojection error in normalized image units (multiply by f for pixels).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    rms: float = float("nan")
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Map target-frame points of shape (N, 3) to the camera frame."""
+        return np.asarray(points) @ self.R.T + self.t
+
+
+def _reproj_rms(R, t, obj, xn) -> float:
+    P = obj @ R.T + t
+    d = P[:, :2] / P[:, 2:3] - xn
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def homography_pose(leds_xy: np.ndarray, xn: np.ndarray) -> Pose:
+    """The paper's planar pose, eqs (2)-(4).
+
+    Parameters
+    ----------
+    leds_xy : ndarray of shape (N, 2)
+        LED coordinates in the target plane (z = 0), mm, N >= 4.
+    xn : ndarray of shape (N, 2)
+        Undistorted normalized image points (the paper's (U, V) / f).
+
+    Returns
+    -------
+    Pose
+        T = (T_x, T_y, T_z) of eq (4) and the rotation from the homography's columns,
+        orthonormalized by SVD.
+    """
+    X, Y = leds_xy[:, 0], leds_xy[:, 1]
+    U, V = xn[:, 0], xn[:, 1]
+    n = len(X)
+    A = np.zeros((2 * n, 8))
+    A[0::2, 0], A[0::2, 1], A[0::2, 2] = X, Y, 1.0
+    A[0::2, 6], A[0::2, 7] = -X * U, -Y * U
+    A[1::2, 3], A[1::2, 4], A[1::2, 5] = X, Y, 1.0
+    A[1::2, 6], A[1::2, 7] = -X * V, -Y * V
+    b = np.empty(2 * n)
+    b[0::2], b[1::2] = U, V
+    # Column equilibration only conditions the solve; the least-squares solution (a33 = 1, the
+    # paper's normalization) is unchanged by it.
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    a, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
+    a = a / scale
+    a1, a2, a3, a4, a5, a6, a7, a8 = a
+    # eq (4) with f = 1 (normalized coordinates)
+    Tz = 1.0 / np.sqrt(a1 * a1 + a4 * a4 + a7 * a7)
+    t = np.array([a3 * Tz, a6 * Tz, Tz])
+    r1 = Tz * np.array([a1, a4, a7])
+    r2 = Tz * np.array([a2, a5, a8])
+    M = np.column_stack([r1, r2, np.cross(r1, r2)])
+    Uo, _, Vt = np.linalg.svd(M)
+    R = Uo @ np.diag([1.0, 1.0, np.linalg.det(Uo @ Vt)]) @ Vt
+    obj = np.column_stack([leds_xy, np.zeros(n)])
+    return Pose(R, t, _reproj_rms(R, t, obj, xn))
+
+
+_LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)
+
+
+def _is_coplanar(obj: np.ndarray) -> bool:
+    c = obj - obj.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    return bool(s[2] <= 1e-9 * max(s[0], 1.0))
+
+
+def pnp_candidates(leds: np.ndarray, xn: np.ndarray) -> list[Pose]:
+    """All PnP solutions, each refined by Levenberg-Marquardt, best first.
+
+    For a planar LED set these are IPPE's two solutions (one of them the mirror-flip that a
+    nearly fronto-parallel planar target makes ambiguous); otherwise SQPnP's one.
+
+    Parameters
+    ----------
+    leds : ndarray of shape (N, 3)
+        LED coordinates in the target frame, mm, N >= 4.
+    xn : ndarray of shape (N, 2)
+        Undistorted normalized image points.
+    """
+    obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.eye(3)
+    flag = cv2.SOLVEPNP_IPPE if _is_coplanar(leds) else cv2.SOLVEPNP_SQPNP
+    try:
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
+    except cv2.error:
+        return []
+    out = []
+    for rv, tv in zip(rvecs, tvecs):
+        rv, tv = cv2.solvePnPRefineLM(obj, img, K, None, rv.copy(), tv.copy(), _LM_CRITERIA)
+        R, _ = cv2.Rodrigues(rv)
+        t = tv.ravel()
+        if t[2] <= 0:
+            continue
+        out.append(Pose(R, t, _reproj_rms(R, t, leds, xn)))
+    out.sort(key=lambda p: p.rms)
+    return out
+
+
+def pnp_pose(leds: np.ndarray, xn: np.ndarray) -> Pose | None:
+    """The best refined PnP pose (see :func:`pnp_candidates`), or None if PnP fails."""
+    c = pnp_candidates(leds, xn)
+    return c[0] if c else None

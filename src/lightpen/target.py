@@ -1,0 +1,118 @@
+"""Target model: LED coordinates and the probe-tip centre in the target frame (mm).
+
+File format (YAML)::
+
+    name: paper-table1
+    leds:            # LED 1 first: the LED nearest the probe
+      - [85.0, 0.0, 0.0]
+      ...
+    tip: [0.0, 0.0, 0.0]   # optional, default the origin
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from importlib import resources
+
+import numpy as np
+import yaml
+
+from .errors import InputError, check_array
+from .fileio import atomic_write_text, read_text
+
+__all__ = ["Target", "load_target", "save_target", "builtin_target", "BUILTIN_TARGETS"]
+
+BUILTIN_TARGETS = ("paper-table1",)
+
+
+@dataclass(frozen=True)
+class Target:
+    """A rigid LED target with a probe.
+
+    Parameters
+    ----------
+    name : str
+    leds : ndarray of shape (N, 3)
+        LED centres in the target frame, mm, LED 1 first. N >= 4.
+    tip : ndarray of shape (3,)
+        Probe-tip centre in the target frame, mm.
+    """
+
+    name: str
+    leds: np.ndarray
+    tip: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        leds = check_array(self.leds, "leds", (None, 3))
+        if leds.shape[0] < 4:
+            raise InputError(f"leds must list at least 4 LEDs, got {leds.shape[0]}")
+        d = np.linalg.norm(leds[:, None] - leds[None], axis=-1) + np.eye(len(leds))
+        if d.min() < 1e-6:
+            raise InputError("leds has two LEDs at the same position")
+        object.__setattr__(self, "leds", leds)
+        object.__setattr__(self, "tip", check_array(self.tip, "tip", (3,)))
+        if not isinstance(self.name, str):
+            raise InputError(f"name must be a string, got {self.name!r}")
+
+    @property
+    def n_leds(self) -> int:
+        return self.leds.shape[0]
+
+    @property
+    def is_planar(self) -> bool:
+        """True if every LED lies in the plane z = 0 of the target frame (the paper's setting)."""
+        return bool(np.all(np.abs(self.leds[:, 2]) < 1e-9))
+
+    def with_tip(self, tip: np.ndarray) -> Target:
+        return Target(self.name, self.leds, np.asarray(tip, dtype=np.float64))
+
+
+def load_target(path: str | os.PathLike) -> Target:
+    """Read a target YAML file, or a built-in target by name (``paper-table1``)."""
+    path = os.fspath(path)
+    if path in BUILTIN_TARGETS and not os.path.exists(path):
+        return builtin_target(path)
+    return _parse(read_text(path), path)
+
+
+def builtin_target(name: str = "paper-table1") -> Target:
+    """A target shipped inside the package; ``paper-table1`` is the paper's Table 1."""
+    if name not in BUILTIN_TARGETS:
+        raise InputError(f"unknown built-in target {name!r}; known: {', '.join(BUILTIN_TARGETS)}")
+    text = resources.files("lightpen").joinpath("data", f"{name}.yaml").read_text("utf-8")
+    return _parse(text, f"<built-in {name}>")
+
+
+def _parse(text: str, source: str) -> Target:
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise InputError(f"not valid YAML{at}", source) from None
+    if not isinstance(doc, dict):
+        raise InputError("expected a YAML mapping with keys name, leds, tip", source)
+    if "leds" not in doc:
+        raise InputError("missing key leds", source)
+    try:
+        return Target(
+            name=str(doc.get("name", os.path.splitext(os.path.basename(source))[0])),
+            leds=doc["leds"],
+            tip=doc.get("tip", [0.0, 0.0, 0.0]),
+        )
+    except InputError as exc:
+        raise InputError(exc.message, source) from None
+
+
+def save_target(target: Target, path: str | os.PathLike, comment: str | None = None) -> None:
+    """Write a target YAML file (atomically)."""
+    lines = []
+    if comment:
+        lines += [f"# {c}" for c in comment.splitlines()]
+    lines.append(f"name: {yaml.safe_dump(target.name).strip().removesuffix('...').strip()}")
+    lines.append("leds:")
+    lines += [f"  - [{x!r}, {y!r}, {z!r}]" for x, y, z in target.leds.tolist()]
+    x, y, z = target.tip.tolist()
+    lines.append(f"tip: [{x!r}, {y!r}, {z!r}]")
+    atomic_write_text(path, "\n".join(lines) + "\n")
