@@ -15,7 +15,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["Pose", "homography_pose", "pnp_pose", "pnp_candidates", "MIN_LEDS"]
+__all__ = [
+    "Pose",
+    "homography_pose",
+    "pnp_pose",
+    "pnp_candidates",
+    "in_general_position",
+    "MIN_LEDS",
+]
 
 MIN_LEDS = 4
 
@@ -30,7 +37,8 @@ class Pose:
     t : ndarray of shape (3,)
         Position of the target-frame origin in the camera frame, mm.
     rms : float
-        RMS reprojection error in normalized image units (multiply by f for pixels).
+        RMS reprojection error in normalized image units (multiply by f for pixels); for
+        :func:`homography_pose` that of the homography itself, the paper's model.
     """
 
     R: np.ndarray
@@ -89,8 +97,41 @@ def homography_pose(leds_xy: np.ndarray, xn: np.ndarray) -> Pose:
     M = np.column_stack([r1, r2, np.cross(r1, r2)])
     Uo, _, Vt = np.linalg.svd(M)
     R = Uo @ np.diag([1.0, 1.0, np.linalg.det(Uo @ Vt)]) @ Vt
-    obj = np.column_stack([leds_xy, np.zeros(n)])
-    return Pose(R, t, _reproj_rms(R, t, obj, xn))
+    H = np.append(a, 1.0).reshape(3, 3)
+    proj = np.column_stack([leds_xy, np.ones(n)]) @ H.T
+    d = proj[:, :2] / proj[:, 2:3] - xn
+    return Pose(R, t, float(np.sqrt(np.mean(np.sum(d * d, axis=1)))))
+
+
+def in_general_position(xy: np.ndarray, tol: float = 1e-6) -> bool:
+    """True if the 2D points include 4 with no 3 collinear (a homography is then determined).
+
+    That fails exactly when all points but at most one lie on one line, as for the paper's bar
+    target when one of its two off-line LEDs is not seen.
+
+    Parameters
+    ----------
+    xy : ndarray of shape (N, 2)
+        Points in the target plane, mm.
+    tol : float
+        Distance from a line, relative to the point set's extent, counted as on it.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    n = len(xy)
+    if n < 4:
+        return False
+    c = xy - xy.mean(axis=0)
+    extent = float(np.abs(c).max()) or 1.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = c[j] - c[i]
+            norm = np.hypot(*d)
+            if norm == 0:
+                continue
+            dist = np.abs((c[:, 0] - c[i, 0]) * d[1] - (c[:, 1] - c[i, 1]) * d[0]) / norm
+            if np.sum(dist <= tol * extent) >= n - 1:
+                return False
+    return True
 
 
 _LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)

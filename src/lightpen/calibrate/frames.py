@@ -8,7 +8,8 @@ import numpy as np
 
 from ..camera import Camera
 from ..observations import Frame
-from ..pose import MIN_LEDS
+from ..pose import MIN_LEDS, in_general_position
+from ..target import Target
 
 __all__ = ["PreparedFrame", "prepare_frames"]
 
@@ -36,8 +37,13 @@ class PreparedFrame:
     uv: np.ndarray
 
 
-def prepare_frames(camera: Camera, frames: list[Frame]) -> tuple[list[PreparedFrame], dict]:
+def prepare_frames(
+    camera: Camera, frames: list[Frame], target: Target | None = None
+) -> tuple[list[PreparedFrame], dict]:
     """Undistort every frame; frames with fewer than 4 seen LEDs are rejected with a reason.
+
+    With a planar ``target`` given, frames whose seen LEDs are all on one line but one (no
+    homography, hence no planar pose) are rejected too.
 
     Returns
     -------
@@ -49,6 +55,15 @@ def prepare_frames(camera: Camera, frames: list[Frame]) -> tuple[list[PreparedFr
         idx = np.flatnonzero(f.seen)
         if idx.size < MIN_LEDS:
             rejected[f.name] = f"only {idx.size} LEDs seen, at least {MIN_LEDS} needed"
+            continue
+        if (
+            target is not None
+            and target.is_planar
+            and not in_general_position(target.leds[idx, :2])
+        ):
+            rejected[f.name] = (
+                "the LEDs seen are collinear but for at most one: the pose is not determined"
+            )
             continue
         uv = f.points[idx]
         prepared.append(PreparedFrame(f.name, f.group, idx, camera.normalize(uv), uv))

@@ -230,10 +230,12 @@ def _paper_simulation(rng) -> SceneSpec:
 
 
 def _paper_experiment(rng) -> SceneSpec:
-    # Section 4: 1900 mm, gamma from -30 to 30 deg in 11 images (beta ~ 0), then beta from 0 to
+    # Section 4: 1900 mm, gamma in (-30, 30) deg in 11 images (beta ~ 0), then beta from 0 to
     # 30 deg in 11 images (gamma ~ 0). Pivot and tip are the paper's calibrated values (Table 2,
-    # final tip (-19.271, -0.234, -0.967) mm); noise as in its simulation.
-    g1 = [PoseSpec(1, float(g), 0.0) for g in np.linspace(-30.0, 30.0, 11)]
+    # final tip (-19.271, -0.234, -0.967) mm); noise as in its simulation. gamma stops at 28 deg,
+    # inside the open interval, because at 30 deg the far LEDs leave the image with the paper's
+    # pivot (x = -16 mm).
+    g1 = [PoseSpec(1, float(g), 0.0) for g in np.linspace(-28.0, 28.0, 11)]
     g2 = [PoseSpec(2, 0.0, float(b)) for b in np.linspace(0.0, 30.0, 11)]
     return SceneSpec(
         camera=paper_camera(),

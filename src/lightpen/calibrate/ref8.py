@@ -1,0 +1,133 @@
+"""Baseline: Ref. [8]'s position-invariance method extended to a planar target.
+
+The same Levenberg-Marquardt as the paper's step 1, but over all three offsets at once:
+X = (dx, dy, dz, x0, y0, z0), with the LEDs at (x_i + dx, y_i + dy, dz) in the tip frame, so that
+the tip seen in frame k is T_k(dx, dy) - dz * n_k (n_k the target normal in the camera frame).
+Run on group 1 as in the paper, it cannot tell dz from the distance z0 (Fig. 4): the normal barely
+changes under in-plane rotations. The result then flags z as unobservable or poorly observed.
+
+z counts as observed only if the frames' normals span at least ``min_tilt_span_deg`` (largest
+angle between two normals): the normals come from the same noisy poses as T_k, so with little tilt
+the fit is an errors-in-variables regression, biased towards dz = 0, whose residual-based
+covariance is far too optimistic. The raw LM value stays in ``details["corrections"]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..camera import Camera
+from ..errors import DegenerateError
+from ..observations import Frame
+from ..target import Target
+from .frames import prepare_frames
+from .result import CalibrationResult
+from .two_step import TwoStepOptions, check_planar, lm_cov_xyz, planar_poses
+
+__all__ = ["calibrate_ref8", "POORLY_OBSERVED_MM"]
+
+POORLY_OBSERVED_MM = 0.5
+"""An axis whose standard deviation exceeds this is reported as poorly observed."""
+
+
+def calibrate_ref8(
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    options: TwoStepOptions | None = None,
+) -> CalibrationResult:
+    """Ref. [8] extended to a planar target: position-invariance LM over (dx, dy, dz).
+
+    Uses the group-1 frames when the frames carry groups (as the paper does), else all frames.
+
+    Parameters
+    ----------
+    camera : Camera
+    target : Target
+        Planar target; its ``tip`` is the nominal tip.
+    frames : list of Frame
+    options : TwoStepOptions, optional
+        ``pose_method`` and ``min_frames`` apply.
+    """
+    opt = options or TwoStepOptions()
+    plane_z = check_planar(target, "ref8")
+    prepared, rejected = prepare_frames(camera, frames, target)
+    if any(f.group == 1 for f in prepared):
+        for f in prepared:
+            if f.group != 1:
+                rejected[f.name] = "ref8 uses group 1 frames only (as in the paper)"
+        use = [f for f in prepared if f.group == 1]
+    else:
+        use = prepared
+    if len(use) < opt.min_frames:
+        raise DegenerateError(
+            f"{len(use)} usable frames; ref8 needs at least {opt.min_frames}", "observations"
+        )
+    leds_xy = target.leds[:, :2] - target.tip[:2]
+
+    def positions(X, frames):
+        poses = planar_poses(frames, leds_xy, X[:2], opt.pose_method)
+        return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
+
+    def solve(frames):
+        def residuals(X):
+            return (positions(X, frames)[0] - X[3:]).ravel()
+
+        T_first = positions(np.zeros(3), frames[:1])[0][0]
+        return least_squares(
+            residuals, np.concatenate([np.zeros(3), T_first]), method="lm", x_scale="jac",
+            xtol=1e-15, ftol=1e-15,
+        )  # fmt: skip
+
+    sol = solve(use)
+    cov = lm_cov_xyz(sol)[:3, :3].copy()
+    dx, dy, dz = sol.x[:3]
+    tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
+    normals = np.array([p.R[:, 2] for p in positions(sol.x, use)[1]])
+    span = float(np.rad2deg(np.arccos(np.clip(normals @ normals.T, -1.0, 1.0))).max())
+    if span < opt.min_tilt_span_deg:
+        cov[2, :] = cov[:, 2] = np.inf
+    std = np.sqrt(np.abs(np.diag(cov)))
+    tip[~np.isfinite(std)] = np.nan  # no number for an axis the poses cannot observe
+    warnings = []
+    axes = "xyz"
+    for i in range(3):
+        if not np.isfinite(std[i]):
+            warnings.append(
+                f"{axes[i]} of the tip is not observable from these poses"
+                + (
+                    f": the frames' normals span only {span:.1f} deg (< "
+                    f"{opt.min_tilt_span_deg:g}); in-plane rotations alone cannot separate the "
+                    "tip's z from the distance, add frames tilted about the target's y axis"
+                    if i == 2
+                    else ": the frames need in-plane rotations about the target's z axis"
+                )
+            )
+        elif std[i] > POORLY_OBSERVED_MM:
+            warnings.append(
+                f"{axes[i]} of the tip is poorly observed: std {std[i]:.2f} mm "
+                f"(> {POORLY_OBSERVED_MM} mm); in-plane rotations cannot separate the tip's z "
+                "from the distance, add frames tilted about the target's y axis"
+            )
+    T, poses = positions(sol.x, use)
+    rms_px = float(np.sqrt(np.mean([p.rms**2 for p in poses])) * camera.pixel_scale())
+    details = {
+        "pose_method": opt.pose_method,
+        "corrections": [float(dx), float(dy), float(-dz)],
+        "positions": T,
+        "repeatability_mm": T.std(axis=0, ddof=1),
+        "tilt_span_deg": span,
+    }
+    return CalibrationResult(
+        method="ref8",
+        tip=tip,
+        tip_std=std,
+        tip_cov=cov,
+        pivot=sol.x[3:],
+        rms_px=rms_px,
+        frames_used=tuple(f.name for f in use),
+        frames_rejected=rejected,
+        warnings=tuple(warnings),
+        details=details,
+    )

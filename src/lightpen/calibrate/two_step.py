@@ -1,0 +1,328 @@
+"""The paper's two-step tip calibration (Zheng, Zhao, Feng 2018, Section 2.3), faithfully.
+
+Step 1 (group 1, in-plane rotations, beta ~ 0): Levenberg-Marquardt over X = (dx, dy, x0, y0, z0)
+minimising sum_k |T_k(dx, dy) - (x0, y0, z0)|^2 (eqs 5-6), where T_k(dx, dy) is the paper's
+homography position (eqs 2-4) of the target origin computed with the LED coordinates corrected to
+(x_i + dx, y_i + dy, 0). Repeatability is the standard deviation of the corrected T'_k.
+
+Step 2 (group 2, tilts about the target's y axis, gamma ~ 0): with the corrected LEDs, the tip's
+position T''_k moves along the image's bar direction by dz * sin(beta_k) (eq 7), so dz follows from
+two frames (eq 8) or, with less noise, as the least-squares slope of T''_y on sin(beta) over all
+frames; the resolution is 2 sigma_y / sin(max delta beta) and sigma_z follows eq (9).
+
+Signs (fixed once, proved by tests against a simulated known tip): the corrections (dx, dy) shift
+the LEDs, so the tip is at (-dx, -dy) relative to the nominal tip in the LED plane; dz is the tip's
+height above the LED plane along the target's z axis. The paper's final tip (-dx, -dy, dz) is
+exactly this. "T''_y" is taken along the image direction u opposite to the bar (camera +y in the
+paper's geometry, where the bar points up the image), and sin(beta_k) is the optical-axis
+component of the target's x axis as measured by the frame's pose; both reduce to the paper's
+quantities in its geometry and keep eq (7) true when the bar is not vertical in the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..camera import Camera
+from ..errors import DegenerateError, InputError
+from ..observations import Frame
+from ..pose import Pose, homography_pose, pnp_pose
+from ..target import Target
+from .frames import PreparedFrame, prepare_frames
+from .result import CalibrationResult
+
+__all__ = ["TwoStepOptions", "calibrate_two_step", "planar_poses", "in_plane_angles_deg"]
+
+
+@dataclass(frozen=True)
+class TwoStepOptions:
+    """Options of the two-step method.
+
+    Parameters
+    ----------
+    pose_method : {"homography", "pnp"}
+        Per-frame pose: the paper's homography (eqs 2-4) or OpenCV IPPE + LM.
+    sigma_beta_deg : float
+        Standard deviation of a tilt angle in eq (9); the paper assumes 2 deg.
+    min_frames : int
+        Fewest usable frames accepted in each group.
+    min_rotation_span_deg : float
+        Fewest degrees of in-plane rotation group 1 must span to determine (dx, dy).
+    min_tilt_span_deg : float
+        Fewest degrees of tilt group 2 must span to determine dz (the paper uses 30; with
+        the paper's 0.035 mm repeatability 10 deg resolves 0.4 mm).
+    """
+
+    pose_method: str = "homography"
+    sigma_beta_deg: float = 2.0
+    min_frames: int = 3
+    min_rotation_span_deg: float = 5.0
+    min_tilt_span_deg: float = 10.0
+
+    def __post_init__(self):
+        if self.pose_method not in ("homography", "pnp"):
+            raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
+
+
+def check_planar(target: Target, method: str) -> float:
+    """Return the LED plane's z; raise if the LEDs are not in one plane z = const."""
+    z = target.leds[:, 2]
+    if np.ptp(z) > 1e-9:
+        raise InputError(
+            f"the {method} method needs a planar target (all LED z equal); "
+            "this target is not planar: use --method ml or pivot",
+            "target",
+        )
+    return float(z[0])
+
+
+def planar_poses(
+    frames: list[PreparedFrame], leds_xy: np.ndarray, shift_xy, method: str
+) -> list[Pose]:
+    """Pose of the plane frame whose origin is the LED-plane point at ``-shift_xy``.
+
+    Parameters
+    ----------
+    frames : list of PreparedFrame
+    leds_xy : ndarray of shape (N, 2)
+        LED coordinates in the plane, relative to the nominal tip's foot, mm.
+    shift_xy : array_like of shape (2,)
+        The paper's correction (dx, dy), added to every LED coordinate.
+    method : {"homography", "pnp"}
+    """
+    xy = leds_xy + np.asarray(shift_xy, dtype=np.float64)
+    out = []
+    for f in frames:
+        if method == "homography":
+            out.append(homography_pose(xy[f.index], f.xn))
+        else:
+            obj = np.column_stack([xy[f.index], np.zeros(f.index.size)])
+            pose = pnp_pose(obj, f.xn)
+            if pose is None:
+                raise DegenerateError(f"frame {f.name!r}: PnP failed", "observations")
+            out.append(pose)
+    return out
+
+
+def in_plane_angles_deg(poses: list[Pose]) -> np.ndarray:
+    """In-image angle of the target's x axis per pose, degrees, unwrapped around the first."""
+    a = np.array([np.arctan2(p.R[1, 0], p.R[0, 0]) for p in poses])
+    return np.rad2deg(np.unwrap(a))
+
+
+def lm_cov_xyz(res) -> np.ndarray:
+    """Covariance of a position-invariance least-squares solution (residuals in xyz triples).
+
+    The paper's objective weights x, y and z of T_k equally although the depth z is several times
+    noisier; a single residual variance would inflate the in-plane uncertainty. The sandwich
+    estimator with the residuals' own 3 x 3 covariance is honest for the unweighted fit.
+    Parameters the data cannot determine (in the null space of the column-scaled Jacobian) get
+    infinite variance; the others keep theirs.
+    """
+    J = res.jac
+    m, n = J.shape
+    scale = np.linalg.norm(J, axis=0)
+    scale[scale == 0] = 1.0
+    Js = J / scale
+    _, s, Vt = np.linalg.svd(Js, full_matrices=False)
+    keep = s > s[0] * 1e-8
+    null = Vt[~keep]
+    unobservable = np.any(np.abs(null) > 1e-6, axis=0) if null.size else np.zeros(n, bool)
+    inv = (Vt[keep].T / s[keep] ** 2) @ Vt[keep]
+    r = res.fun.reshape(-1, 3)
+    k = r.shape[0]
+    S = (r.T @ r) / max(k - n / 3.0, 1.0)
+    meat = Js.T @ np.kron(np.eye(k), S) @ Js
+    cov = (inv @ meat @ inv) / np.outer(scale, scale)
+    cov[unobservable, :] = np.inf
+    cov[:, unobservable] = np.inf
+    return cov
+
+
+def _split_groups(prepared, options, method):
+    g1 = [f for f in prepared if f.group == 1]
+    g2 = [f for f in prepared if f.group == 2]
+    if not g1 and not g2:
+        raise DegenerateError(
+            f"the {method} method needs frames marked group 1 (in-plane rotations) and "
+            "group 2 (tilts); give --group1/--group2 or use --method ml",
+            "observations",
+        )
+    for name, g in (("group 1 (in-plane rotations)", g1), ("group 2 (tilts)", g2)):
+        if len(g) < options.min_frames:
+            raise DegenerateError(
+                f"{name} has {len(g)} usable frames; the two-step method needs at least "
+                f"{options.min_frames}",
+                "observations",
+            )
+    return g1, g2
+
+
+def calibrate_two_step(
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    options: TwoStepOptions | None = None,
+) -> CalibrationResult:
+    """Calibrate the probe tip by the paper's two-step method.
+
+    Parameters
+    ----------
+    camera : Camera
+    target : Target
+        Planar target (all LED z equal); its ``tip`` is the nominal tip.
+    frames : list of Frame
+        Frames of group 1 (in-plane rotations) and group 2 (tilts about the target's y axis).
+    options : TwoStepOptions, optional
+
+    Returns
+    -------
+    CalibrationResult
+        ``tip`` in the target file's frame; ``details`` holds dx, dy, both dz estimates, the
+        repeatability, the z resolution, sigma_z of eq (9) and the per-frame positions.
+
+    Raises
+    ------
+    DegenerateError
+        Too few usable frames in a group, or rotations/tilts that span too little.
+    """
+    opt = options or TwoStepOptions()
+    plane_z = check_planar(target, "two-step")
+    prepared, rejected = prepare_frames(camera, frames, target)
+    g1, g2 = _split_groups(prepared, opt, "two-step")
+    leds_xy = target.leds[:, :2] - target.tip[:2]
+    warnings = []
+
+    # ---- step 1: (dx, dy, x0, y0, z0) by LM from X0 = (0, 0, T_1) (eqs 5-6)
+    T_before = np.array([p.t for p in planar_poses(g1, leds_xy, (0.0, 0.0), opt.pose_method)])
+    span1 = np.ptp(in_plane_angles_deg(planar_poses(g1, leds_xy, (0, 0), opt.pose_method)))
+    if span1 < opt.min_rotation_span_deg:
+        raise DegenerateError(
+            f"group 1 in-plane rotations span only {span1:.1f} deg; x and y of the tip need at "
+            f"least {opt.min_rotation_span_deg:g} deg of rotation about the target's z axis",
+            "observations",
+        )
+
+    def residuals(X):
+        T = np.array([p.t for p in planar_poses(g1, leds_xy, X[:2], opt.pose_method)])
+        return (T - X[2:]).ravel()
+
+    X0 = np.concatenate([[0.0, 0.0], T_before[0]])
+    sol = least_squares(residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15)
+    cov1 = lm_cov_xyz(sol)
+    if not np.all(np.isfinite(cov1[:2, :2])):
+        raise DegenerateError(
+            "group 1 does not determine x and y of the tip (singular step-1 system)",
+            "observations",
+        )
+    dx, dy = sol.x[:2]
+    poses1 = planar_poses(g1, leds_xy, (dx, dy), opt.pose_method)
+    T1 = np.array([p.t for p in poses1])
+    repeat = T1.std(axis=0, ddof=1)
+
+    # ---- step 2: dz from the tilts (eqs 7-8)
+    poses2 = planar_poses(g2, leds_xy, (dx, dy), opt.pose_method)
+    T2 = np.array([p.t for p in poses2])
+    bar = np.array([p.R[:, 0] for p in poses2])  # target x axis in the camera frame
+    sinb = bar[:, 2]
+    u = -bar[:, :2].mean(axis=0)
+    u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u)
+    beta = np.rad2deg(np.arcsin(np.clip(sinb, -1, 1)))
+    span2 = np.ptp(beta)
+    if span2 < opt.min_tilt_span_deg:
+        raise DegenerateError(
+            f"group 2 tilts span only {span2:.1f} deg; z of the tip needs at least "
+            f"{opt.min_tilt_span_deg:g} deg of tilt about the target's y axis (the paper uses "
+            "0-30 deg)",
+            "observations",
+        )
+    Ty2 = T2 @ u
+    A = np.column_stack([sinb, np.ones_like(sinb)])
+    (dz, c0), *_ = np.linalg.lstsq(A, Ty2, rcond=None)
+    fit_res = Ty2 - A @ np.array([dz, c0])
+    n2 = len(g2)
+    sxx = float(np.sum((sinb - sinb.mean()) ** 2))
+    var_dz = float(fit_res @ fit_res) / max(n2 - 2, 1) / sxx if n2 > 2 else np.inf
+    i1, i2 = int(np.argmin(sinb)), int(np.argmax(sinb))
+    dz8 = (Ty2[i1] - Ty2[i2]) / (sinb[i1] - sinb[i2])  # eq (8)
+    sigma_y = float(np.std(T1 @ u, ddof=1))
+    resolution = 2.0 * sigma_y / np.sin(np.deg2rad(beta[i2] - beta[i1]))
+    sb = np.deg2rad(opt.sigma_beta_deg)
+    ds = sinb[i1] - sinb[i2]
+    dT = Ty2[i1] - Ty2[i2]
+    b1, b2 = np.deg2rad(beta[i1]), np.deg2rad(beta[i2])
+    sigma_z9 = float(  # eq (9): propagation of sigma_beta and sigma_y through eq (8)
+        np.sqrt(
+            (dT * np.cos(b1) / ds**2) ** 2 * sb**2
+            + (dT * np.cos(b2) / ds**2) ** 2 * sb**2
+            + 2 * (sigma_y / ds) ** 2
+        )
+    )
+
+    # ---- the tip, its covariance and the pivot
+    tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z + dz])
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = cov1[:2, :2]
+    cov[2, 2] = var_dz
+    all_poses = poses1 + poses2
+    pivots = np.array([p.t + dz * p.R[:, 2] for p in all_poses])
+    pivot = pivots.mean(axis=0)
+    f_px = camera.pixel_scale()
+    rms_px = float(np.sqrt(np.mean([p.rms**2 for p in all_poses])) * f_px)
+
+    tilt1 = np.rad2deg(np.arcsin(np.clip([abs(p.R[2, 0]) for p in poses1], 0, 1))).max()
+    if tilt1 > 10.0:
+        warnings.append(
+            f"group 1 frames are tilted up to {tilt1:.0f} deg; the two-step method assumes "
+            "beta ~ 0 in group 1 (a z offset of the tip then leaks into x and y)"
+        )
+    if n2 < 3:
+        warnings.append("group 2 has only 2 frames: no standard error for dz")
+
+    details = {
+        "pose_method": opt.pose_method,
+        "dx": float(dx),
+        "dy": float(dy),
+        "dz": float(dz),
+        "dz_eq8": float(dz8),
+        "dz_eq8_frames": [g2[i1].name, g2[i2].name],
+        "step1_position": sol.x[2:],
+        "repeatability_mm": repeat,
+        "resolution_z_mm": float(resolution),
+        "sigma_z_eq9_mm": sigma_z9,
+        "sigma_beta_deg": opt.sigma_beta_deg,
+        "group1": {
+            "names": [f.name for f in g1],
+            "T_before": T_before,
+            "T_corrected": T1,
+            "gamma_deg": in_plane_angles_deg(poses1),
+        },
+        "group2": {
+            "names": [f.name for f in g2],
+            "T_corrected": T2,
+            "T_y": Ty2,
+            "beta_deg": beta,
+            "sin_beta": sinb,
+            "slope_intercept": [float(dz), float(c0)],
+            "direction_y": u,
+        },
+    }
+    used = tuple(f.name for f in g1 + g2)
+    for f in prepared:
+        if f.group not in (1, 2):
+            rejected[f.name] = "no group: the two-step method uses group 1 and group 2 frames"
+    return CalibrationResult(
+        method="two-step",
+        tip=tip,
+        tip_std=np.sqrt(np.diag(cov)),
+        tip_cov=cov,
+        pivot=pivot,
+        rms_px=rms_px,
+        frames_used=used,
+        frames_rejected=rejected,
+        warnings=tuple(warnings),
+        details=details,
+    )

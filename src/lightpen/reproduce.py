@@ -1,0 +1,113 @@
+"""The paper's Section 3 simulation study, run again: its figures beside ours."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .calibrate.ref8 import calibrate_ref8
+from .calibrate.two_step import calibrate_two_step
+from .simulate import preset, simulate_session
+
+__all__ = ["PAPER_FIGURES", "PaperStudy", "run_paper_study"]
+
+PAPER_FIGURES = {
+    "corrected_tip_std_mm": [0.044, 0.026, 0.122],
+    "dxdy_std_over_runs_mm": [0.033, 0.030],
+    "dxdy_mean_mm": [1.0, 1.0],
+    "dz_eq8_mm": -0.960,
+    "T_y_beta0_mm": 150.020,
+    "T_y_beta30_mm": 149.540,
+    "ref8_dz": "no correct value (Fig. 4)",
+}
+"""The paper's Section 3 figures (simulation with tip error (1, 1, -1) mm, 20 runs)."""
+
+
+@dataclass(frozen=True)
+class PaperStudy:
+    """Results of ``runs`` simulated sessions of the paper's Section 3.
+
+    All arrays are per run: ``repeatability`` (runs, 3) the std of the corrected T'_k of group 1;
+    ``dxdy`` (runs, 2) step 1's corrections; ``dz_eq8`` and ``dz_slope`` (runs,) step 2's z error
+    by eq (8) on the beta = 0 and 30 deg frames and by the least-squares slope; ``ty_ends``
+    (runs, 2) T''_y at those two frames; ``ref8`` (runs, 3) Ref. [8]'s raw LM corrections
+    (dx, dy, dz) and ``ref8_z_flagged`` the number of runs in which it reported z unobservable.
+    """
+
+    runs: int
+    seed: int
+    repeatability: np.ndarray
+    dxdy: np.ndarray
+    dz_eq8: np.ndarray
+    dz_slope: np.ndarray
+    ty_ends: np.ndarray
+    ref8: np.ndarray
+    ref8_z_flagged: int
+    paper: dict = field(default_factory=lambda: dict(PAPER_FIGURES))
+
+    def summary(self) -> dict:
+        """Paper and ours side by side, JSON-ready."""
+        r8 = self.ref8
+        ours = {
+            "corrected_tip_std_mm": self.repeatability.mean(axis=0),
+            "corrected_tip_std_range_mm": [
+                self.repeatability.min(axis=0),
+                self.repeatability.max(axis=0),
+            ],
+            "dxdy_std_over_runs_mm": self.dxdy.std(axis=0, ddof=1),
+            "dxdy_mean_mm": self.dxdy.mean(axis=0),
+            "dz_eq8_mm": float(self.dz_eq8.mean()),
+            "dz_eq8_std_mm": float(self.dz_eq8.std(ddof=1)),
+            "dz_slope_mm": float(self.dz_slope.mean()),
+            "dz_slope_std_mm": float(self.dz_slope.std(ddof=1)),
+            "T_y_beta0_mm": float(self.ty_ends[:, 0].mean()),
+            "T_y_beta30_mm": float(self.ty_ends[:, 1].mean()),
+            "ref8_corrections_mean_mm": r8.mean(axis=0),
+            "ref8_corrections_std_mm": r8.std(axis=0, ddof=1),
+            "ref8_dz_range_mm": [float(r8[:, 2].min()), float(r8[:, 2].max())],
+            "ref8_runs_z_flagged": self.ref8_z_flagged,
+        }
+        return {"runs": self.runs, "seed": self.seed, "paper": self.paper, "ours": ours}
+
+
+def run_paper_study(runs: int = 20, seed: int = 0) -> PaperStudy:
+    """Simulate the paper's Section 3 ``runs`` times and calibrate each session.
+
+    Parameters
+    ----------
+    runs : int
+        Number of simulated sessions (the paper uses 20).
+    seed : int
+        Seed of the whole study; run i uses the i-th child of ``np.random.SeedSequence(seed)``.
+    """
+    children = np.random.SeedSequence(seed).spawn(runs)
+    rep, dxdy, dz8, dzs, ty, r8 = [], [], [], [], [], []
+    flagged = 0
+    for child in children:
+        rng = np.random.default_rng(child)
+        spec = preset("paper-simulation", rng)
+        session = simulate_session(spec, rng)
+        res = calibrate_two_step(spec.camera, spec.target, session.frames)
+        d = res.details
+        rep.append(d["repeatability_mm"])
+        dxdy.append([d["dx"], d["dy"]])
+        dz8.append(d["dz_eq8"])
+        dzs.append(d["dz"])
+        g2 = d["group2"]
+        i0, i1 = int(np.argmin(g2["sin_beta"])), int(np.argmax(g2["sin_beta"]))
+        ty.append([g2["T_y"][i0], g2["T_y"][i1]])
+        ref = calibrate_ref8(spec.camera, spec.target, session.frames)
+        r8.append(ref.details["corrections"])  # the raw LM values, also where z is flagged
+        flagged += int(any(w.startswith("z of the tip") for w in ref.warnings))
+    return PaperStudy(
+        runs=runs,
+        seed=seed,
+        repeatability=np.array(rep),
+        dxdy=np.array(dxdy),
+        dz_eq8=np.array(dz8),
+        dz_slope=np.array(dzs),
+        ty_ends=np.array(ty),
+        ref8=np.array(r8),
+        ref8_z_flagged=flagged,
+    )
