@@ -1,0 +1,158 @@
+"""``lightpen pivot``: pivot calibration from poses recorded by an optical tracker."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from ..calibrate.pivot import solve_pivot
+from ..calibrate.robust_pivot import MAHALANOBIS_THRESHOLD, MIN_SPREAD_DEG, robust_pivot
+from ..errors import InputError
+from ..fileio import write_json
+from ..tracker import FORMATS, read_poses, reinterpret_quaternions
+from ._common import check_outputs, fmt_vec
+
+__all__ = ["add_parser", "run"]
+
+_ORDER_RATIO = 0.2  # the other quaternion order must fit 5x better to be suggested
+_ORDER_NAMES = {
+    "quat": "scalar-last (x y z qx qy qz qw)",
+    "quat-wxyz": "scalar-first (x y z qw qx qy qz)",
+}
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "pivot",
+        help="pivot calibration from recorded tracker poses",
+        description=(
+            "Pivot calibration from marker-to-tracker poses (X_tracker = R X_marker + t, mm), "
+            "one pose a line: 'x y z qx qy qz qw' (quat, scalar last), 'x y z qw qx qy qz' "
+            "(quat-wxyz), 12 numbers of a 3 x 4 matrix or 16 of a 4 x 4, row-major; whitespace "
+            "or commas; '#' comments. Least squares on the poses that RANSAC (least median of "
+            "squares over 3-pose samples) and a chi-square(3) 99.9 %% Mahalanobis threshold "
+            "keep. Prints a summary; --out writes the result JSON."
+        ),
+    )
+    p.add_argument("poses", metavar="POSES", help="pose file")
+    p.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="auto",
+        help="pose format (default auto: 7 numbers = quat, 12 = matrix34, 16 = matrix44)",
+    )
+    p.add_argument("--out", metavar="RESULT.json", help="write the calibration result here")
+    robust = p.add_mutually_exclusive_group()
+    robust.add_argument(
+        "--threshold",
+        type=float,
+        metavar="MM",
+        help="reject poses whose residual exceeds MM (default: automatic, from the noise)",
+    )
+    robust.add_argument(
+        "--no-robust", action="store_true", help="plain least squares over every pose"
+    )
+    p.add_argument(
+        "--min-spread",
+        type=float,
+        default=MIN_SPREAD_DEG,
+        metavar="DEG",
+        help=f"refuse below this orientation spread (default {MIN_SPREAD_DEG:g} deg)",
+    )
+    p.add_argument("--trials", type=int, default=500, help="RANSAC samples (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="RANSAC random seed (default 0)")
+    p.add_argument("--residuals", action="store_true", help="also print every pose's residual")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    check_outputs({"--out": args.out}, [args.poses])
+    if not (np.isfinite(args.min_spread) and args.min_spread >= 0):
+        raise InputError(
+            f"must be a non-negative number of degrees, got {args.min_spread}", "--min-spread"
+        )
+    poses = read_poses(args.poses, args.format)
+    result = robust_pivot(
+        poses.rotations,
+        poses.translations,
+        robust=not args.no_robust,
+        threshold=args.threshold,
+        min_spread_deg=args.min_spread,
+        trials=args.trials,
+        rng=args.seed,
+        source=args.poses,
+    )
+    warnings = list(result.warnings)
+    hint = _quaternion_order_hint(poses, result.inliers)
+    if hint:
+        warnings.append(hint)
+    if args.out:
+        doc = result.to_json(
+            poses.lines,
+            extra={"source": args.poses, "pose_format": poses.format, "poses_total": len(poses)},
+        )
+        doc["warnings"] = warnings
+        write_json(args.out, doc)
+    _print_summary(args, poses, result)
+    if args.residuals:
+        _print_residuals(poses, result)
+    for w in warnings:
+        print(f"lightpen pivot: warning: {w}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _quaternion_order_hint(poses, used) -> str | None:
+    """Suggest the other quaternion order when it fits the same poses far better."""
+    if poses.format not in ("quat", "quat-wxyz"):
+        return None
+    other = reinterpret_quaternions(poses)
+    ours = solve_pivot(poses.rotations[used], poses.translations[used]).rms
+    theirs = solve_pivot(other.rotations[used], other.translations[used]).rms
+    if theirs < _ORDER_RATIO * ours:
+        return (
+            f"the quaternions look {_ORDER_NAMES[other.format]}: --format {other.format} fits with "
+            f"rms {theirs:.2f} mm instead of {ours:.2f} mm"
+        )
+    return None
+
+
+def _print_summary(args, poses, result) -> None:
+    n = len(poses)
+    rejected = poses.lines[~result.inliers]
+    print(f"pivot calibration: {n} poses from {args.poses} (format {poses.format})")
+    print(f"tip (marker frame):    {fmt_vec(result.tip)} mm  std {fmt_vec(result.tip_std)} mm")
+    print(f"pivot (tracker frame): {fmt_vec(result.pivot)} mm  std {fmt_vec(result.pivot_std)} mm")
+    if result.method == "least-squares":
+        rule = "no outlier rejection"
+    elif result.threshold_mm is None:
+        rule = f"{result.method}, Mahalanobis distance > {MAHALANOBIS_THRESHOLD:.2f}"
+    else:
+        rule = f"{result.method}, residual > {result.threshold_mm:g} mm"
+    listed = ", ".join(str(x) for x in rejected[:10]) + (", ..." if rejected.size > 10 else "")
+    print(
+        f"rms {result.rms_mm:.3f} mm over {n - rejected.size} poses; "
+        f"{rejected.size} rejected ({rule})"
+        + (f": line{'s' if rejected.size > 1 else ''} {listed}" if rejected.size else "")
+    )
+    s = result.spread
+    print(
+        f"orientation spread: min {s.min_deg:.1f} deg "
+        f"(RMS about principal axes {', '.join(f'{x:.1f}' for x in s.principal_deg)} deg)"
+    )
+    if rejected.size:
+        ls = result.least_squares
+        print(f"plain least squares over all poses: tip {fmt_vec(ls.tip)} mm, rms {ls.rms:.3f} mm")
+
+
+def _print_residuals(poses, result) -> None:
+    dist = result.mahalanobis
+    print("line      rx        ry        rz     |r| mm  mahal  used")
+    for k, (line, r) in enumerate(zip(poses.lines, result.residuals)):
+        m = f"{dist[k]:6.2f}" if dist is not None else "     -"
+        used = "yes" if result.inliers[k] else "no"
+        print(f"{line:5d} {r[0]:9.3f} {r[1]:9.3f} {r[2]:9.3f} {np.linalg.norm(r):9.3f} {m}  {used}")
