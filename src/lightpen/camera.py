@@ -246,7 +246,7 @@ def _as_size(value, key: str, path: str) -> int:
 def _read_filestorage(path: str) -> dict:
     try:
         fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_AUTO)
-    except cv2.error:
+    except (cv2.error, SystemError):  # OpenCV's parser raises either on malformed files
         raise InputError("not a valid OpenCV FileStorage YAML/XML file", path) from None
     try:
         if not fs.isOpened():

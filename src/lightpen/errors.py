@@ -63,7 +63,8 @@ def check_array(
         want is None or got == want for got, want in zip(arr.shape, shape)
     )
     if not ok:
-        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape)
+        want += ",)" if len(shape) == 1 else ")"
         raise InputError(f"{name} must have shape {want}, got shape {arr.shape}", source)
     check_finite(arr, name, source)
     return arr

@@ -93,7 +93,9 @@ def solve_pivot(
     b_c = b + np.tile(shift, n)  # -(t - shift)
     Aw, bw = A * sw[:, None], b_c * sw
     U, s, Vt = np.linalg.svd(Aw, full_matrices=False)
-    tol = s[0] * max(Aw.shape) * np.finfo(float).eps * 1e3
+    # rank tolerance: a direction whose singular value is below 1e-6 of the largest is treated
+    # as undetermined (rotations known to ~1e-8 rad from noise-free PnP leave ~1e-8 here)
+    tol = s[0] * 1e-6
     rank = int(np.sum(s > tol))
     s_inv = np.where(s > tol, 1.0 / np.where(s > tol, s, 1.0), 0.0)
     x = Vt.T @ (s_inv * (U.T @ bw))

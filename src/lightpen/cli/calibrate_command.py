@@ -1,0 +1,129 @@
+"""``lightpen calibrate``: calibrate the probe tip from a pivot session."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..calibrate import DEFAULT_METHOD, METHODS, TwoStepOptions
+from ..camera import load_camera
+from ..errors import InputError
+from ..fileio import write_json
+from ..observations import load_observations
+from ..target import load_target, save_target
+from ._common import check_outputs, fmt_vec
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate the probe tip from a pivot session",
+        description="Calibrate the probe-tip centre from frames taken while the tip rests in a "
+        "cone. Writes the result JSON; optionally a target file carrying the calibrated tip.",
+    )
+    p.add_argument("--camera", required=True, metavar="FILE", help="camera YAML/JSON")
+    p.add_argument("--target", required=True, metavar="FILE", help="target YAML")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--observations", metavar="FILE", help="observations JSON (with groups)")
+    src.add_argument("--group1", metavar="FILE", help="group 1 (in-plane rotations)")
+    p.add_argument("--group2", metavar="FILE", help="group 2 (tilts); with --group1")
+    p.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD)
+    p.add_argument(
+        "--pose",
+        choices=("homography", "pnp"),
+        default="homography",
+        help="per-frame pose of two-step/ref8: the paper's homography (default) or IPPE+LM",
+    )
+    p.add_argument(
+        "--sigma-beta",
+        type=float,
+        default=2.0,
+        metavar="DEG",
+        help="tilt-angle std used by eq (9) of two-step (default 2, the paper's)",
+    )
+    p.add_argument("--out", required=True, metavar="RESULT.json", help="result JSON")
+    p.add_argument("--write-target", metavar="CALIBRATED.yaml", help="target with calibrated tip")
+    p.set_defaults(func=run)
+
+
+def load_session(args, n_leds: int):
+    """The frames named on the command line, groups from the files or from --group1/2."""
+    if args.observations:
+        if args.group2:
+            raise InputError("use --group2 with --group1, not with --observations", "--group2")
+        return load_observations(args.observations, n_leds)
+    if not args.group2:
+        raise InputError("--group1 needs --group2", "--group1")
+    frames = load_observations(args.group1, n_leds, group=1)
+    frames2 = load_observations(args.group2, n_leds, group=2)
+    names = {f.name for f in frames}
+    clash = [f.name for f in frames2 if f.name in names]
+    if clash:
+        raise InputError(f"frame name {clash[0]!r} is also in {args.group1}", args.group2)
+    return frames + frames2
+
+
+def _options(method, args):
+    if method in ("two-step", "ref8"):
+        if not (0 <= args.sigma_beta <= 45):
+            raise InputError(
+                f"must be between 0 and 45 deg, got {args.sigma_beta:g}", "--sigma-beta"
+            )
+        return {"options": TwoStepOptions(pose_method=args.pose, sigma_beta_deg=args.sigma_beta)}
+    return {}
+
+
+def run(args) -> int:
+    inputs = [args.camera, args.target, args.observations, args.group1, args.group2]
+    check_outputs({"--out": args.out, "--write-target": args.write_target}, inputs)
+    camera = load_camera(args.camera)
+    target = load_target(args.target)
+    frames = load_session(args, target.n_leds)
+    result = METHODS[args.method](camera, target, frames, **_options(args.method, args))
+    write_json(args.out, result.to_json())
+    print(summary(result, args))
+    missing = [a for a, ok in zip("xyz", result.observable) if not ok]
+    if missing:
+        hint = next((w for w in result.warnings if "not observable" in w), "")
+        raise InputError(
+            f"{', '.join(missing)} of the tip not observable from these frames ({hint}); "
+            f"result written to {args.out} without {'/'.join(missing)}",
+            args.observations or args.group1,
+        )
+    if args.write_target:
+        note = (
+            f"calibrated by lightpen ({result.method}); tip std "
+            f"{fmt_vec(result.tip_std, 4)} mm; from {len(result.frames_used)} frames"
+        )
+        save_target(target.with_tip(result.tip), args.write_target, comment=note)
+    return 0
+
+
+def summary(result, args) -> str:
+    lines = [
+        f"method     {result.method}",
+        f"tip        {fmt_vec(result.tip)} mm  (target frame)",
+        f"tip std    {fmt_vec(result.tip_std)} mm",
+        f"pivot      {fmt_vec(result.pivot, 3)} mm  (camera frame)",
+        f"rms        {result.rms_px:.3f} px",
+        f"frames     {len(result.frames_used)} used, {len(result.frames_rejected)} rejected",
+    ]
+    for name, why in result.frames_rejected.items():
+        lines.append(f"  rejected {name}: {why}")
+    d = result.details
+    if result.method == "two-step":
+        lines.append(
+            f"two-step   dx, dy = {d['dx']:.4f}, {d['dy']:.4f} mm; dz = {d['dz']:.4f} mm (slope), "
+            f"{d['dz_eq8']:.4f} mm (eq 8)"
+        )
+        lines.append(
+            f"           repeatability {fmt_vec(d['repeatability_mm'])} mm; z resolution "
+            f"{d['resolution_z_mm']:.3f} mm; sigma_z (eq 9) {d['sigma_z_eq9_mm']:.3f} mm"
+        )
+    for w in result.warnings:
+        lines.append(f"warning: {w}")
+    lines.append(f"wrote {args.out}" + (f" and {args.write_target}" if args.write_target else ""))
+    return "\n".join(lines)
+
+
+__all__ = ["add_parser", "run", "summary", "load_session"]
+_ = np  # numpy is used by callers through fmt_vec

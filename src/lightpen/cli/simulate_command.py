@@ -1,0 +1,90 @@
+"""``lightpen simulate``: write a simulated pivot session with its ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from ..camera import save_camera
+from ..errors import InputError
+from ..fileio import write_json
+from ..observations import save_observations
+from ..simulate import PRESETS, preset, simulate_session
+from ..target import save_target
+
+OUTPUT_FILES = ("camera.yaml", "target.yaml", "observations.json", "truth.json")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a pivot session (camera, target, observations, truth)",
+        description="Simulate a pivot session and write camera.yaml, target.yaml, "
+        "observations.json and truth.json into a folder.",
+    )
+    p.add_argument("--preset", required=True, choices=sorted(PRESETS), help="scene preset")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--pixel-noise", type=float, metavar="PX", help="override image noise std")
+    p.add_argument("--angle-noise", type=float, metavar="DEG", help="override pose angle noise")
+    p.add_argument("--drop-prob", type=float, metavar="P", help="probability an LED is unseen")
+    p.add_argument("--force", action="store_true", help="replace files of an earlier simulation")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise InputError("exists and is not a folder", args.out)
+    existing = [f for f in OUTPUT_FILES if os.path.exists(os.path.join(args.out, f))]
+    if existing and not args.force:
+        raise InputError(
+            f"already holds {', '.join(existing)}; use --force to replace them", args.out
+        )
+    for name, value, lo, hi in (
+        ("--pixel-noise", args.pixel_noise, 0.0, 100.0),
+        ("--angle-noise", args.angle_noise, 0.0, 90.0),
+        ("--drop-prob", args.drop_prob, 0.0, 1.0),
+    ):
+        if value is not None and not (lo <= value <= hi):
+            raise InputError(f"must be between {lo:g} and {hi:g}, got {value:g}", name)
+    session = build_session(
+        args.preset, args.seed, args.pixel_noise, args.angle_noise, args.drop_prob
+    )
+    write_session(session, args.out)
+    n1 = sum(f.group == 1 for f in session.frames)
+    n2 = sum(f.group == 2 for f in session.frames)
+    print(
+        f"wrote {args.out}/: {n1} + {n2} frames of preset {args.preset} (seed {args.seed}); "
+        f"true tip {tuple(round(float(x), 4) for x in session.truth.tip)} mm"
+    )
+    return 0
+
+
+def build_session(name, seed, pixel_noise=None, angle_noise=None, drop_prob=None):
+    """Simulate a preset with optional overrides; one seed drives scene and noise."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    spec = preset(name, rng)
+    changes = {}
+    if pixel_noise is not None:
+        changes["pixel_noise"] = pixel_noise
+    if angle_noise is not None:
+        changes["angle_noise_deg"] = angle_noise
+    if drop_prob is not None:
+        changes["drop_prob"] = drop_prob
+    spec = dataclasses.replace(spec, **changes)
+    return simulate_session(spec, rng)
+
+
+def write_session(session, folder: str) -> None:
+    os.makedirs(folder, exist_ok=True)
+    spec = session.spec
+    save_camera(spec.camera, os.path.join(folder, "camera.yaml"))
+    save_target(spec.target, os.path.join(folder, "target.yaml"), comment="nominal target")
+    save_observations(session.frames, os.path.join(folder, "observations.json"))
+    truth = session.truth.to_json()
+    truth["format"] = "lightpen-truth"
+    truth["pixel_noise"] = spec.pixel_noise
+    truth["angle_noise_deg"] = spec.angle_noise_deg
+    write_json(os.path.join(folder, "truth.json"), truth)

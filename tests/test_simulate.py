@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+from lightpen.errors import InputError
+from lightpen.simulate import PRESETS, preset, simulate_session
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_truth_is_consistent(name):
+    s = simulate_session(preset(name, 3), 4)
+    tr = s.truth
+    # the true tip sits on the pivot point in every frame (to round-off)
+    tips = np.einsum("kij,j->ki", tr.rotations, tr.tip) + tr.translations
+    assert np.abs(tips - tr.pivot).max() < 1e-9
+    # noisy points scatter around the true projections by the preset's pixel noise
+    d = np.array([f.points for f in s.frames]) - tr.points
+    d = d[np.isfinite(d)]
+    assert abs(d.std() / s.spec.pixel_noise - 1) < 0.15  # ~350 samples: 4 % std of the std
+    assert {f.group for f in s.frames} == {1, 2}
+
+
+def test_same_seed_same_session_other_seed_other():
+    a = simulate_session(preset("paper-simulation", 1), 2)
+    b = simulate_session(preset("paper-simulation", 1), 2)
+    c = simulate_session(preset("paper-simulation", 1), 3)
+    pa, pb, pc = (np.array([f.points for f in s.frames]) for s in (a, b, c))
+    assert np.array_equal(pa, pb) and not np.array_equal(pa, pc)
+
+
+def test_paper_geometry_and_eq7_sign():
+    # gamma = beta = 0: the bar points up the image, the LEDs face the camera
+    s = simulate_session(preset("paper-experiment", 0), 0)
+    spec = s.spec
+    R0 = spec.base_rotation
+    assert np.allclose(R0 @ [1, 0, 0], [0, -1, 0]) and np.allclose(R0 @ [0, 0, 1], [0, 0, -1])
+    # eq (7): the LED-plane foot of the tip, q - tip_z * n, moves along camera y by
+    # +tip_z * sin(beta) in group 2
+    tr = s.truth
+    g2 = [k for k, f in enumerate(s.frames) if f.group == 2]
+    foot = tr.pivot - tr.tip[2] * tr.rotations[g2][:, :, 2]
+    sinb = np.sin(np.deg2rad(tr.beta_deg[g2]))
+    slope = np.polyfit(sinb, foot[:, 1], 1)[0]
+    assert abs(slope - tr.tip[2]) < 0.02 * abs(tr.tip[2])  # gamma noise (1 deg) bends it < 1 %
+
+
+def test_drop_and_clip():
+    import dataclasses
+
+    spec = dataclasses.replace(preset("paper-experiment", 0), drop_prob=0.3)
+    s = simulate_session(spec, 1)
+    seen = np.array([f.seen for f in s.frames])
+    assert 0.6 < seen.mean() < 0.8
+    for f in s.frames:
+        p = f.points[f.seen]
+        assert np.all((p >= -0.5) & (p <= [spec.camera.width - 0.5, spec.camera.height - 0.5]))
+
+
+def test_unknown_preset():
+    with pytest.raises(InputError, match="unknown preset"):
+        preset("nope")

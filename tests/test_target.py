@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from lightpen.errors import InputError
+from lightpen.target import Target, builtin_target, load_target, save_target
+
+
+def test_builtin_is_the_papers_table1():
+    t = builtin_target("paper-table1")
+    assert t.leds[:, 0].tolist() == [85, 135, 175, 185, 235, 285, 325, 335]
+    assert t.leds[:, 1].tolist() == [0, 0, -5, 0, 0, 0, 5, 0]
+    assert t.is_planar and np.array_equal(t.tip, np.zeros(3))
+    assert load_target("paper-table1").name == "paper-table1"
+
+
+def test_roundtrip(tmp_path):
+    t = Target("probe A", builtin_target().leds + 0.123456789, np.array([-19.271, -0.234, -0.967]))
+    save_target(t, tmp_path / "t.yaml", comment="a comment\nover two lines")
+    back = load_target(tmp_path / "t.yaml")
+    assert back.name == t.name
+    assert np.array_equal(back.leds, t.leds) and np.array_equal(back.tip, t.tip)
+
+
+def test_tip_defaults_to_origin(tmp_path):
+    p = tmp_path / "t.yaml"
+    p.write_text("name: x\nleds: [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\n")
+    assert np.array_equal(load_target(p).tip, np.zeros(3))
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("name: x\nleds: [[0,0,0],[1,0,0]\n", "not valid YAML"),
+        ("- 1\n- 2\n", "expected a YAML mapping"),
+        ("name: x\n", "missing key leds"),
+        ("leds: [[0,0],[1,0],[0,1],[1,1]]\n", "shape (N, 3)"),
+        ("leds: [[0,0,0],[1,0,0],[0,1,0]]\n", "at least 4"),
+        ("leds: [[0,0,0],[1,0,0],[0,1,0],[.nan,1,0]]\n", "NaN"),
+        ("leds: [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\ntip: [0, 0]\n", "tip must have shape (3,)"),
+        ("leds: [[0,0,0],[1,0,0],[0,1,0],[0,1,0]]\n", "same position"),
+        ("leds: [[0,0,0],[1,0,0],[0,1,0],[a,1,0]]\n", "numeric"),
+    ],
+)
+def test_bad_target_files(tmp_path, text, message):
+    p = tmp_path / "t.yaml"
+    p.write_text(text)
+    with pytest.raises(InputError) as info:
+        load_target(p)
+    assert message in str(info.value) and str(p) in str(info.value)

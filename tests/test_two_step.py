@@ -1,0 +1,134 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lightpen.calibrate import TwoStepOptions, calibrate_two_step
+from lightpen.errors import DegenerateError, InputError
+from lightpen.observations import Frame
+from lightpen.simulate import preset, simulate_session
+from lightpen.target import Target
+
+from .conftest import noise_free, session
+
+
+@pytest.mark.parametrize("name", ["paper-simulation", "paper-experiment"])
+@pytest.mark.parametrize("pose", ["homography", "pnp"])
+def test_noise_free_gives_true_tip(name, pose):
+    s = noise_free(name)
+    r = calibrate_two_step(s.spec.camera, s.spec.target, s.frames, TwoStepOptions(pose))
+    assert np.abs(r.tip - s.truth.tip).max() < 1e-6  # mm
+    assert np.abs(r.pivot - s.truth.pivot).max() < 1e-6
+    assert abs(r.details["dz_eq8"] - s.truth.tip[2]) < 1e-6
+    assert r.rms_px < 1e-6 and not r.warnings
+
+
+@pytest.mark.parametrize("tip", [(2.0, -3.0, 1.5), (-20.0, 0.5, -4.0), (0.0, 0.0, 0.0)])
+def test_sign_conventions_with_known_tip(tip):
+    spec = dataclasses.replace(
+        preset("paper-experiment", 0), true_tip=np.array(tip), pixel_noise=0.0, angle_noise_deg=0
+    )
+    s = simulate_session(spec, 0)
+    r = calibrate_two_step(spec.camera, spec.target, s.frames)
+    assert np.abs(r.tip - tip).max() < 1e-6
+    # the paper's corrections: tip = (-dx, -dy, dz) relative to the nominal tip (origin)
+    assert r.details["dx"] == pytest.approx(-tip[0], abs=1e-6)
+    assert r.details["dy"] == pytest.approx(-tip[1], abs=1e-6)
+    assert r.details["dz"] == pytest.approx(tip[2], abs=1e-6)
+
+
+def test_nominal_tip_and_led_plane_offset_are_honoured():
+    s = noise_free("paper-experiment")
+    leds = s.spec.target.leds.copy()
+    # same physical target described in a frame shifted by (5, -2, 3): LEDs at z = 3
+    shift = np.array([5.0, -2.0, 3.0])
+    t2 = Target("shifted", leds + shift, np.array([4.0, 1.0, 9.0]))
+    r = calibrate_two_step(s.spec.camera, t2, s.frames)
+    assert np.abs(r.tip - (s.truth.tip + shift)).max() < 1e-6
+
+
+def test_paper_noise_statistics():
+    # 40 sessions of the paper's simulation (0.05 px, 2 deg angle noise). Bands: the errors are
+    # unbiased (|mean| < 3 standard errors) and the reported std matches the observed RMS error
+    # within 0.6-1.6 (40 samples estimate an RMS to ~11 %; the rest allows for the first-order
+    # covariance of a nonlinear fit).
+    errs, stds, rep, dz8 = [], [], [], []
+    for seed in range(40):
+        s = session("paper-simulation", seed)
+        r = calibrate_two_step(s.spec.camera, s.spec.target, s.frames)
+        errs.append(r.tip - s.truth.tip)
+        stds.append(r.tip_std)
+        rep.append(r.details["repeatability_mm"])
+        dz8.append(r.details["dz_eq8"])
+    errs, stds = np.array(errs), np.array(stds)
+    rms = np.sqrt((errs**2).mean(axis=0))
+    assert np.all(np.abs(errs.mean(axis=0)) < 3 * rms / np.sqrt(40))
+    ratio = stds.mean(axis=0) / rms
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+    # x, y to better than 0.1 mm, z (from 11 tilts up to 30 deg) to better than 0.15 mm
+    assert np.all(rms < [0.1, 0.1, 0.15])
+    # the corrected tips of group 1 scatter as 0.05 px at 1500 mm allows: in-plane well under
+    # 0.1 mm, depth (f = 10500 px, 250 mm baseline) 0.1-0.4 mm; the paper: 0.044, 0.026, 0.122
+    rep = np.mean(rep, axis=0)
+    assert np.all(rep[:2] < 0.1) and 0.1 < rep[2] < 0.4
+    # eq (8) from two frames is unbiased for dz = -1 mm but noisier than the slope
+    assert abs(np.mean(dz8) + 1.0) < 3 * np.std(dz8) / np.sqrt(40)
+
+
+def _frames(s, groups):
+    return [f for f in s.frames if f.group in groups]
+
+
+def test_too_few_frames_in_a_group():
+    s = noise_free("paper-experiment")
+    frames = _frames(s, {1}) + _frames(s, {2})[:2]
+    with pytest.raises(DegenerateError, match="group 2 .* 2 usable frames"):
+        calibrate_two_step(s.spec.camera, s.spec.target, frames)
+
+
+def test_frames_with_too_few_leds_are_rejected_and_named():
+    s = noise_free("paper-experiment")
+    f0 = s.frames[0]
+    pts = f0.points.copy()
+    pts[3:] = np.nan
+    frames = [Frame(f0.name, pts, 1)] + s.frames[1:]
+    r = calibrate_two_step(s.spec.camera, s.spec.target, frames)
+    assert "only 3 LEDs seen" in r.frames_rejected[f0.name]
+    assert f0.name not in r.frames_used
+    assert np.abs(r.tip - s.truth.tip).max() < 1e-6
+
+
+def test_small_tilt_span_is_an_error():
+    spec = preset("paper-experiment", 0)
+    poses = tuple(
+        dataclasses.replace(p, beta_deg=p.beta_deg * 0.2) if p.group == 2 else p for p in spec.poses
+    )
+    s = simulate_session(dataclasses.replace(spec, poses=poses, angle_noise_deg=0.0), 0)
+    with pytest.raises(DegenerateError, match="group 2 tilts span only [56]\\.[0-9] deg"):
+        calibrate_two_step(spec.camera, spec.target, s.frames)
+
+
+def test_no_in_plane_rotation_is_an_error():
+    spec = preset("paper-experiment", 0)
+    poses = tuple(
+        dataclasses.replace(p, gamma_deg=0.05 * p.gamma_deg) if p.group == 1 else p
+        for p in spec.poses
+    )
+    s = simulate_session(dataclasses.replace(spec, poses=poses, angle_noise_deg=0.0), 0)
+    with pytest.raises(DegenerateError, match="group 1 in-plane rotations span only 2\\.[6-9] deg"):
+        calibrate_two_step(spec.camera, spec.target, s.frames)
+
+
+def test_frames_without_groups_are_an_error():
+    s = noise_free("paper-experiment")
+    frames = [Frame(f.name, f.points, None) for f in s.frames]
+    with pytest.raises(DegenerateError, match="needs frames marked group 1"):
+        calibrate_two_step(s.spec.camera, s.spec.target, frames)
+
+
+def test_non_planar_target_is_refused():
+    s = noise_free("paper-experiment")
+    leds = s.spec.target.leds.copy()
+    leds[0, 2] = 4.0
+    with pytest.raises(InputError, match="needs a planar target"):
+        calibrate_two_step(s.spec.camera, Target("t", leds), s.frames)
