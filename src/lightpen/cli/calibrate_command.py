@@ -83,10 +83,12 @@ def run(args) -> int:
     print(summary(result, args))
     missing = [a for a, ok in zip("xyz", result.observable) if not ok]
     if missing:
-        hint = next((w for w in result.warnings if "not observable" in w), "")
+        hint = next(
+            (w for w in result.warnings if "not observable" in w),
+            f"{', '.join(missing)} of the tip is not observable from these frames",
+        )
         raise InputError(
-            f"{', '.join(missing)} of the tip not observable from these frames ({hint}); "
-            f"result written to {args.out} without {'/'.join(missing)}",
+            f"{hint}; result written to {args.out} without {'/'.join(missing)}",
             args.observations or args.group1,
         )
     if args.write_target:
@@ -107,8 +109,12 @@ def summary(result, args) -> str:
         f"rms        {result.rms_px:.3f} px",
         f"frames     {len(result.frames_used)} used, {len(result.frames_rejected)} rejected",
     ]
+    by_reason = {}
     for name, why in result.frames_rejected.items():
-        lines.append(f"  rejected {name}: {why}")
+        by_reason.setdefault(why, []).append(name)
+    for why, names in by_reason.items():
+        shown = ", ".join(names) if len(names) <= 3 else f"{names[0]} ... {names[-1]}"
+        lines.append(f"  rejected {shown}: {why}")
     d = result.details
     if result.method == "two-step":
         lines.append(

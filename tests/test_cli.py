@@ -1,0 +1,235 @@
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lightpen.cli import main
+from lightpen.target import load_target
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim")
+    assert main(["simulate", "--preset", "paper-experiment", "--seed", "3", "--out", str(d)]) == 0
+    return d
+
+
+def _files(d):
+    return [str(d / n) for n in ("camera.yaml", "target.yaml", "observations.json")]
+
+
+def _calibrate(d, out, *extra):
+    cam, tgt, obs = _files(d)
+    return main(["calibrate", "--camera", cam, "--target", tgt, "--observations", obs,
+                 "--out", str(out), *extra])  # fmt: skip
+
+
+def _one_line_error(capsys, *needles):
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for n in needles:
+        assert n in err, err
+    return err
+
+
+def test_simulate_writes_the_four_files(sim):
+    for name in ("camera.yaml", "target.yaml", "observations.json", "truth.json"):
+        assert (sim / name).exists()
+    truth = json.loads((sim / "truth.json").read_text())
+    assert len(truth["frames"]) == 22 and len(truth["tip"]) == 3
+
+
+def test_simulate_refuses_to_overwrite(sim, capsys):
+    assert main(["simulate", "--preset", "paper-experiment", "--out", str(sim)]) == 2
+    _one_line_error(capsys, "--force")
+
+
+@pytest.mark.parametrize("method", ["two-step", "ref8", "pivot"])
+def test_calibrate_result_json(sim, tmp_path, method, capsys):
+    out = tmp_path / "r.json"
+    code = _calibrate(sim, out, "--method", method)
+    truth = json.loads((sim / "truth.json").read_text())
+    doc = json.loads(out.read_text())
+    for key in ("method", "tip", "tip_std", "tip_cov", "pivot", "rms_px", "frames_used",
+                "frames_rejected", "warnings"):  # fmt: skip
+        assert key in doc
+    assert doc["method"] == method
+    if method == "ref8":  # group 1 only: z is not observable -> exit 2, no number for z
+        assert code == 2 and doc["tip"][2] is None and doc["tip_std"][2] is None
+        _one_line_error(capsys, "z of the tip is not observable", "tilted", "without z")
+        return
+    assert code == 0
+    tol = 0.5 if method == "two-step" else 8.0  # mm: a few reported sigma of each method
+    assert np.abs(np.array(doc["tip"]) - truth["tip"]).max() < tol
+    assert "tip" in capsys.readouterr().out
+
+
+def test_write_target_carries_the_tip(sim, tmp_path):
+    assert _calibrate(sim, tmp_path / "r.json", "--write-target", str(tmp_path / "cal.yaml")) == 0
+    cal = load_target(tmp_path / "cal.yaml")
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert np.array_equal(cal.tip, doc["tip"])
+    assert np.array_equal(cal.leds, load_target(sim / "target.yaml").leds)
+
+
+def test_group_files(sim, tmp_path):
+    for g in (1, 2):
+        doc = json.loads((sim / "observations.json").read_text())
+        part = dict(doc, frames=[f for f in doc["frames"] if f["group"] == g])
+        for f in part["frames"]:
+            del f["group"]
+        (tmp_path / f"g{g}.json").write_text(json.dumps(part))
+    cam, tgt, _ = _files(sim)
+    args = ["calibrate", "--camera", cam, "--target", tgt, "--group1", str(tmp_path / "g1.json"),
+            "--group2", str(tmp_path / "g2.json"), "--out", str(tmp_path / "r.json")]  # fmt: skip
+    assert main(args) == 0
+    assert _calibrate(sim, tmp_path / "r2.json") == 0
+    a, b = (json.loads((tmp_path / n).read_text())["tip"] for n in ("r.json", "r2.json"))
+    assert a == b
+
+
+def test_out_naming_an_input_is_refused(sim, capsys):
+    cam, tgt, obs = _files(sim)
+    before = Path(obs).read_text()
+    assert _calibrate(sim, obs) == 2
+    _one_line_error(capsys, "refusing to overwrite")
+    assert Path(obs).read_text() == before
+    assert _calibrate(sim, sim / "r.json", "--write-target", tgt) == 2
+    _one_line_error(capsys, "--write-target names an input file")
+
+
+def _bad_obs(sim, tmp_path, edit):
+    doc = json.loads((sim / "observations.json").read_text())
+    edit(doc)
+    p = tmp_path / "obs.json"
+    p.write_text(json.dumps(doc) if not isinstance(doc, str) else doc)
+    return p
+
+
+def _run_obs(sim, obs, out):
+    cam, tgt, _ = _files(sim)
+    return main(["calibrate", "--camera", cam, "--target", tgt, "--observations", str(obs),
+                 "--out", str(out)])  # fmt: skip
+
+
+def test_frame_with_three_leds_is_rejected_and_the_run_goes_on(sim, tmp_path, capsys):
+    def edit(doc):
+        doc["frames"][0]["points"][3:] = [None] * 5
+
+    obs = _bad_obs(sim, tmp_path, edit)
+    assert _run_obs(sim, obs, tmp_path / "r.json") == 0
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["frames_rejected"] == ["g1-00"] and "g1-00" not in doc["frames_used"]
+    assert "rejected g1-00" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (lambda d: d["frames"][1]["points"].pop(), "has 7 points but the target has 8"),
+        (lambda d: d["frames"][1]["points"].__setitem__(0, [1.0]), "must be [u, v] or null"),
+        (lambda d: d["frames"].__delitem__(slice(2, 11)), "group 1 (in-plane rotations) has 2"),
+        (lambda d: d.__setitem__("frames", "x"), "'frames' must be a list"),
+    ],
+)
+def test_bad_observations(sim, tmp_path, capsys, edit, needle):
+    obs = _bad_obs(sim, tmp_path, edit)
+    assert _run_obs(sim, obs, tmp_path / "r.json") == 2
+    _one_line_error(capsys, needle)
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_nan_in_observations(sim, tmp_path, capsys):
+    doc = json.loads((sim / "observations.json").read_text())
+    doc["frames"][4]["points"][2] = ["SENTINEL", 1.0]
+    p = tmp_path / "o.json"
+    p.write_text(json.dumps(doc).replace('"SENTINEL"', "NaN"))
+    assert _run_obs(sim, p, tmp_path / "r.json") == 2
+    _one_line_error(capsys, str(p), "NaN")
+
+
+def test_small_tilt_span(tmp_path, capsys):
+    import dataclasses
+
+    from lightpen.cli.simulate_command import write_session
+    from lightpen.simulate import preset, simulate_session
+
+    spec = preset("paper-experiment", 0)
+    poses = tuple(
+        dataclasses.replace(p, beta_deg=p.beta_deg / 10) if p.group == 2 else p for p in spec.poses
+    )
+    write_session(simulate_session(dataclasses.replace(spec, poses=poses), 1), str(tmp_path))
+    assert _calibrate(tmp_path, tmp_path / "r.json") == 2
+    _one_line_error(capsys, "group 2 tilts span only", "z of the tip needs")
+
+
+@pytest.mark.parametrize(
+    "which, text, needle",
+    [
+        ("camera.yaml", None, "no such file"),
+        ("camera.yaml", "%YAML:1.0\n---\ncamera_matrix: [1, 2\n", "not a valid OpenCV"),
+        ("camera.yaml", '{"camera_matrix": [[0, 0, 1], [0, 1, 1], [0, 0, 1]], "image_width": 4, '
+                        '"image_height": 4}', "not a camera matrix"),
+        ("target.yaml", "name: [unclosed\n", "not valid YAML"),
+        ("target.yaml", "leds: [[0, 0, 0], [1, 0, 0]]\n", "at least 4 LEDs"),
+        ("observations.json", "{", "not valid JSON"),
+    ],
+)  # fmt: skip
+def test_bad_files(sim, tmp_path, capsys, which, text, needle):
+    files = dict(zip(("camera.yaml", "target.yaml", "observations.json"), _files(sim)))
+    bad = tmp_path / (which if not (text or "").startswith("{") or which != "camera.yaml"
+                      else "camera.json")  # fmt: skip
+    if text is not None:
+        bad.write_text(text)
+    files[which] = str(bad)
+    args = [
+        "calibrate",
+        "--camera",
+        files["camera.yaml"],
+        "--target",
+        files["target.yaml"],
+        "--observations",
+        files["observations.json"],
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
+    assert main(args) == 2
+    _one_line_error(capsys, str(bad), needle)
+
+
+def test_usage_errors_are_one_line(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["calibrate", "--camera", "x"])
+    assert info.value.code == 2
+    _one_line_error(capsys, "required")
+
+
+def test_reproduce_small(tmp_path, capsys):
+    assert main(["reproduce", "--runs", "4", "--out", str(tmp_path / "p.json")]) == 0
+    out = capsys.readouterr().out
+    assert "corrected-tip std" in out and "0.044" in out
+    doc = json.loads((tmp_path / "p.json").read_text())
+    assert doc["runs"] == 4 and len(doc["ours"]["corrected_tip_std_mm"]) == 3
+
+
+def test_demo(capsys):
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "true tip" in out and "(default)" in out
+
+
+def test_console_script_has_no_traceback(tmp_path):
+    # through a real process, as a user runs it
+    exe = os.path.join(os.path.dirname(sys.executable), "lightpen")
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "lightpen"]
+    p = subprocess.run(
+        cmd + ["calibrate", "--camera", str(tmp_path / "none.yaml"), "--target", "paper-table1",
+               "--observations", str(tmp_path / "o.json"), "--out", str(tmp_path / "r.json")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+    assert "none.yaml: no such file" in p.stderr
