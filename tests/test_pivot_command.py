@@ -139,6 +139,10 @@ def test_single_axis_rotation_refused(lightpen, tmp_path, capsys):
     assert "orientation spread" in line and "about two different axes" in line
     assert lightpen(["pivot", path, "--min-spread", "-1"]) == 2
     assert "--min-spread: must be a non-negative" in capsys.readouterr().err
+    assert lightpen(["pivot", path, "--threshold", "nan"]) == 2
+    assert "--threshold: must be a positive number of mm" in capsys.readouterr().err
+    assert lightpen(["pivot", path, "--trials", "0"]) == 2
+    assert "--trials: must be at least 1" in capsys.readouterr().err
 
 
 def test_missing_file_and_output_safety(lightpen, session, tmp_path, capsys):

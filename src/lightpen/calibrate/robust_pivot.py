@@ -442,9 +442,9 @@ def robust_pivot(
     R = check_array(rotations, "rotations", (None, 3, 3), source)
     t = check_array(translations, "translations", (R.shape[0], 3), source)
     if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
-        raise InputError(f"threshold must be a positive number of mm, got {threshold}", source)
+        raise InputError(f"threshold must be a positive number of mm, got {threshold}")
     if trials < 1:
-        raise InputError(f"trials must be at least 1, got {trials}", source)
+        raise InputError(f"trials must be at least 1, got {trials}")
     n = R.shape[0]
     distinct = count_distinct_poses(R, t)
     if distinct < 3:

@@ -70,6 +70,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     check_outputs({"--out": args.out}, [args.poses])
+    if args.threshold is not None and not (np.isfinite(args.threshold) and args.threshold > 0):
+        raise InputError(f"must be a positive number of mm, got {args.threshold}", "--threshold")
+    if args.trials < 1:
+        raise InputError(f"must be at least 1, got {args.trials}", "--trials")
     if not (np.isfinite(args.min_spread) and args.min_spread >= 0):
         raise InputError(
             f"must be a non-negative number of degrees, got {args.min_spread}", "--min-spread"
