@@ -8,7 +8,7 @@ import numpy as np
 
 from .calibrate.ref8 import calibrate_ref8
 from .calibrate.two_step import calibrate_two_step
-from .simulate import preset, simulate_session
+from .simulate import paper_simulation_spec, simulate_session
 
 __all__ = ["PAPER_FIGURES", "PaperStudy", "run_paper_study"]
 
@@ -37,6 +37,7 @@ class PaperStudy:
 
     runs: int
     seed: int
+    n_group1: int
     repeatability: np.ndarray
     dxdy: np.ndarray
     dz_eq8: np.ndarray
@@ -68,10 +69,16 @@ class PaperStudy:
             "ref8_dz_range_mm": [float(r8[:, 2].min()), float(r8[:, 2].max())],
             "ref8_runs_z_flagged": self.ref8_z_flagged,
         }
-        return {"runs": self.runs, "seed": self.seed, "paper": self.paper, "ours": ours}
+        return {
+            "runs": self.runs,
+            "seed": self.seed,
+            "images_group1": self.n_group1,
+            "paper": self.paper,
+            "ours": ours,
+        }
 
 
-def run_paper_study(runs: int = 20, seed: int = 0) -> PaperStudy:
+def run_paper_study(runs: int = 20, seed: int = 0, n_group1: int = 11) -> PaperStudy:
     """Simulate the paper's Section 3 ``runs`` times and calibrate each session.
 
     Parameters
@@ -80,13 +87,15 @@ def run_paper_study(runs: int = 20, seed: int = 0) -> PaperStudy:
         Number of simulated sessions (the paper uses 20).
     seed : int
         Seed of the whole study; run i uses the i-th child of ``np.random.SeedSequence(seed)``.
+    n_group1 : int
+        Images in group 1 (the paper does not say; 11 as in its experiment by default).
     """
     children = np.random.SeedSequence(seed).spawn(runs)
     rep, dxdy, dz8, dzs, ty, r8 = [], [], [], [], [], []
     flagged = 0
     for child in children:
         rng = np.random.default_rng(child)
-        spec = preset("paper-simulation", rng)
+        spec = paper_simulation_spec(rng, n_group1=n_group1)
         session = simulate_session(spec, rng)
         res = calibrate_two_step(spec.camera, spec.target, session.frames)
         d = res.details
@@ -103,6 +112,7 @@ def run_paper_study(runs: int = 20, seed: int = 0) -> PaperStudy:
     return PaperStudy(
         runs=runs,
         seed=seed,
+        n_group1=n_group1,
         repeatability=np.array(rep),
         dxdy=np.array(dxdy),
         dz_eq8=np.array(dz8),

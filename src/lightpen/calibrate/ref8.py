@@ -6,8 +6,8 @@ the tip seen in frame k is T_k(dx, dy) - dz * n_k (n_k the target normal in the 
 Run on group 1 as in the paper, it cannot tell dz from the distance z0 (Fig. 4): the normal barely
 changes under in-plane rotations. The result then flags z as unobservable or poorly observed.
 
-z counts as observed only if the frames' normals span at least ``min_tilt_span_deg`` (largest
-angle between two normals): the normals come from the same noisy poses as T_k, so with little tilt
+z counts as observed only if the frames' normals spread over at least ``min_tilt_span_deg``
+(sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts): the normals come from the same noisy poses as T_k, so with little tilt
 the fit is an errors-in-variables regression, biased towards dz = 0, whose residual-based
 covariance is far too optimistic. The raw LM value stays in ``details["corrections"]``.
 """
@@ -85,7 +85,9 @@ def calibrate_ref8(
     dx, dy, dz = sol.x[:3]
     tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
     normals = np.array([p.R[:, 2] for p in positions(sol.x, use)[1]])
-    span = float(np.rad2deg(np.arccos(np.clip(normals @ normals.T, -1.0, 1.0))).max())
+    mean = normals.mean(axis=0) / np.linalg.norm(normals.mean(axis=0))
+    angles = np.arccos(np.clip(normals @ mean, -1.0, 1.0))
+    span = float(np.sqrt(12.0) * np.rad2deg(np.sqrt(np.mean(angles**2))))
     if span < opt.min_tilt_span_deg:
         cov[2, :] = cov[:, 2] = np.inf
     std = np.sqrt(np.abs(np.diag(cov)))
@@ -97,7 +99,7 @@ def calibrate_ref8(
             warnings.append(
                 f"{axes[i]} of the tip is not observable from these poses"
                 + (
-                    f": the frames' normals span only {span:.1f} deg (< "
+                    f": the frames' tilts spread over only {span:.1f} deg (< "
                     f"{opt.min_tilt_span_deg:g}); in-plane rotations alone cannot separate the "
                     "tip's z from the distance, add frames tilted about the target's y axis"
                     if i == 2

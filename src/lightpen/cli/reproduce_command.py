@@ -17,6 +17,13 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--runs", type=int, default=20, help="number of runs (default 20, as the paper)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--group1-images",
+        type=int,
+        default=11,
+        metavar="N",
+        help="images in group 1 (the paper does not say; default 11 as in its experiment)",
+    )
     p.add_argument("--out", metavar="FILE", help="write the figures as JSON")
     p.set_defaults(func=run)
 
@@ -24,7 +31,9 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     if args.runs < 3:
         raise InputError(f"must be at least 3, got {args.runs}", "--runs")
-    study = run_paper_study(args.runs, args.seed)
+    if args.group1_images < 3:
+        raise InputError(f"must be at least 3, got {args.group1_images}", "--group1-images")
+    study = run_paper_study(args.runs, args.seed, args.group1_images)
     s = study.summary()
     print(format_table(s))
     if args.out:
@@ -54,6 +63,7 @@ def format_table(s: dict) -> str:
     ]  # fmt: skip
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows + [("", "paper")])
-    out = [f"{'':{w0}}  {'paper':{w1}}  ours ({s['runs']} runs, seed {s['seed']})"]
+    head = f"ours ({s['runs']} runs, seed {s['seed']}, {s['images_group1']} + 11 images)"
+    out = [f"{'':{w0}}  {'paper':{w1}}  {head}"]
     out += [f"{a:{w0}}  {b:{w1}}  {c}" for a, b, c in rows]
     return "\n".join(out)

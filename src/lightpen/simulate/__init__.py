@@ -8,6 +8,7 @@ from .scene import (
     Truth,
     paper_base_rotation,
     paper_camera,
+    paper_simulation_spec,
     preset,
     simulate_session,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "Truth",
     "paper_base_rotation",
     "paper_camera",
+    "paper_simulation_spec",
     "preset",
     "simulate_session",
 ]

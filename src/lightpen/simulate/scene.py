@@ -34,6 +34,7 @@ __all__ = [
     "simulate_session",
     "paper_camera",
     "paper_base_rotation",
+    "paper_simulation_spec",
 ]
 
 
@@ -208,13 +209,17 @@ def simulate_session(spec: SceneSpec, rng=None) -> Session:
     return Session(spec, frames, truth)
 
 
-def _paper_simulation(rng) -> SceneSpec:
-    # Section 3: T = (0, 150, 1500) mm, 0.05 px, tip error (dx, dy, dz) = (1, 1, -1) mm, i.e. the
-    # true tip at (-dx, -dy, dz) = (-1, -1, -1) in the target frame (the paper's sign convention);
-    # gamma uniform in 0..40 deg with beta = 0 + 2 deg noise; beta = 0..30 deg with 2 deg noise.
-    # 11 + 11 images (the paper does not state the count; its experiment uses 11 + 11).
-    g1 = [PoseSpec(1, float(g), 0.0) for g in rng.uniform(0.0, 40.0, 11)]
-    g2 = [PoseSpec(2, 0.0, float(b)) for b in np.linspace(0.0, 30.0, 11)]
+def paper_simulation_spec(rng=None, n_group1: int = 11, n_group2: int = 11) -> SceneSpec:
+    """The paper's Section 3 simulation, with the number of images per group adjustable.
+
+    T = (0, 150, 1500) mm, 0.05 px, tip error (dx, dy, dz) = (1, 1, -1) mm, i.e. the true tip at
+    (-dx, -dy, dz) = (-1, -1, -1) in the target frame (the paper's sign convention); gamma uniform
+    in 0..40 deg with beta = 0 + 2 deg noise; beta = 0..30 deg evenly with 2 deg noise. The paper
+    does not state the number of images; the preset uses 11 + 11 as its experiment does.
+    """
+    rng = np.random.default_rng(rng)
+    g1 = [PoseSpec(1, float(g), 0.0) for g in rng.uniform(0.0, 40.0, n_group1)]
+    g2 = [PoseSpec(2, 0.0, float(b)) for b in np.linspace(0.0, 30.0, n_group2)]
     return SceneSpec(
         camera=paper_camera(),
         target=builtin_target("paper-table1"),
@@ -250,7 +255,7 @@ def _paper_experiment(rng) -> SceneSpec:
 
 
 PRESETS = {
-    "paper-simulation": _paper_simulation,
+    "paper-simulation": paper_simulation_spec,
     "paper-experiment": _paper_experiment,
 }
 
