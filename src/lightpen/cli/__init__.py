@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .. import __version__
@@ -15,7 +16,7 @@ from ..errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("demo", "simulate", "calibrate", "reproduce")
+COMMANDS = ("demo", "simulate", "calibrate", "reproduce", "pivot")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,3 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"lightpen {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into e.g. `head`: stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
