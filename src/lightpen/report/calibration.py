@@ -1,0 +1,362 @@
+"""The calibration report: one self-contained HTML page for a :class:`CalibrationResult`.
+
+Sections: warnings (first, boxed), the numbers (tip, std, 95 % interval, pivot, rms, frames used
+and rejected with reasons, method details), the paper's Fig. 3 analogue (group-1 tip per frame
+before and after the correction), the Figs. 6/7 analogue (T''_y against the tilt with the fitted
+slope), per-frame reprojection residuals and the pose coverage with the precision it predicts.
+Sections a method has no data for are left out or say so.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .. import __version__
+from ..calibrate.result import CalibrationResult
+from ..camera import Camera
+from ..fileio import atomic_write_text
+from ..observations import Frame
+from ..target import Target
+from . import html as H
+from .figures import fig_coverage, fig_residuals, fig_tilt_slope, fig_tip_per_frame, to_png
+from .residuals import FrameResiduals, frame_angles_deg, frame_residuals
+
+__all__ = ["calibration_report", "write_calibration_report", "fmt_num", "truth_tip_pivot"]
+
+NOT_OBSERVABLE = "not observable"
+
+# Detail keys shown as figures (or too large for the table), never in the details table.
+_PLOTTED = {"group1", "group2", "positions", "pivot_residuals_mm", "frame_rms_px", "pivot_cov"}
+_LABELS = {
+    "pose_method": ("per-frame pose", ""),
+    "dx": ("dx (paper's correction; tip x = nominal - dx)", "mm"),
+    "dy": ("dy (paper's correction; tip y = nominal - dy)", "mm"),
+    "dz": ("dz: slope of T''_y on sin(beta) (tip height)", "mm"),
+    "dz_eq8": ("dz by eq (8), two frames", "mm"),
+    "dz_eq8_frames": ("eq (8) frames", ""),
+    "step1_position": ("step-1 position (x0, y0, z0), camera frame", "mm"),
+    "repeatability_mm": ("repeatability: std of corrected T' (group 1)", "mm"),
+    "resolution_z_mm": ("z resolution 2 sigma_y / sin(max delta beta)", "mm"),
+    "sigma_z_eq9_mm": ("sigma_z by eq (9)", "mm"),
+    "sigma_beta_deg": ("sigma_beta assumed in eq (9)", "deg"),
+    "corrections": ("corrections (dx, dy, dz)", "mm"),
+    "tilt_span_deg": ("tilt span of the frames' normals", "deg"),
+    "pivot_rms_mm": ("RMS pivot residual", "mm"),
+    "pivot_std": ("pivot std, camera frame", "mm"),
+    "sigma_px": ("fitted image noise sigma", "px"),
+    "dof": ("degrees of freedom", ""),
+    "iterations": ("iterations", ""),
+    "converged": ("converged", ""),
+    "crlb_tip_std": ("Cramer-Rao bound of the tip std", "mm"),
+    "crlb_std": ("Cramer-Rao bound of the tip std", "mm"),
+    "rotation_spread_deg": ("RMS rotation seen by target x, y, z", "deg"),
+    "loss": ("robust loss", ""),
+    "point_threshold_sigma": ("point rejection threshold", "sigma"),
+    "n_points": ("LED points used", ""),
+    "n_frames": ("frames used", ""),
+    "rejected_points": ("points rejected", ""),
+}
+
+
+def fmt_num(v, digits: int = 4) -> str:
+    """A number as the report prints it; non-finite as "not observable"."""
+    v = float(v)
+    return f"{v:.{digits}f}" if np.isfinite(v) else NOT_OBSERVABLE
+
+
+def truth_tip_pivot(truth):
+    """(tip, pivot) from a simulator Truth, a mapping with "tip"/"pivot", or a tip array."""
+    if truth is None:
+        return None, None
+    if isinstance(truth, dict):
+        tip, pivot = truth.get("tip"), truth.get("pivot")
+    elif hasattr(truth, "tip"):
+        tip, pivot = truth.tip, getattr(truth, "pivot", None)
+    else:
+        tip, pivot = truth, None
+    tip = None if tip is None else np.asarray(tip, dtype=np.float64).reshape(3)
+    pivot = None if pivot is None else np.asarray(pivot, dtype=np.float64).reshape(3)
+    return tip, pivot
+
+
+def _detail_value(key: str, value):
+    """Text for a details entry, or None to leave it out of the table."""
+    if key in _PLOTTED or isinstance(value, dict):
+        return None
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return fmt_num(value)
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        if key == "rejected_points":
+            return str(len(value))
+        if len(value) and all(isinstance(v, str) for v in value):
+            return ", ".join(value) if len(value) <= 6 else f"{len(value)} names"
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            return f"{len(value)} entries"
+        if arr.ndim == 1 and arr.size <= 6:
+            return "(" + ", ".join(fmt_num(v) for v in arr) + ")"
+        return None
+    return None
+
+
+def _numbers(result: CalibrationResult, truth_tip) -> list:
+    ci = result.tip_ci95
+    rows = [
+        ["tip, target frame"] + [fmt_num(v) for v in result.tip] + ["mm"],
+        ["standard deviation"] + [fmt_num(v) for v in result.tip_std] + ["mm"],
+        ["95 % interval"]
+        + [
+            f"{fmt_num(lo)} ... {fmt_num(hi)}" if np.isfinite(lo + hi) else NOT_OBSERVABLE
+            for lo, hi in ci
+        ]
+        + ["mm"],
+        ["pivot point, camera frame"] + [fmt_num(v, 3) for v in result.pivot] + ["mm"],
+    ]
+    if truth_tip is not None:
+        err = np.asarray(result.tip) - truth_tip
+        rows.append(["true tip (simulation)"] + [fmt_num(v) for v in truth_tip] + ["mm"])
+        rows.append(["error = tip - truth"] + [fmt_num(v) for v in err] + ["mm"])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = err / np.asarray(result.tip_std)
+        rows.append(["error / std"] + [fmt_num(v, 2) for v in z] + [""])
+    blocks = [H.table(["", "x", "y", "z", "unit"], rows, num_cols=(1, 2, 3))]
+    used = list(result.frames_used)
+    kv = [
+        ["method", result.method],
+        ["RMS reprojection error", f"{fmt_num(result.rms_px, 3)} px"],
+        ["frames used", f"{len(used)}"],
+        ["frames rejected", f"{len(result.frames_rejected)}"],
+    ]
+    blocks.append(H.table(None, kv, cls="kv"))
+    if used:
+        blocks.append(H.paragraph("Frames used: " + ", ".join(used), cls="names"))
+    if result.frames_rejected:
+        by_reason: dict = {}
+        for name, why in result.frames_rejected.items():
+            by_reason.setdefault(why, []).append(name)
+        rej = [
+            [why, str(len(names)), H.Raw(_names_html(names))] for why, names in by_reason.items()
+        ]
+        blocks.append(H.Raw("<h3>Rejected frames</h3>"))
+        blocks.append(H.table(["reason", "count", "frames"], rej, num_cols=(1,)))
+    else:
+        blocks.append(H.paragraph("No frame was rejected."))
+    details = []
+    for key, value in result.details.items():
+        text = _detail_value(key, value)
+        if text is None:
+            continue
+        label, unit = _LABELS.get(key, (key, ""))
+        details.append([label, text, unit])
+    if details:
+        blocks.append(H.Raw(f"<h3>Details of the {H.esc(result.method)} method</h3>"))
+        blocks.append(H.table(["quantity", "value", "unit"], details, num_cols=(1,)))
+    return blocks
+
+
+def _names_html(names) -> str:
+    return f'<span class="names">{H.esc(", ".join(names))}</span>'
+
+
+def _warnings(result: CalibrationResult) -> list:
+    out = []
+    missing = [a for a, ok in zip("xyz", result.observable) if not ok]
+    if missing:
+        out.append(
+            H.notice(
+                f"Not observable: {', '.join(missing)} of the tip",
+                [
+                    "these frames do not determine "
+                    + " and ".join(missing)
+                    + "; the result gives no number for it (see the warnings and the pose "
+                    "coverage below)"
+                ],
+                kind="error",
+            )
+        )
+    if result.warnings:
+        n = len(result.warnings)
+        out.append(H.notice(f"Warnings ({n})", list(result.warnings), kind="warn"))
+    elif not missing:
+        out.append(H.notice("No warnings", [], kind="ok"))
+    return out
+
+
+def _residual_table(res: FrameResiduals) -> H.Raw:
+    rows = []
+    for f in res.fits:
+        rows.append(
+            [
+                f.name,
+                "-" if f.group is None else str(f.group),
+                str(f.index.size),
+                fmt_num(f.pivot_rms_px, 3) if res.constrained else "-",
+                fmt_num(f.free_rms_px, 3),
+            ]
+        )
+    tab = H.table(
+        ["frame", "group", "LEDs", "RMS implied pose (px)", "RMS own PnP pose (px)"],
+        rows,
+        num_cols=(2, 3, 4),
+    )
+    return H.Raw(f"<details><summary>Per-frame table</summary>{tab.html}</details>")
+
+
+def _coverage_text(res: FrameResiduals, result: CalibrationResult) -> str:
+    ang = frame_angles_deg(res.rotations)
+    spans = {k: float(np.ptp(v)) for k, v in ang.items()}
+    if res.implied_fits:
+        source = "the poses implied by the result"
+    else:
+        source = "the frames' own PnP poses" + (
+            " (the poses implied by the result fit the images more than twice as badly)"
+            if res.constrained
+            else ""
+        )
+    std = ", ".join(fmt_num(v) for v in result.tip_std)
+    return (
+        f"The frames span {spans['in_plane']:.1f} deg of rotation about the target's z axis "
+        f"(gamma), {spans['tilt_y']:.1f} deg of tilt about its y axis (beta) and "
+        f"{spans['tilt_x']:.1f} deg about its x axis (the bar). A tip coordinate is determined "
+        "only by rotations about the other two axes: x by gamma and beta, y by gamma and the tilt "
+        "about x, z by beta and the tilt about x. The result "
+        f"predicts a tip std of ({std}) mm. Orientations are those of {source}."
+    )
+
+
+def calibration_report(
+    result: CalibrationResult,
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    truth=None,
+) -> str:
+    """The HTML report of a calibration.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        Any method's result; sections without data for it are left out.
+    camera : Camera
+    target : Target
+        The target file the calibration started from (its LEDs; ``result.tip`` is in its frame).
+    frames : list of Frame
+        The session's frames (all of them: rejected ones are listed with their reasons).
+    truth : optional
+        Ground truth of a simulation: a :class:`lightpen.simulate.Truth`, a mapping with
+        ``tip`` (and ``pivot``), or a tip array of shape (3,). Adds error rows and lines.
+
+    Returns
+    -------
+    str
+        A self-contained HTML document (figures embedded as PNG data URIs, inline CSS, no
+        scripts, no network references).
+    """
+    truth_tip, truth_pivot = truth_tip_pivot(truth)
+    res = frame_residuals(result, camera, target, frames)
+    K = camera.camera_matrix
+    body = list(_warnings(result))
+    body.append(H.section("Result", _numbers(result, truth_tip), "numbers"))
+
+    fig = fig_tip_per_frame(result, truth_pivot)
+    if fig is not None:
+        if "group1" in result.details:
+            cap = (
+                "Paper Fig. 3 analogue: the tip centre in the camera frame from each group-1 image "
+                "(the paper's homography position T_k), with the nominal LED coordinates (before) "
+                "and with the corrected ones (after, T'_k). By position invariance the corrected "
+                "points should agree; their std is the repeatability."
+            )
+        else:
+            cap = (
+                "Per-frame tip position in the camera frame with the fitted corrections "
+                "(Ref. [8] extended to a planar target). By position invariance they should agree."
+            )
+        body.append(
+            H.section(
+                "Tip per frame (paper Fig. 3)",
+                [H.image(to_png(fig), "tip per frame before and after correction", cap)],
+                "fig3",
+            )
+        )
+    fig = fig_tilt_slope(result)
+    if fig is not None:
+        d = result.details
+        cap = (
+            "Paper Figs. 6/7 analogue: T''_y (the group-2 tip position with the corrected LEDs, "
+            "along the bar's image direction) against the tilt beta. Its least-squares slope on "
+            f"sin(beta) is dz = {fmt_num(d.get('dz', np.nan))} mm (eq 7); eq (8) with the two "
+            f"circled frames gives {fmt_num(d.get('dz_eq8', np.nan))} mm."
+        )
+        body.append(
+            H.section(
+                "T''_y against the tilt (paper Figs. 6 and 7)",
+                [H.image(to_png(fig), "T''_y against tilt with fitted slope", cap)],
+                "fig67",
+            )
+        )
+    fig = fig_residuals(res, result)
+    blocks = []
+    if fig is not None:
+        cap = (
+            "Reprojection residuals in raw pixels (projected minus detected). 'Own PnP pose': "
+            "the frame's free 6-parameter pose of the LEDs (independent of the tip): the "
+            "detection noise floor."
+        )
+        if res.constrained:
+            cap += (
+                " 'Implied pose': each frame's rotation fitted with its translation held to "
+                "t = pivot - R tip, so that the calibrated tip sits on the calibrated pivot "
+                "point; it grows when tip and pivot do not fit the images. Bar colours: group."
+            )
+        blocks += [H.image(to_png(fig), "per-frame reprojection residuals", cap)]
+        blocks.append(_residual_table(res))
+    else:
+        blocks.append(H.paragraph("No frame has a pose: no residuals to show."))
+    if res.notes:
+        blocks.append(H.notice("Notes on the residuals", list(res.notes), kind="info"))
+    body.append(H.section("Reprojection residuals", blocks, "residuals"))
+
+    fig = fig_coverage(res, result, truth_tip)
+    if fig is not None:
+        body.append(
+            H.section(
+                "Pose coverage and predicted precision",
+                [H.image(to_png(fig), "pose coverage", _coverage_text(res, result))],
+                "coverage",
+            )
+        )
+    n_given = len(frames)
+    subtitle = (
+        f"target {target.name} ({target.n_leds} LEDs); camera "
+        f"{camera.width} x {camera.height} px, f = {K[0, 0]:.1f} px; {n_given} frames given"
+    )
+    footer = (
+        f"lightpen {__version__}. Units: mm and px. Tip in the target file's frame; pivot and "
+        "T in the camera frame (OpenCV: x right, y down, z forward). 95 % interval: tip -/+ "
+        "1.96 std (normal approximation)."
+    )
+    return H.page(
+        f"Probe-tip calibration report: {result.method}", body, subtitle=subtitle, footer=footer
+    )
+
+
+def write_calibration_report(
+    path: str | os.PathLike,
+    result: CalibrationResult,
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    truth=None,
+) -> None:
+    """Write :func:`calibration_report` to ``path`` atomically (UTF-8)."""
+    atomic_write_text(path, calibration_report(result, camera, target, frames, truth))
