@@ -214,7 +214,7 @@ def pivot_for_distance(
         raise InputError(f"distance must be a positive number of mm, got {distance!r}")
     Rb = paper_base_rotation() if base_rotation is None else np.asarray(base_rotation, float)
     c = Rb @ (target.leds.mean(axis=0) - target.tip)
-    return np.array([-c[0], -c[1], float(distance)])
+    return np.array([-c[0], -c[1], float(distance)]) + 0.0  # (+ 0.0 turns -0.0 into 0.0)
 
 
 def visible_leds(

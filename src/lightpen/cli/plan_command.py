@@ -1,0 +1,177 @@
+"""``lightpen plan``: the precision a planned pivot session will reach, before any image.
+
+Poses file (CSV, one pose a line, ``#`` starts a comment, an optional header line)::
+
+    # group, gamma_deg, beta_deg
+    group,gamma_deg,beta_deg
+    1, -30, 0
+    1, 0, 0
+    2, 0, 15
+    , 20, 10        # group may be left empty
+
+gamma is the in-plane rotation about the target's z axis, beta the tilt about its y axis, in
+degrees, with the simulator's convention R = R_base Rz(gamma) Ry(beta).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..calibrate.bounds import paper_protocol, plan_poses
+from ..camera import load_camera
+from ..errors import InputError
+from ..fileio import read_text, write_json
+from ..simulate.scene import PoseSpec
+from ..target import load_target
+from ._common import check_outputs, fmt_vec
+
+__all__ = ["add_parser", "run", "load_poses", "PRESETS"]
+
+
+def _paper_group1() -> tuple:
+    return tuple(p for p in paper_protocol() if p.group == 1)
+
+
+PRESETS = {
+    "paper-protocol": paper_protocol,  # the paper's experiment: 11 in-plane + 11 tilts
+    "paper-group1": _paper_group1,  # its in-plane rotations alone (z not observable)
+}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="predict the tip precision of planned pivot poses (Cramer-Rao bound)",
+        description="Print the Cramer-Rao bound of the calibrated tip, per axis of the target "
+        "frame, for a planned set of (gamma, beta) pivot poses, and the extra poses that would "
+        "lower it most. No images needed.",
+    )
+    p.add_argument("--camera", required=True, metavar="FILE", help="camera YAML/JSON")
+    p.add_argument("--target", required=True, metavar="FILE", help="target YAML")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--poses", metavar="FILE", help="CSV of group,gamma_deg,beta_deg")
+    src.add_argument("--preset", choices=sorted(PRESETS), help="a built-in pose protocol")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--pivot", nargs=3, type=float, metavar=("X", "Y", "Z"), help="pivot point, camera mm"
+    )
+    where.add_argument(
+        "--distance",
+        type=float,
+        metavar="MM",
+        help="pivot depth with the LEDs centred in the image (default 1500)",
+    )
+    p.add_argument(
+        "--sigma-px",
+        type=float,
+        default=0.05,
+        metavar="S",
+        help="image noise per coordinate, px (default 0.05, the paper's)",
+    )
+    p.add_argument(
+        "--suggest", type=int, default=3, metavar="N", help="extra poses to suggest (default 3)"
+    )
+    p.add_argument("--out", metavar="FILE.json", help="write the plan as JSON")
+    p.set_defaults(func=run)
+
+
+def load_poses(path: str) -> tuple:
+    """Read a poses CSV (see the module docstring); returns a tuple of PoseSpec."""
+    poses = []
+    for n, raw in enumerate(read_text(path).splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if [c.lower() for c in cells] == ["group", "gamma_deg", "beta_deg"]:
+            continue
+        if len(cells) != 3:
+            raise InputError(
+                f"line {n}: expected 3 values group,gamma_deg,beta_deg, got {len(cells)}", path
+            )
+        g = cells[0]
+        if g not in ("", "1", "2"):
+            raise InputError(f"line {n}: group must be 1, 2 or empty, got {g!r}", path)
+        try:
+            gamma, beta = float(cells[1]), float(cells[2])
+        except ValueError:
+            raise InputError(f"line {n}: gamma_deg and beta_deg must be numbers", path) from None
+        if not (math.isfinite(gamma) and math.isfinite(beta)):
+            raise InputError(f"line {n}: gamma_deg and beta_deg must be finite", path)
+        if abs(beta) >= 90:
+            raise InputError(f"line {n}: |beta_deg| must be below 90, got {beta:g}", path)
+        poses.append(PoseSpec(int(g) if g else None, gamma, beta))
+    if not poses:
+        raise InputError("has no poses", path)
+    return tuple(poses)
+
+
+def _check_args(args) -> None:
+    if not (math.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise InputError(f"must be a positive number of px, got {args.sigma_px:g}", "--sigma-px")
+    if args.distance is not None and not (math.isfinite(args.distance) and args.distance > 0):
+        raise InputError(f"must be a positive number of mm, got {args.distance:g}", "--distance")
+    if args.pivot is not None:
+        if not all(math.isfinite(v) for v in args.pivot):
+            raise InputError("must be three finite numbers", "--pivot")
+        if args.pivot[2] <= 0:
+            raise InputError(
+                f"Z must be positive (in front of the camera), got {args.pivot[2]:g}", "--pivot"
+            )
+    if not 0 <= args.suggest <= 100:
+        raise InputError(f"must be between 0 and 100, got {args.suggest}", "--suggest")
+
+
+def run(args) -> int:
+    _check_args(args)
+    check_outputs({"--out": args.out}, [args.camera, args.target, args.poses])
+    camera = load_camera(args.camera)
+    target = load_target(args.target)
+    poses = load_poses(args.poses) if args.poses else PRESETS[args.preset]()
+    plan = plan_poses(
+        camera,
+        target,
+        poses,
+        pivot=None if args.pivot is None else np.array(args.pivot),
+        distance=args.distance,
+        sigma_px=args.sigma_px,
+        suggest=args.suggest,
+    )
+    if plan.n_poses == 0:
+        raise InputError("no planned pose sees 4 LEDs in the image", args.poses or args.preset)
+    if args.out:
+        doc = plan.to_json()
+        doc["poses"] = [
+            {"group": p.group, "gamma_deg": p.gamma_deg, "beta_deg": p.beta_deg} for p in poses
+        ]
+        write_json(args.out, doc)
+    print(summary(plan, len(poses)))
+    return 0
+
+
+def _std(v) -> str:
+    return "  ".join(
+        f"{a} {x:.4f} mm" if np.isfinite(x) else f"{a} not observable" for a, x in zip("xyz", v)
+    )
+
+
+def summary(plan, n_planned: int) -> str:
+    lines = [
+        f"plan       {plan.n_poses} of {n_planned} poses usable, pivot "
+        f"{fmt_vec(plan.pivot, 1)} mm, image noise {plan.sigma_px:g} px",
+        f"tip bound  {_std(plan.tip_std)}  (Cramer-Rao, 1 sigma, target frame)",
+        "rotation   RMS spread seen by the target's x, y, z: "
+        + ", ".join(f"{x:.1f}" for x in plan.rotation_spread_deg)
+        + " deg",
+    ]
+    lines += [f"warning    {w}" for w in plan.warnings]
+    if plan.suggestions:
+        lines.append("suggested  extra poses, best first (each with the bound once added):")
+        for i, s in enumerate(plan.suggestions, start=1):
+            lines.append(
+                f"  {i:2d}. gamma {s.pose.gamma_deg:6.1f} deg, beta {s.pose.beta_deg:6.1f} deg"
+                f"  ->  {_std(s.tip_std)}"
+            )
+    return "\n".join(lines)

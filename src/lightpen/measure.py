@@ -1,0 +1,153 @@
+"""Per-frame measurement: the probe tip in camera coordinates, with its covariance.
+
+For a calibrated target (``target.tip`` is the calibrated tip p), one frame gives the pose by PnP
+(every IPPE solution, each refined in raw pixels through the camera's distortion), and the tip
+in the camera frame q = R p + t. The frame's model is the pivot model of
+:mod:`lightpen.calibrate.bundle` with a single frame and p held: unknowns the rotation and q, so
+the covariance of q is sigma^2 times the inverse of its Schur complement (the rotation
+eliminated), with sigma the given pixel noise or the one fitted from this frame's residuals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .calibrate.bundle import Linearization, normal_blocks, refine_frames
+from .camera import Camera
+from .errors import DegenerateError, InputError
+from .observations import Frame
+from .pose import MIN_LEDS, Pose, pnp_candidates
+from .target import Target
+
+__all__ = ["TipMeasurement", "tip_in_camera"]
+
+
+@dataclass(frozen=True)
+class TipMeasurement:
+    """The probe tip measured in one frame.
+
+    Parameters
+    ----------
+    tip_in_camera : ndarray of shape (3,)
+        Tip centre in the camera frame, mm.
+    cov : ndarray of shape (3, 3)
+        Its covariance, mm^2 (image noise; plus the calibration's if ``tip_cov`` was given).
+    rms_px : float
+        RMS reprojection error (length of the 2D residual), px.
+    n_leds : int
+        LEDs used.
+    pose : Pose
+        The refined target2camera pose (``rms`` in pixels here).
+    sigma_px : float
+        Pixel noise used for ``cov``: the given one, or fitted as sqrt(SSR / (2 n - 6)).
+    """
+
+    tip_in_camera: np.ndarray
+    cov: np.ndarray
+    rms_px: float
+    n_leds: int
+    pose: Pose
+    sigma_px: float
+
+    @property
+    def std(self) -> np.ndarray:
+        """Standard deviation per camera axis, mm."""
+        return np.sqrt(np.diag(self.cov))
+
+
+def _collinear(obj: np.ndarray) -> bool:
+    c = obj - obj.mean(axis=0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    return bool(sv[1] <= 1e-6 * sv[0])
+
+
+def tip_in_camera(
+    camera: Camera,
+    target: Target,
+    frame: Frame,
+    sigma_px: float | None = None,
+    tip_cov: np.ndarray | None = None,
+) -> TipMeasurement:
+    """The tip of a calibrated target in the camera frame, for one frame, with its covariance.
+
+    Parameters
+    ----------
+    camera : Camera
+    target : Target
+        ``target.tip`` is the calibrated tip (target frame).
+    frame : Frame
+        Raw image points of the LEDs (NaN where not seen).
+    sigma_px : float, optional
+        Known image noise per coordinate, px. Default: fitted from this frame's residuals
+        (2 n - 6 degrees of freedom, so a noisy estimate with few LEDs).
+    tip_cov : ndarray of shape (3, 3), optional
+        Covariance of the calibrated tip (target frame); adds R tip_cov R^T. It is common to all
+        frames measured with this calibration (a systematic error), so leave it out when
+        averaging frames and add it once to the average.
+
+    Returns
+    -------
+    TipMeasurement
+
+    Raises
+    ------
+    DegenerateError
+        Fewer than 4 LEDs seen, seen LEDs collinear, or no pose found.
+    """
+    if not isinstance(frame, Frame):
+        raise InputError(f"frame must be a Frame, got {type(frame).__name__}")
+    if frame.points.shape != (target.n_leds, 2):
+        raise InputError(
+            f"frame {frame.name!r} has {frame.points.shape[0]} points, the target has "
+            f"{target.n_leds} LEDs"
+        )
+    if sigma_px is not None and not (np.isfinite(sigma_px) and sigma_px > 0):
+        raise InputError(f"sigma_px must be a positive number, got {sigma_px!r}")
+    seen = frame.seen
+    n = int(seen.sum())
+    if n < MIN_LEDS:
+        raise DegenerateError(
+            f"frame {frame.name!r}: only {n} LEDs seen, at least {MIN_LEDS} needed"
+        )
+    leds = target.leds
+    if _collinear(leds[seen]):
+        raise DegenerateError(f"frame {frame.name!r}: the seen LEDs are collinear")
+    cands = pnp_candidates(leds[seen], camera.normalize(frame.points[seen]))
+    if not cands:
+        raise DegenerateError(f"frame {frame.name!r}: PnP found no pose in front of the camera")
+    p = target.tip
+    R0 = np.array([c.R for c in cands])
+    q0 = np.array([c.R @ p + c.t for c in cands])
+    pts = np.where(seen[:, None], frame.points, np.nan)
+    uv = np.broadcast_to(pts, (len(cands),) + pts.shape)
+    w = np.broadcast_to(seen.astype(float), (len(cands), seen.size))
+    R, q, cost, lin = refine_frames(camera, leds, p, q0, R0, uv, w, max_iterations=50)
+    ok = np.all(lin.in_front[:, seen], axis=1)
+    cost = np.where(ok, cost, np.inf)
+    j = int(np.argmin(cost))
+    if not np.isfinite(cost[j]):
+        raise DegenerateError(f"frame {frame.name!r}: no pose keeps every LED in front")
+    ssr = float(cost[j])
+    dof = 2 * n - 6
+    sigma = float(sigma_px) if sigma_px is not None else float(np.sqrt(ssr / dof))
+    # Information of q with the rotation eliminated (the Schur complement of the 6 x 6 system).
+    blk = normal_blocks(_take(lin, j), seen[None].astype(float))
+    A, Bq, Cqq = blk.A[0], blk.B[0][:, 3:], blk.C[0][3:, 3:]
+    S = Cqq - Bq.T @ np.linalg.solve(A, Bq)
+    cov = sigma**2 * np.linalg.inv(S)
+    if tip_cov is not None:
+        tc = np.asarray(tip_cov, dtype=np.float64)
+        if tc.shape != (3, 3) or not np.all(np.isfinite(tc)):
+            raise InputError("tip_cov must be a finite 3 x 3 matrix")
+        cov = cov + R[j] @ tc @ R[j].T
+    rms = float(np.sqrt(ssr / n))
+    t = q[j] - R[j] @ p
+    return TipMeasurement(q[j].copy(), cov, rms, n, Pose(R[j].copy(), t, rms), sigma)
+
+
+def _take(lin: Linearization, j: int) -> Linearization:
+    return Linearization(
+        lin.residuals[j : j + 1], lin.J_rot[j : j + 1], lin.J_pq[j : j + 1], lin.in_front[j : j + 1]
+    )

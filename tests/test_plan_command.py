@@ -1,0 +1,110 @@
+"""``lightpen plan`` through its own parser (registered in the CLI by the integrator)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from lightpen.calibrate.bounds import paper_protocol, plan_poses
+from lightpen.camera import save_camera
+from lightpen.cli import plan_command
+from lightpen.errors import InputError
+from lightpen.simulate import paper_camera
+from lightpen.target import builtin_target
+
+
+def _run(argv):
+    parser = argparse.ArgumentParser(prog="lightpen")
+    plan_command.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["plan", *argv])
+    return args.func(args)
+
+
+@pytest.fixture
+def camera(tmp_path):
+    path = tmp_path / "camera.yaml"
+    save_camera(paper_camera(), path)
+    return str(path)
+
+
+def test_preset_prints_bound_and_writes_json(camera, tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    argv = ["--camera", camera, "--target", "paper-table1", "--preset", "paper-protocol"]
+    assert _run([*argv, "--distance", "1900", "--suggest", "2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "tip bound" in text and "suggested" in text and text.count("gamma") == 2
+    doc = json.loads(out.read_text())
+    expect = plan_poses(paper_camera(), builtin_target(), paper_protocol(), distance=1900.0)
+    np.testing.assert_allclose(doc["tip_std"], expect.tip_std, rtol=1e-12)
+    assert len(doc["poses"]) == 22 and len(doc["suggestions"]) == 2
+    assert f"x {expect.tip_std[0]:.4f} mm" in text
+
+
+def test_poses_file_and_unobservable_z(camera, tmp_path, capsys):
+    poses = tmp_path / "poses.csv"
+    poses.write_text(
+        "# in-plane rotations only\ngroup,gamma_deg,beta_deg\n"
+        + "".join(f"1, {g:g}, 0   # gamma {g:g}\n" for g in range(-30, 31, 10))
+        + ", 5, 0\n\n"
+    )
+    assert _run(["--camera", camera, "--target", "paper-table1", "--poses", str(poses)]) == 0
+    text = capsys.readouterr().out
+    assert "z not observable" in text
+    assert "z of the tip is not observable" in text and "tilted" in text
+    assert plan_command.load_poses(str(poses))[-1].group is None
+
+
+def test_pivot_option(camera, capsys):
+    argv = ["--camera", camera, "--target", "paper-table1", "--preset", "paper-group1"]
+    assert _run([*argv, "--pivot", "0", "150", "1500", "--suggest", "0"]) == 0
+    assert "(0.0, 150.0, 1500.0)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("1, 10\n", "line 1: expected 3 values"),
+        ("1, 0, 0\n3, 10, 0\n", "line 2: group must be 1, 2 or empty"),
+        ("1, ten, 0\n", "line 1: gamma_deg and beta_deg must be numbers"),
+        ("1, nan, 0\n", "must be finite"),
+        ("1, 0, 95\n", r"\|beta_deg\| must be below 90"),
+        ("# nothing\n", "has no poses"),
+    ],
+)
+def test_bad_poses_file(camera, tmp_path, content, message):
+    poses = tmp_path / "poses.csv"
+    poses.write_text(content)
+    with pytest.raises(InputError, match=message) as exc:
+        _run(["--camera", camera, "--target", "paper-table1", "--poses", str(poses)])
+    assert exc.value.source == str(poses)
+
+
+@pytest.mark.parametrize(
+    "extra, option",
+    [
+        (["--sigma-px", "0"], "--sigma-px"),
+        (["--distance", "-1"], "--distance"),
+        (["--pivot", "0", "0", "-5"], "--pivot"),
+        (["--suggest", "-1"], "--suggest"),
+    ],
+)
+def test_bad_options(camera, extra, option):
+    argv = ["--camera", camera, "--target", "paper-table1", "--preset", "paper-protocol"]
+    with pytest.raises(InputError) as exc:
+        _run([*argv, *extra])
+    assert exc.value.source == option
+
+
+def test_out_must_not_overwrite_an_input(camera):
+    argv = ["--camera", camera, "--target", "paper-table1", "--preset", "paper-protocol"]
+    with pytest.raises(InputError, match="refusing to overwrite"):
+        _run([*argv, "--out", camera])
+
+
+def test_missing_camera_file(tmp_path):
+    missing = str(tmp_path / "nope.yaml")
+    with pytest.raises(InputError, match="no such file"):
+        _run(["--camera", missing, "--target", "paper-table1", "--preset", "paper-protocol"])
