@@ -1,0 +1,182 @@
+"""Sub-pixel centre of one spot: weighted centroid, or a fitted spot model.
+
+All functions work on a small patch (float64, background not yet removed) in the patch's own
+pixel coordinates (x = column, y = row; origin at the centre of the patch's top-left pixel).
+
+* :func:`weighted_centroid`: background-subtracted intensity-weighted centroid over a region
+  (the spot's above-threshold pixels grown by a margin that holds the PSF tails). Weights are
+  not clipped at zero, so background noise does not bias it.
+* :func:`fit_gauss`: least-squares fit of an elliptical Gaussian plus a constant background.
+* :func:`fit_disc`: least-squares fit of a uniform ellipse with a Gaussian-blurred edge (an LED
+  disc seen at an angle, blurred by the lens) plus a constant background.
+
+The fits are the maximum-likelihood centre under read-noise-limited (constant variance) noise,
+with saturated pixels left out (a clipped pixel only says "at least this bright"). They are
+written with SciPy's ``least_squares``: no library fits these spot models.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import ndtr
+
+__all__ = ["weighted_centroid", "ring_background", "second_moments", "fit_gauss", "fit_disc"]
+
+
+def ring_background(patch: np.ndarray) -> float:
+    """Median of the patch's outermost ring of pixels (the local background level)."""
+    ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
+    return float(np.median(ring))
+
+
+def weighted_centroid(
+    patch: np.ndarray, region: np.ndarray, background: float
+) -> tuple[float, float, float]:
+    """Background-subtracted intensity-weighted centroid.
+
+    Parameters
+    ----------
+    patch : ndarray of shape (h, w)
+    region : ndarray of shape (h, w), bool
+        Pixels that take part.
+    background : float
+
+    Returns
+    -------
+    x, y : float
+        Centre in patch pixels (NaN if the flux is not positive).
+    flux : float
+        Background-subtracted sum over the region.
+    """
+    w = np.where(region, patch - background, 0.0)
+    flux = float(w.sum())
+    if not flux > 0:
+        return float("nan"), float("nan"), flux
+    h, wd = patch.shape
+    x = float(w.sum(axis=0) @ np.arange(wd)) / flux
+    y = float(w.sum(axis=1) @ np.arange(h)) / flux
+    return x, y, flux
+
+
+def second_moments(patch: np.ndarray, region: np.ndarray, background: float, x: float, y: float):
+    """Intensity-weighted second central moments (cxx, cxy, cyy) over ``region`` (weights >= 0)."""
+    w = np.where(region, np.maximum(patch - background, 0.0), 0.0)
+    s = w.sum()
+    if not s > 0:
+        return 0.0, 0.0, 0.0
+    h, wd = patch.shape
+    dx = np.arange(wd) - x
+    dy = np.arange(h) - y
+    cxx = float(w.sum(axis=0) @ (dx * dx)) / s
+    cyy = float(w.sum(axis=1) @ (dy * dy)) / s
+    cxy = float(dy @ w @ dx) / s
+    return cxx, cxy, cyy
+
+
+def _grid(patch):
+    h, w = patch.shape
+    gy, gx = np.mgrid[0:h, 0:w]
+    return gx.astype(np.float64), gy.astype(np.float64)
+
+
+def fit_gauss(
+    patch: np.ndarray,
+    valid: np.ndarray,
+    x0: float,
+    y0: float,
+    background: float,
+    moments: tuple[float, float, float],
+) -> tuple[float, float, bool]:
+    """Fit ``b + a exp(-|L (p - c)|^2 / 2)`` (L lower triangular) to the valid pixels.
+
+    Parameters
+    ----------
+    patch : ndarray of shape (h, w)
+    valid : ndarray of shape (h, w), bool
+        Pixels used (not saturated).
+    x0, y0, background : float
+        Starting centre and background.
+    moments : tuple of float
+        Starting second moments (cxx, cxy, cyy), px^2.
+
+    Returns
+    -------
+    x, y : float
+        Fitted centre (the start if the fit fails).
+    ok : bool
+        The fit converged to a centre within the patch.
+    """
+    gx, gy = _grid(patch)
+    X, Y, Z = gx[valid], gy[valid], patch[valid]
+    C = _start_cov(moments, 0.0)
+    L = np.linalg.cholesky(np.linalg.inv(C))
+    amp = float(patch.max() - background)
+    p0 = np.array([x0, y0, amp, background, np.log(L[0, 0]), L[1, 0], np.log(L[1, 1])])
+
+    def model(p):
+        dx, dy = X - p[0], Y - p[1]
+        l11, l21, l22 = np.exp(p[4]), p[5], np.exp(p[6])
+        u, v = l11 * dx, l21 * dx + l22 * dy
+        return p[3] + p[2] * np.exp(-0.5 * (u * u + v * v))
+
+    return _solve(lambda p: model(p) - Z, p0, patch.shape, x0, y0)
+
+
+def fit_disc(
+    patch: np.ndarray,
+    valid: np.ndarray,
+    x0: float,
+    y0: float,
+    background: float,
+    moments: tuple[float, float, float],
+    sigma0: float = 1.0,
+) -> tuple[float, float, bool]:
+    """Fit a uniform ellipse with a Gaussian-blurred edge plus a constant background.
+
+    The model is ``b + a Phi((1 - rho) / |grad rho| / s)`` with ``rho = |M (p - c)|``,
+    M upper triangular (the ellipse ``rho <= 1``), Phi the normal CDF and ``s`` the edge blur
+    (PSF and pixel integration together): the straight-edge profile of a blurred disc, exact to
+    first order in the edge's curvature. Arguments and returns as :func:`fit_gauss`.
+    """
+    gx, gy = _grid(patch)
+    X, Y, Z = gx[valid], gy[valid], patch[valid]
+    s0 = max(float(sigma0), 0.3)
+    C = _start_cov(moments, s0)
+    # A uniform ellipse {A w : |w| <= 1} has second moments A A^T / 4.
+    Q = np.linalg.inv(4.0 * C)  # M^T M
+    M = np.linalg.cholesky(Q).T  # upper triangular, M^T M = Q
+    amp = float(patch.max() - background)
+    p0 = np.array([x0, y0, amp, background, np.log(M[0, 0]), M[0, 1], np.log(M[1, 1]), np.log(s0)])
+
+    def model(p):
+        dx, dy = X - p[0], Y - p[1]
+        m11, m12, m22 = np.exp(p[4]), p[5], np.exp(p[6])
+        wx, wy = m11 * dx + m12 * dy, m22 * dy
+        rho = np.sqrt(wx * wx + wy * wy) + 1e-12
+        gxr, gyr = m11 * wx / rho, (m12 * wx + m22 * wy) / rho
+        dist = (1.0 - rho) / (np.hypot(gxr, gyr) + 1e-12)
+        return p[3] + p[2] * ndtr(dist / np.exp(p[7]))
+
+    return _solve(lambda p: model(p) - Z, p0, patch.shape, x0, y0)
+
+
+def _start_cov(moments, blur: float) -> np.ndarray:
+    cxx, cxy, cyy = moments
+    C = np.array([[cxx, cxy], [cxy, cyy]]) - blur * blur * np.eye(2)
+    evals, evecs = np.linalg.eigh(C)
+    evals = np.maximum(evals, 0.25)
+    return evecs @ np.diag(evals) @ evecs.T
+
+
+def _solve(residual, p0, shape, x0, y0):
+    try:
+        res = least_squares(residual, p0, method="lm", x_scale="jac", max_nfev=200 * len(p0))
+    except (ValueError, np.linalg.LinAlgError):
+        return x0, y0, False
+    x, y = float(res.x[0]), float(res.x[1])
+    h, w = shape
+    ok = bool(res.success) and np.all(np.isfinite(res.x)) and 0 <= x <= w - 1 and 0 <= y <= h - 1
+    if not ok:
+        return x0, y0, False
+    return x, y, True

@@ -1,0 +1,348 @@
+"""Which spot is which LED: identification from the target's geometry alone.
+
+Works in any orientation of the target, with LEDs missing and extra spots (reflections, other
+lights) present; on undistorted normalized points when a camera is given, on raw pixels
+otherwise (lens distortion must then be small and the target planar).
+
+Hypotheses (:mod:`lightpen.detect.hypotheses`): the previous frame's identities if given; for a
+bar target (a line of at least 4 LEDs, like the paper's Table 1) cross-ratio matches along image
+lines completed by two off-line LEDs; for other planar targets homographies from spot 4-tuples.
+
+**Verification**, the same for every hypothesis: fit the pose (IPPE, then Levenberg-Marquardt,
+on normalized points with a camera; a homography without one), keeping only views of the side
+the LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of its prediction;
+refit; drop the largest residual while it exceeds ``max_residual_px``; repeat until stable.
+
+**Acceptance**: the best verified assignment (most LEDs, then smallest RMS) is reported only if
+
+* every identity in it is over-determined: the assignment minus any one LED still determines
+  the pose (homography without a camera), so each LED's position was predicted by the others
+  and checked. A bar seen with a single LED off it fails this (a spot anywhere on the right
+  perpendicular would fit that LED); so does the paper's bar without a camera (a homography has
+  two more degrees of freedom than a pose);
+* no other verified assignment with as many LEDs disagrees with it (else "ambiguous").
+
+Otherwise the frame is rejected with the reason. A seeded assignment that passes both the
+verification and the over-determination test is accepted without the search for rivals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..pose import Pose, in_general_position, pnp_candidates
+from ..target import Target
+from .hypotheses import bar_hypotheses, basis_hypotheses, facing_sign, target_layout
+from .options import DetectOptions
+
+__all__ = ["Identification", "identify"]
+
+
+@dataclass(frozen=True)
+class Identification:
+    """The LED identities of one frame.
+
+    Parameters
+    ----------
+    index : ndarray of shape (N,)
+        Spot index of each LED, -1 where the LED was not found (all -1 if rejected).
+    points : ndarray of shape (N, 2)
+        Raw pixel position of each LED, NaN where not found.
+    rms_px, max_px : float
+        RMS and largest reprojection residual of the fitted pose (or homography), px.
+    pose : Pose or None
+        target2camera pose (with a camera).
+    reason : str or None
+        Why the frame was rejected; None if it was identified.
+    seeded : bool
+        Accepted from the previous frame's identities.
+    """
+
+    index: np.ndarray
+    points: np.ndarray
+    rms_px: float = float("nan")
+    max_px: float = float("nan")
+    pose: Pose | None = None
+    reason: str | None = None
+    seeded: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.reason is None
+
+    @property
+    def n_found(self) -> int:
+        return int(np.count_nonzero(self.index >= 0))
+
+
+class _Geometry:
+    """The model fitted during verification, in identification coordinates."""
+
+    def __init__(self, target: Target, camera: Camera | None, options: DetectOptions):
+        self.leds = target.leds
+        self.n = target.n_leds
+        self.planar = target.is_planar
+        self.camera = camera
+        self.scale = camera.pixel_scale() if camera is not None else 1.0
+        self.match_tol = options.match_tol_px / self.scale
+        self.max_res = options.max_residual_px / self.scale
+        self.line_tol = options.line_tol_px / self.scale
+        self.facing = options.facing
+
+    def determined(self, idx) -> bool:
+        """The LEDs ``idx`` determine the model (pose with a camera, homography without)."""
+        idx = np.asarray(idx, dtype=int)
+        if len(idx) < 4:
+            return False
+        key = (self.leds.tobytes(), self.camera is None, int(np.sum(1 << idx)))
+        if key not in _DETERMINED:
+            X = self.leds[idx]
+            if self.camera is None:
+                _DETERMINED[key] = in_general_position(X[:, :2])
+            else:
+                sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
+                _DETERMINED[key] = bool(sv[1] > 1e-6 * max(sv[0], 1e-12))
+        return _DETERMINED[key]
+
+    def redundant(self, idx) -> bool:
+        """Every LED of ``idx`` is over-determined: ``idx`` minus any one still determines."""
+        idx = list(idx)
+        return all(self.determined(idx[:k] + idx[k + 1 :]) for k in range(len(idx)))
+
+    def predict(self, idx, pts, refine: bool = False):
+        """Fit to LEDs ``idx`` seen at ``pts`` (K, 2): (predicted points of all LEDs (N, 2),
+        pose or None), or (None, None) if no valid model fits."""
+        idx = np.asarray(idx, dtype=int)
+        if self.camera is None:
+            H, _ = cv2.findHomography(self.leds[idx, :2], pts, 0)
+            if H is None or not np.all(np.isfinite(H)):
+                return None, None
+            p = np.column_stack([self.leds[:, :2], np.ones(self.n)]) @ H.T
+            sign = np.sign(p[0, 2])
+            if not np.all(p[:, 2] * sign > 0):
+                return None, None
+            if not facing_sign(sign * np.linalg.det(H), self.facing):
+                return None, None
+            return p[:, :2] / p[:, 2:3], None
+        if not self.planar:
+            poses = pnp_candidates(self.leds[idx], pts)
+        else:
+            poses = _ippe(self.leds[idx], pts, refine)
+        for pose in poses:
+            P = pose.apply(self.leds)
+            if np.all(P[:, 2] > 0) and facing_sign(
+                float(pose.R[:, 2] @ P.mean(axis=0)), self.facing
+            ):
+                return P[:, :2] / P[:, 2:3], pose
+        return None, None
+
+
+def _ippe(leds, xn, refine: bool) -> list[Pose]:
+    """IPPE's two solutions; with ``refine``, the one that reprojects best refined by
+    Levenberg-Marquardt (a pose is needed only for the residuals of the final check)."""
+    obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.eye(3)
+    try:
+        _, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+    except cv2.error:
+        return []
+    out = []
+    for rv, tv in zip(rvecs, tvecs):
+        if refine:
+            rv, tv = cv2.solvePnPRefineLM(obj, img, K, None, rv.copy(), tv.copy(), _LM_CRITERIA)
+        R, _ = cv2.Rodrigues(rv)
+        out.append(Pose(R, tv.ravel()))
+    return out
+
+
+_LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
+_DETERMINED: dict = {}
+
+
+def _greedy(pred: np.ndarray, P: np.ndarray, tol: float) -> np.ndarray:
+    """Assign each predicted LED to the nearest free spot within ``tol``, closest pairs first."""
+    out = np.full(len(pred), -1)
+    if len(P) == 0:
+        return out
+    D = np.hypot(pred[:, None, 0] - P[None, :, 0], pred[:, None, 1] - P[None, :, 1])
+    ii, jj = np.nonzero(D <= tol)
+    used = set()
+    for k in np.argsort(D[ii, jj], kind="stable"):
+        i, j = ii[k], jj[k]
+        if out[i] < 0 and j not in used:
+            out[i] = j
+            used.add(j)
+    return out
+
+
+@dataclass(frozen=True)
+class _Verified:
+    assign: np.ndarray
+    rms: float
+    max: float
+    pose: Pose | None
+
+    @property
+    def count(self) -> int:
+        return int(np.count_nonzero(self.assign >= 0))
+
+
+def _verify(geo: _Geometry, assign: np.ndarray, Q: np.ndarray) -> _Verified | None:
+    """Fit, re-assign to the predictions, refit, drop large residuals (see the module notes)."""
+    assign = assign.copy()
+    for _ in range(4):
+        idx = np.flatnonzero(assign >= 0)
+        if not geo.determined(idx):
+            return None
+        pred, _ = geo.predict(idx, Q[assign[idx]])
+        if pred is None:
+            return None
+        new = _greedy(pred, Q, geo.match_tol)
+        if np.array_equal(new, assign):
+            break
+        assign = new
+    for _ in range(geo.n):
+        idx = np.flatnonzero(assign >= 0)
+        if not geo.determined(idx):
+            return None
+        pred, pose = geo.predict(idx, Q[assign[idx]], refine=True)
+        if pred is None:
+            return None
+        r = np.hypot(*(pred[idx] - Q[assign[idx]]).T)
+        worst = int(np.argmax(r))
+        if r[worst] <= geo.max_res:
+            rms = float(np.sqrt(np.mean(r * r)))
+            return _Verified(assign, rms * geo.scale, float(r[worst]) * geo.scale, pose)
+        assign[idx[worst]] = -1
+    return None
+
+
+def _conflict(a: np.ndarray, b: np.ndarray) -> bool:
+    """Two assignments disagree: an LED on different spots, or a spot on different LEDs."""
+    both = (a >= 0) & (b >= 0)
+    if np.any(a[both] != b[both]):
+        return True
+    owner = {int(s): i for i, s in enumerate(a) if s >= 0}
+    return any(owner.get(int(s), i) != i for i, s in enumerate(b) if s >= 0)
+
+
+def _not_redundant(geo: _Geometry, v: _Verified) -> str:
+    if geo.camera is None:
+        return (
+            f"{v.count} LEDs fit, but without a camera file a homography cannot check every "
+            "identity of this target (give the camera)"
+        )
+    return (
+        f"{v.count} LEDs fit, but not every identity is over-determined by the others "
+        "(e.g. only one LED off the bar is seen)"
+    )
+
+
+def identify(
+    spots_xy: np.ndarray,
+    target: Target,
+    camera: Camera | None = None,
+    options: DetectOptions | None = None,
+    seed: np.ndarray | None = None,
+) -> Identification:
+    """Assign spots to the target's LEDs.
+
+    Parameters
+    ----------
+    spots_xy : ndarray of shape (M, 2)
+        Spot centres, raw pixels.
+    target : Target
+        Its LEDs face the target's +z side unless ``options.facing`` says otherwise.
+    camera : Camera, optional
+        Identification then works on undistorted normalized points and fits a full pose.
+    options : DetectOptions, optional
+    seed : ndarray of shape (N, 2), optional
+        The previous frame's LED points, px (NaN where unseen).
+
+    Returns
+    -------
+    Identification
+        ``reason`` is None if the frame was identified.
+    """
+    options = options or DetectOptions()
+    P = np.asarray(spots_xy, dtype=np.float64).reshape(-1, 2)
+    n = target.n_leds
+
+    def rejected(reason: str) -> Identification:
+        return Identification(np.full(n, -1), np.full((n, 2), np.nan), reason=reason)
+
+    if len(P) == 0:
+        return rejected("no LED-like spots found")
+    if len(P) < 4:
+        return rejected(f"only {len(P)} LED-like spots found, at least 4 needed")
+    if camera is None and not target.is_planar:
+        return rejected("a non-planar target needs a camera file to be identified")
+    geo = _Geometry(target, camera, options)
+    Q = camera.normalize(P) if camera is not None else P
+
+    def accepted(v: _Verified, seeded: bool) -> Identification:
+        pts = np.full((n, 2), np.nan)
+        found = v.assign >= 0
+        pts[found] = P[v.assign[found]]
+        return Identification(v.assign.copy(), pts, v.rms, v.max, v.pose, None, seeded)
+
+    if seed is not None and options.seed:
+        s = np.asarray(seed, dtype=np.float64).reshape(n, 2)
+        have = np.all(np.isfinite(s), axis=1)
+        if have.sum() >= 4:
+            start = np.full(n, -1)
+            start[have] = _greedy(s[have], P, options.track_radius_px)
+            v = _verify(geo, start, Q)
+            if v is not None and geo.redundant(np.flatnonzero(v.assign >= 0)):
+                return accepted(v, True)
+
+    layout = target_layout(target)
+    if layout.line.size >= 4 and layout.off.size >= 2 and target.is_planar:
+        hyps, bar = bar_hypotheses(target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing)
+        if bar:
+            none = (
+                f"found {bar} of the bar's {layout.line.size} LEDs on a line, but not two "
+                "LEDs off it that fit"
+            )
+        else:
+            none = "no line of at least 4 spots matches the spacing of the target's bar"
+    else:
+        hyps = basis_hypotheses(target.leds, layout, Q, geo.match_tol, geo.facing)
+        none = "no arrangement of the spots fits the target's geometry"
+    if not hyps:
+        return rejected(none)
+
+    verified: dict[bytes, _Verified] = {}
+    tried = set()
+    best_count = 0
+    for count, start in hyps:
+        # Sorted by the homography's count: stop once it is below what re-assignment can lift
+        # to the best verified count.
+        if count + 1 < best_count:
+            break
+        key = start.tobytes()
+        if key in tried:
+            continue
+        tried.add(key)
+        v = _verify(geo, start, Q)
+        if v is not None:
+            verified.setdefault(v.assign.tobytes(), v)
+            best_count = max(best_count, v.count)
+    if not verified:
+        return rejected(none + " (no assignment passes the reprojection check)")
+    ranked = sorted(verified.values(), key=lambda v: (-v.count, v.rms))
+    best = ranked[0]
+    for other in ranked[1:]:
+        if other.count == best.count and _conflict(best.assign, other.assign):
+            return rejected(
+                f"ambiguous: two different assignments of {best.count} LEDs fit the target "
+                f"(rms {best.rms:.2f} and {other.rms:.2f} px)"
+            )
+    if not geo.redundant(np.flatnonzero(best.assign >= 0)):
+        return rejected(_not_redundant(geo, best))
+    return accepted(best, False)

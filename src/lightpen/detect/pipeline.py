@@ -1,0 +1,231 @@
+"""Frames to observations: spots, centres and identities per frame, for one image or many.
+
+* :func:`detect_frame`: one image in memory -> :class:`FrameResult`.
+* :class:`FrameDetector`: the same for a sequence, seeding each frame's identification with the
+  last identified frame's LEDs and, in tracking mode (``DetectOptions(track=True)``), searching
+  only windows around them (falling back to the whole frame when that fails).
+* :func:`detect_images`: image files, folders or globs -> observation frames and the rejected
+  frames with their reasons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..observations import Frame
+from ..target import Target
+from .identify import Identification, identify
+from .images import expand_paths, frame_name, read_frame_image
+from .options import DetectOptions
+from .spots import BackgroundStats, FrameRejected, Spots, find_spots
+
+__all__ = ["FrameResult", "FrameDetector", "detect_frame", "detect_images"]
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What detection made of one frame.
+
+    Parameters
+    ----------
+    identification : Identification
+        LED points (raw px, NaN where not found) and, if rejected, the reason.
+    spots : Spots or None
+        Every LED-like spot with its quality record (None if the frame was rejected before).
+    tracked : bool
+        Found by the tracking-mode window search.
+    """
+
+    identification: Identification
+    spots: Spots | None = None
+    tracked: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.identification.ok
+
+    @property
+    def reason(self) -> str | None:
+        return self.identification.reason
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.identification.points
+
+
+def _rejected(n: int, reason: str) -> FrameResult:
+    return FrameResult(Identification(np.full(n, -1), np.full((n, 2), np.nan), reason=reason))
+
+
+def _check_image(image: np.ndarray, camera: Camera | None) -> str | None:
+    if not isinstance(image, np.ndarray) or image.ndim != 2:
+        return "not a 2D grey image"
+    if image.dtype not in (np.uint8, np.uint16):
+        return f"unsupported pixel type {image.dtype} (expected 8- or 16-bit grey)"
+    if camera is not None and (image.shape[1], image.shape[0]) != (camera.width, camera.height):
+        return (
+            f"image is {image.shape[1]} x {image.shape[0]} px but the camera file is for "
+            f"{camera.width} x {camera.height}"
+        )
+    return None
+
+
+def detect_frame(
+    image: np.ndarray,
+    target: Target,
+    camera: Camera | None = None,
+    options: DetectOptions | None = None,
+    seed: np.ndarray | None = None,
+) -> FrameResult:
+    """Find, centre and identify the target's LEDs in one grey image.
+
+    Parameters
+    ----------
+    image : ndarray of shape (H, W), uint8 or uint16
+    target : Target
+    camera : Camera, optional
+    options : DetectOptions, optional
+    seed : ndarray of shape (N, 2), optional
+        A previous frame's LED points, px.
+    """
+    options = options or DetectOptions()
+    bad = _check_image(image, camera)
+    if bad:
+        return _rejected(target.n_leds, bad)
+    try:
+        spots = find_spots(image, options)
+    except FrameRejected as exc:
+        return _rejected(target.n_leds, exc.reason)
+    return FrameResult(identify(spots.xy, target, camera, options, seed), spots)
+
+
+class FrameDetector:
+    """Detection for a sequence of frames; remembers the last identified frame.
+
+    Parameters
+    ----------
+    target : Target
+    camera : Camera, optional
+    options : DetectOptions, optional
+    """
+
+    def __init__(
+        self, target: Target, camera: Camera | None = None, options: DetectOptions | None = None
+    ):
+        self.target = target
+        self.camera = camera
+        self.options = options or DetectOptions()
+        self._last: np.ndarray | None = None
+        self._stats: BackgroundStats | None = None
+        self._radius = 0.0
+
+    def reset(self) -> None:
+        """Forget the last frame (the next frame is searched whole and identified afresh)."""
+        self._last, self._stats = None, None
+
+    def __call__(self, image: np.ndarray) -> FrameResult:
+        """Detect one frame of the sequence."""
+        opt = self.options
+        result = None
+        if opt.track and self._last is not None and self._stats is not None:
+            bad = _check_image(image, self.camera)
+            if bad:
+                return _rejected(self.target.n_leds, bad)
+            result = self._tracked(image)
+        if result is None or not result.ok:
+            seed = self._last if opt.seed else None
+            result = detect_frame(image, self.target, self.camera, opt, seed)
+        if result.ok:
+            self._last = result.points
+            self._stats = result.spots.stats
+            idx = result.identification.index
+            areas = result.spots.area[idx[idx >= 0]]
+            self._radius = float(np.sqrt(areas.max() / np.pi)) if len(areas) else 0.0
+        return result
+
+    def _tracked(self, image: np.ndarray) -> FrameResult | None:
+        opt = self.options
+        half = opt.track_radius_px + 2.0 * self._radius + opt.margin_px + 2.0
+        prev = self._last[np.all(np.isfinite(self._last), axis=1)]
+        windows = [(x - half, y - half, x + half + 1, y + half + 1) for x, y in prev]
+        try:
+            spots = find_spots(image, opt, search=windows, stats=self._stats)
+        except FrameRejected:
+            return None
+        ident = identify(spots.xy, self.target, self.camera, opt, seed=self._last)
+        if not (ident.ok and ident.seeded):
+            return None
+        return FrameResult(ident, spots, tracked=True)
+
+
+def detect_images(
+    paths: list[str],
+    target: Target,
+    camera: Camera | None = None,
+    options: DetectOptions | None = None,
+    group: int | None = None,
+    progress=None,
+) -> tuple[list[Frame], dict[str, str]]:
+    """Detect the target's LEDs in image files.
+
+    Parameters
+    ----------
+    paths : list of str
+        Image files, folders (all their image files) and glob patterns.
+    target : Target
+    camera : Camera, optional
+        Strongly advised: identification then checks a full pose on undistorted points (the
+        paper's bar cannot be verified by a homography alone).
+    options : DetectOptions, optional
+    group : int, optional
+        1 or 2, set on every frame.
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each file.
+
+    Returns
+    -------
+    frames : list of Frame
+        One per identified image, named after its file without the extension, in file order;
+        points are raw pixels, NaN for LEDs not found.
+    rejected : dict of str to str
+        Frame name (or path given) -> the reason it gave no frame.
+
+    Raises
+    ------
+    InputError
+        If the paths name no image file at all.
+    """
+    if group is not None and (isinstance(group, bool) or group not in (1, 2)):
+        raise InputError(f"group must be 1, 2 or None, got {group!r}", "group")
+    options = options or DetectOptions()
+    files, rejected = expand_paths(list(paths))
+    if not files:
+        where = ", ".join(str(p) for p in paths) if paths else "(no paths given)"
+        detail = "; ".join(f"{k}: {v}" for k, v in rejected.items())
+        raise InputError("no image files found" + (f" ({detail})" if detail else ""), where)
+    detector = FrameDetector(target, camera, options)
+    frames, names = [], {}
+    for k, path in enumerate(files):
+        name = frame_name(path)
+        if name in names:
+            rejected[path] = f"frame name {name!r} already used by {names[name]}"
+        else:
+            names[name] = path
+            try:
+                image = read_frame_image(path, options)
+            except FrameRejected as exc:
+                rejected[name] = exc.reason
+                detector.reset()
+            else:
+                result = detector(image)
+                if result.ok:
+                    frames.append(Frame(name, result.points.copy(), group))
+                else:
+                    rejected[name] = result.reason
+        if progress is not None:
+            progress(k + 1, len(files))
+    return frames, rejected
