@@ -1,0 +1,367 @@
+"""Measured points as CSV: the file ``lightpen measure --points`` writes and ``features`` reads.
+
+Format (UTF-8, comma-separated, one header row, then one row per point)::
+
+    # lines starting with '#' are comments (before or after the header)
+    name,x,y,z,std_x,std_y,std_z,cov_xy,cov_xz,cov_yz,frames
+    p1,12.500000,-3.250000,1499.871000,0.012,0.011,0.041,1.2e-05,0,0,30
+    p2,112.480000,-3.190000,1500.102000,0.013,0.012,0.043,,,,30
+
+Columns (the order is free, names are lower case):
+
+- ``name`` (required): the point's name, any text without a comma; ``features`` refers to points
+  by name (or by their 1-based position in the file).
+- ``x, y, z`` (required): the point, mm (the camera frame, for points from ``lightpen measure``).
+- ``std_x, std_y, std_z`` (required columns): standard deviation per axis, mm, >= 0. All three left
+  empty means "uncertainty unknown" for that point.
+- ``cov_xy, cov_xz, cov_yz`` (optional columns): covariances, mm^2; an empty or missing cell is 0.
+  With the std they give the point's 3 x 3 covariance, which must be positive semi-definite.
+- Any other column is carried along as text (``PointSet.extra``) and otherwise ignored.
+
+Reading refuses a missing column, an empty name, a non-numeric, NaN or infinite value, a negative
+std, a covariance that is not positive semi-definite, a row with the wrong number of cells and a
+file without points, with one :class:`~lightpen.errors.InputError` naming the file and the line.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError, check_array
+from .fileio import atomic_write_text, read_text
+
+__all__ = [
+    "PointSet",
+    "REQUIRED_COLUMNS",
+    "COV_COLUMNS",
+    "read_points_csv",
+    "write_points_csv",
+    "PointsCsvWriter",
+]
+
+REQUIRED_COLUMNS = ("name", "x", "y", "z", "std_x", "std_y", "std_z")
+COV_COLUMNS = ("cov_xy", "cov_xz", "cov_yz")
+_STD = ("std_x", "std_y", "std_z")
+_OFF = ((0, 1), (0, 2), (1, 2))  # (row, column) of cov_xy, cov_xz, cov_yz
+_PSD_TOL = 1e-6  # relative to the largest variance: absorbs the rounding of 9-digit cells
+
+
+@dataclass(frozen=True)
+class PointSet:
+    """Points read from (or to be written to) a points CSV.
+
+    Parameters
+    ----------
+    names : tuple of str
+    points : ndarray of shape (N, 3)
+        mm.
+    covariances : ndarray of shape (N, 3, 3)
+        mm^2; all NaN for a point whose uncertainty is unknown.
+    lines : ndarray of int, shape (N,)
+        Line number of each point in its file (0 when not read from a file).
+    extra : dict of str to tuple of str
+        Other columns, as text, one entry per point.
+    source : str or None
+        The file the points came from.
+    """
+
+    names: tuple
+    points: np.ndarray
+    covariances: np.ndarray
+    lines: np.ndarray
+    extra: dict = field(default_factory=dict)
+    source: str | None = None
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def has_cov(self) -> np.ndarray:
+        """Boolean mask of shape (N,): points with a known covariance."""
+        return np.all(np.isfinite(self.covariances), axis=(1, 2))
+
+    def subset(self, index) -> PointSet:
+        """The points at ``index`` (integer array or list, 0-based), in that order."""
+        idx = np.asarray(index, dtype=int)
+        return PointSet(
+            tuple(self.names[i] for i in idx),
+            self.points[idx],
+            self.covariances[idx],
+            self.lines[idx],
+            {k: tuple(v[i] for i in idx) for k, v in self.extra.items()},
+            self.source,
+        )
+
+
+def read_points_csv(path: str | os.PathLike) -> PointSet:
+    """Read a points CSV (format in the module docstring).
+
+    Raises
+    ------
+    InputError
+        Naming the file and the line, for any malformed content.
+    """
+    path = os.fspath(path)
+    text = read_text(path)
+    rows = [
+        (n, row)
+        for n, row in _numbered_rows(text, path)
+        if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row)
+    ]
+    if not rows:
+        raise InputError("no header row: expected columns " + ", ".join(REQUIRED_COLUMNS), path)
+    header_line, header = rows[0]
+    header = [h.strip() for h in header]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise InputError(
+            f"line {header_line}: missing column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(missing)} (header must hold {', '.join(REQUIRED_COLUMNS)})",
+            path,
+        )
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise InputError(f"line {header_line}: column {dup[0]} appears twice", path)
+    col = {h: i for i, h in enumerate(header)}
+    known = set(REQUIRED_COLUMNS) | set(COV_COLUMNS)
+    extra_cols = [h for h in header if h not in known]
+    data = rows[1:]
+    if not data:
+        raise InputError("no points: the file has a header but no data rows", path)
+    names, pts, covs, lines = [], [], [], []
+    extra = {h: [] for h in extra_cols}
+    for n, row in data:
+        if len(row) != len(header):
+            raise InputError(
+                f"line {n}: {len(row)} cells, the header has {len(header)} columns", path
+            )
+        cells = [c.strip() for c in row]
+        name = cells[col["name"]]
+        if not name:
+            raise InputError(f"line {n}: empty name", path)
+        xyz = [_number(cells[col[c]], c, n, path) for c in ("x", "y", "z")]
+        names.append(name)
+        pts.append(xyz)
+        covs.append(_covariance(cells, col, n, path))
+        lines.append(n)
+        for h in extra_cols:
+            extra[h].append(cells[col[h]])
+    return PointSet(
+        tuple(names),
+        np.array(pts, dtype=np.float64),
+        np.array(covs, dtype=np.float64),
+        np.array(lines, dtype=int),
+        {h: tuple(v) for h, v in extra.items()},
+        path,
+    )
+
+
+def _numbered_rows(text: str, path: str):
+    reader = csv.reader(io.StringIO(text), strict=True)
+    try:
+        for row in reader:
+            yield reader.line_num, row
+    except csv.Error as exc:
+        raise InputError(f"line {reader.line_num}: not valid CSV ({exc})", path) from None
+
+
+def _number(cell: str, column: str, line: int, path: str) -> float:
+    if cell == "":
+        raise InputError(f"line {line}: {column} is empty", path)
+    try:
+        value = float(cell)
+    except ValueError:
+        raise InputError(f"line {line}: {column} is not a number: {cell!r}", path) from None
+    if not np.isfinite(value):
+        raise InputError(f"line {line}: {column} is {cell}, expected a finite number", path)
+    return value
+
+
+def _covariance(cells: list, col: dict, line: int, path: str) -> np.ndarray:
+    stds = [cells[col[c]] for c in _STD]
+    offs = [cells[col[c]] if c in col else "" for c in COV_COLUMNS]
+    if all(s == "" for s in stds):
+        if any(o != "" for o in offs):
+            raise InputError(f"line {line}: covariances given without std_x, std_y, std_z", path)
+        return np.full((3, 3), np.nan)
+    std = np.array([_number(s, c, line, path) for s, c in zip(stds, _STD)])
+    if np.any(std < 0):
+        bad = _STD[int(np.argmax(std < 0))]
+        raise InputError(f"line {line}: {bad} is negative", path)
+    cov = np.diag(std**2)
+    for (i, j), cell, c in zip(_OFF, offs, COV_COLUMNS):
+        if cell != "":
+            cov[i, j] = cov[j, i] = _number(cell, c, line, path)
+    scale = max(float(np.max(np.diag(cov))), np.finfo(float).tiny)
+    if np.linalg.eigvalsh(cov)[0] < -_PSD_TOL * scale:
+        raise InputError(
+            f"line {line}: the covariance is not positive semi-definite "
+            "(|cov_ab| must not exceed std_a * std_b)",
+            path,
+        )
+    return cov
+
+
+def _header(extra_columns) -> list:
+    standard = list(REQUIRED_COLUMNS) + list(COV_COLUMNS)
+    for c in extra_columns:
+        c = str(c)
+        if not c or c in standard or any(ch in c for ch in ',"\n') or c.startswith("#"):
+            raise InputError(f"bad extra column name {c!r}")
+    return standard + [str(c) for c in extra_columns]
+
+
+def _row(name: str, point, cov, extra_values) -> list:
+    name = str(name)
+    if not name or "," in name or "\n" in name or name.lstrip().startswith("#"):
+        raise InputError(f"point name {name!r} is empty, holds a comma or starts with '#'")
+    p = check_array(point, "point", (3,))
+    cells = [name] + [f"{v:.6f}" for v in p]
+    if cov is None or not np.all(np.isfinite(cov)):
+        cells += [""] * 6
+    else:
+        c = check_array(cov, "covariance", (3, 3))
+        std = np.sqrt(np.clip(np.diag(c), 0.0, None))
+        cells += [f"{v:.9g}" for v in std] + [f"{c[i, j]:.9g}" for i, j in _OFF]
+    return cells + [str(v) for v in extra_values]
+
+
+def _line(cells: list) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow(cells)
+    return buf.getvalue()
+
+
+def write_points_csv(
+    path: str | os.PathLike,
+    names,
+    points,
+    covariances=None,
+    extra: dict | None = None,
+) -> None:
+    """Write a points CSV atomically (replacing ``path``; the caller decides whether it may).
+
+    Parameters
+    ----------
+    path : str or PathLike
+    names : sequence of str, length N
+    points : ndarray of shape (N, 3)
+        mm.
+    covariances : ndarray of shape (N, 3, 3), optional
+        mm^2; a point whose covariance is None or not finite gets empty std cells.
+    extra : dict of str to sequence, optional
+        More columns, one value per point (written with ``str``).
+    """
+    names = [str(n) for n in names]
+    pts = check_array(points, "points", (len(names), 3))
+    covs = [None] * len(names) if covariances is None else list(covariances)
+    if len(covs) != len(names):
+        raise InputError(f"covariances has {len(covs)} entries for {len(names)} points")
+    extra = dict(extra or {})
+    for key, values in extra.items():
+        if len(values) != len(names):
+            raise InputError(f"column {key} has {len(values)} values for {len(names)} points")
+    lines = [_line(_header(extra))]
+    for k, name in enumerate(names):
+        lines.append(_line(_row(name, pts[k], covs[k], [v[k] for v in extra.values()])))
+    atomic_write_text(path, "".join(lines))
+
+
+class PointsCsvWriter:
+    """Append points to a CSV one row at a time, flushed line by line (a crash keeps every row).
+
+    Use as a context manager::
+
+        with PointsCsvWriter("points.csv", extra_columns=("frames",)) as out:
+            out.write("p1", xyz, cov, frames=30)
+
+    Parameters
+    ----------
+    path : str or PathLike
+    extra_columns : sequence of str
+        Columns after the standard ones; ``write`` takes their values as keyword arguments.
+    mode : {"new", "overwrite", "append"}
+        ``new`` refuses an existing file; ``overwrite`` replaces it; ``append`` adds rows to an
+        existing file whose header must match (or starts a new file).
+    fsync : bool
+        Also ``os.fsync`` after every row (survives a power cut, not only a crash).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        extra_columns=(),
+        mode: str = "new",
+        fsync: bool = False,
+    ):
+        self.path = os.fspath(path)
+        self.columns = _header(extra_columns)
+        self._extra = tuple(extra_columns)
+        self._fsync = fsync
+        exists = os.path.exists(self.path)
+        if mode not in ("new", "overwrite", "append"):
+            raise ValueError(f"mode must be new, overwrite or append, got {mode!r}")
+        if exists and mode == "new":
+            raise InputError("exists; refusing to overwrite it", self.path)
+        if exists and mode == "append" and os.path.getsize(self.path) > 0:
+            header = _first_header(self.path)
+            if header != self.columns:
+                raise InputError(
+                    "cannot append: its columns differ (" + ", ".join(header) + ")", self.path
+                )
+            if _has_rows(self.path):
+                read_points_csv(self.path)  # refuse to append to a malformed file
+            with open(self.path, "rb") as fh:
+                fh.seek(-1, os.SEEK_END)
+                if fh.read(1) != b"\n":
+                    raise InputError("cannot append: the last line is incomplete", self.path)
+            self._fh = open(self.path, "a", encoding="utf-8", newline="")
+        else:
+            folder = os.path.dirname(os.path.abspath(self.path))
+            os.makedirs(folder, exist_ok=True)
+            self._fh = open(self.path, "w", encoding="utf-8", newline="")
+            self._emit(_line(self.columns))
+
+    def write(self, name: str, point, cov=None, **extra) -> None:
+        """Append one point (mm, covariance mm^2 or None) and flush."""
+        unknown = set(extra) - set(self._extra)
+        if unknown:
+            raise ValueError(f"unknown columns {sorted(unknown)}")
+        self._emit(_line(_row(name, point, cov, [extra.get(c, "") for c in self._extra])))
+
+    def _emit(self, text: str) -> None:
+        self._fh.write(text)
+        self._fh.flush()
+        if self._fsync:
+            os.fsync(self._fh.fileno())
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> PointsCsvWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _first_header(path: str) -> list:
+    for _, row in _numbered_rows(read_text(path), path):
+        if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row):
+            return [c.strip() for c in row]
+    return []
+
+
+def _has_rows(path: str) -> bool:
+    rows = [
+        r
+        for _, r in _numbered_rows(read_text(path), path)
+        if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)
+    ]
+    return len(rows) > 1
