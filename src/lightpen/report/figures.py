@@ -45,7 +45,7 @@ def _figure(width: float, height: float) -> Figure:
 def to_png(fig: Figure) -> bytes:
     """Render a figure to PNG bytes with the Agg backend."""
     buf = io.BytesIO()
-    FigureCanvasAgg(fig).print_png(buf)
+    FigureCanvasAgg(fig).print_png(buf, metadata={"Software": None})  # no version stamp
     return buf.getvalue()
 
 
