@@ -143,7 +143,7 @@ def _is_coplanar(obj: np.ndarray) -> bool:
     return bool(s[2] <= 1e-9 * max(s[0], 1.0))
 
 
-def pnp_candidates(leds: np.ndarray, xn: np.ndarray) -> list[Pose]:
+def pnp_candidates(leds: np.ndarray, xn: np.ndarray, pixel_scale: float = 1e4) -> list[Pose]:
     """All PnP solutions, each refined by Levenberg-Marquardt, best first.
 
     For a planar LED set these are IPPE's two solutions (one of them the mirror-flip that a
@@ -155,10 +155,15 @@ def pnp_candidates(leds: np.ndarray, xn: np.ndarray) -> list[Pose]:
         LED coordinates in the target frame, mm, N >= 4.
     xn : ndarray of shape (N, 2)
         Undistorted normalized image points.
+    pixel_scale : float
+        Focal length (px) of the ideal camera the solve runs in. OpenCV's LM refinement stops on
+        absolute thresholds: run on normalized coordinates (residuals ~1e-5) it stops far short
+        of the minimum (0.3 px RMS instead of 0.06 px on the paper's target), so the points are
+        scaled to pixel-like units first. Any value near the camera's focal length works.
     """
     obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
-    img = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2)
-    K = np.eye(3)
+    img = np.ascontiguousarray(xn * pixel_scale, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.diag([pixel_scale, pixel_scale, 1.0])
     flag = cv2.SOLVEPNP_IPPE if _is_coplanar(leds) else cv2.SOLVEPNP_SQPNP
     try:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
@@ -176,7 +181,7 @@ def pnp_candidates(leds: np.ndarray, xn: np.ndarray) -> list[Pose]:
     return out
 
 
-def pnp_pose(leds: np.ndarray, xn: np.ndarray) -> Pose | None:
+def pnp_pose(leds: np.ndarray, xn: np.ndarray, pixel_scale: float = 1e4) -> Pose | None:
     """The best refined PnP pose (see :func:`pnp_candidates`), or None if PnP fails."""
-    c = pnp_candidates(leds, xn)
+    c = pnp_candidates(leds, xn, pixel_scale)
     return c[0] if c else None

@@ -33,7 +33,7 @@ def frame_poses(camera: Camera, target: Target, frames: list[Frame]):
     prepared, rejected = prepare_frames(camera, frames, target)
     names, Rs, ts, rms = [], [], [], []
     for f in prepared:
-        pose = pnp_pose(target.leds[f.index], f.xn)
+        pose = pnp_pose(target.leds[f.index], f.xn, camera.pixel_scale())
         if pose is None:
             rejected[f.name] = "PnP found no pose"
             continue

@@ -42,6 +42,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--out", required=True, metavar="RESULT.json", help="result JSON")
     p.add_argument("--write-target", metavar="CALIBRATED.yaml", help="target with calibrated tip")
+    p.add_argument("--report", metavar="FILE.html", help="self-contained HTML report with figures")
     p.set_defaults(func=run)
 
 
@@ -74,12 +75,17 @@ def _options(method, args):
 
 def run(args) -> int:
     inputs = [args.camera, args.target, args.observations, args.group1, args.group2]
-    check_outputs({"--out": args.out, "--write-target": args.write_target}, inputs)
+    outputs = {"--out": args.out, "--write-target": args.write_target, "--report": args.report}
+    check_outputs(outputs, inputs)
     camera = load_camera(args.camera)
     target = load_target(args.target)
     frames = load_session(args, target.n_leds)
     result = METHODS[args.method](camera, target, frames, **_options(args.method, args))
     write_json(args.out, result.to_json())
+    if args.report:
+        from ..report import write_calibration_report  # matplotlib only when asked
+
+        write_calibration_report(args.report, result, camera, target, frames)
     print(summary(result, args))
     missing = [a for a, ok in zip("xyz", result.observable) if not ok]
     if missing:
@@ -127,7 +133,8 @@ def summary(result, args) -> str:
         )
     for w in result.warnings:
         lines.append(f"warning: {w}")
-    lines.append(f"wrote {args.out}" + (f" and {args.write_target}" if args.write_target else ""))
+    written = [args.out] + [p for p in (args.write_target, args.report) if p]
+    lines.append("wrote " + ", ".join(written))
     return "\n".join(lines)
 
 
