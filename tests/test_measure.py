@@ -7,9 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from lightpen.calibrate.bundle import pose_candidates
 from lightpen.errors import DegenerateError, InputError
 from lightpen.measure import tip_in_camera
 from lightpen.observations import Frame
+from lightpen.pose import pnp_candidates
 from lightpen.simulate import paper_camera, preset, simulate_session
 
 DIST = np.array([-0.8, 3.0, 5e-3, -5e-3, -5.0])  # ~1 % of the radius at the image edge
@@ -63,6 +65,23 @@ def test_tip_cov_adds_rotated_calibration_covariance():
     np.testing.assert_allclose(b.cov - a.cov, R @ tc @ R.T, atol=1e-15)
 
 
+def test_frame_ippe_cannot_solve():
+    # A frame of the paper's experiment at gamma = 30 deg whose LEDs 7 and 8 fall outside the
+    # image: six LEDs, only LED 3 off the bar's line. IPPE's homography is not determined by
+    # such a set and OpenCV returns no pose; the pose is determined, and SQPnP finds it.
+    spec = preset("paper-experiment", rng=25)
+    s = simulate_session(spec, rng=10025)
+    f = next(fr for fr in s.frames if fr.name == "g1-10")
+    seen = f.seen
+    assert seen.sum() == 6
+    xn = spec.camera.normalize(f.points[seen])
+    assert pnp_candidates(spec.target.leds[seen], xn) == []
+    assert pose_candidates(spec.target.leds[seen], xn)
+    target = spec.target.with_tip(spec.true_tip)
+    m = tip_in_camera(spec.camera, target, f, sigma_px=0.05)
+    assert np.all(np.abs(m.tip_in_camera - spec.pivot) < 4 * m.std)
+
+
 def test_missing_leds_and_bad_input():
     spec = _spec(pixel_noise=0.0)
     target = spec.target.with_tip(spec.true_tip)
@@ -72,6 +91,10 @@ def test_missing_leds_and_bad_input():
     m = tip_in_camera(spec.camera, target, Frame("six", pts), sigma_px=0.05)
     np.testing.assert_allclose(m.tip_in_camera, spec.pivot, atol=1e-6)
     assert m.n_leds == 6
+    pts = f.points.copy()
+    pts[[6, 7]] = np.nan  # six LEDs, only LED 3 off the bar's line
+    m = tip_in_camera(spec.camera, target, Frame("no-7-8", pts), sigma_px=0.05)
+    np.testing.assert_allclose(m.tip_in_camera, spec.pivot, atol=1e-6)
     pts = f.points.copy()
     pts[:5] = np.nan
     with pytest.raises(DegenerateError, match="only 3 LEDs"):

@@ -58,6 +58,20 @@ def _camera_points(s):
     return np.einsum("kij,nj->kni", s.truth.rotations, leds) + s.truth.translations[:, None]
 
 
+def test_frames_with_one_off_line_led_are_used():
+    # Without LEDs 7 and 8 (six LEDs, only LED 3 off the bar's line: IPPE may find no pose, see
+    # test_measure) the frames still count, and noise-free data give the tip to 1e-6 mm.
+    spec, s = _session(seed=5, pixel_noise=0.0)
+    frames = list(s.frames)
+    for k in (0, 7, 15):
+        pts = frames[k].points.copy()
+        pts[[6, 7]] = np.nan
+        frames[k] = Frame(frames[k].name, pts, frames[k].group)
+    r = calibrate_ml(spec.camera, spec.target, frames)
+    assert not r.frames_rejected
+    np.testing.assert_allclose(r.tip, s.truth.tip, atol=1e-6)
+
+
 def test_any_poses_without_groups():
     # 40 random poses, no groups, LEDs dropped at random (frames with < 4 LEDs are rejected)
     rng = np.random.default_rng(5)

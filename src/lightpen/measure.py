@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .calibrate.bundle import Linearization, normal_blocks, refine_frames
+from .calibrate.bundle import Linearization, normal_blocks, pose_candidates, refine_frames
 from .camera import Camera
 from .errors import DegenerateError, InputError
 from .observations import Frame
-from .pose import MIN_LEDS, Pose, pnp_candidates
+from .pose import MIN_LEDS, Pose
 from .target import Target
 
 __all__ = ["TipMeasurement", "tip_in_camera"]
@@ -114,12 +114,12 @@ def tip_in_camera(
     leds = target.leds
     if _collinear(leds[seen]):
         raise DegenerateError(f"frame {frame.name!r}: the seen LEDs are collinear")
-    cands = pnp_candidates(leds[seen], camera.normalize(frame.points[seen]))
+    cands = pose_candidates(leds[seen], camera.normalize(frame.points[seen]))
     if not cands:
         raise DegenerateError(f"frame {frame.name!r}: PnP found no pose in front of the camera")
     p = target.tip
-    R0 = np.array([c.R for c in cands])
-    q0 = np.array([c.R @ p + c.t for c in cands])
+    R0 = np.array([R for R, _ in cands])
+    q0 = np.array([R @ p + t for R, t in cands])
     pts = np.where(seen[:, None], frame.points, np.nan)
     uv = np.broadcast_to(pts, (len(cands),) + pts.shape)
     w = np.broadcast_to(seen.astype(float), (len(cands), seen.size))

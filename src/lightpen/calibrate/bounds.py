@@ -23,6 +23,7 @@ from ..geometry import rot_y, rot_z
 from ..simulate.scene import PoseSpec, paper_base_rotation
 from ..target import Target
 from .bundle import (
+    axis_spread_deg,
     frame_information,
     linearize,
     normal_blocks,
@@ -349,13 +350,6 @@ def _tip_cov(info: np.ndarray, R: np.ndarray, min_spread_deg: float):
     return cov, raw
 
 
-def _axis_spread_deg(R: np.ndarray) -> np.ndarray:
-    if len(R) == 0:
-        return np.zeros(3)
-    D = R - R.mean(axis=0)
-    return np.rad2deg(np.sqrt(np.einsum("kai,kai->i", D, D) / len(R)))
-
-
 def plan_poses(
     camera: Camera,
     target: Target,
@@ -449,7 +443,7 @@ def plan_poses(
         pivot=pivot,
         sigma_px=float(sigma_px),
         n_poses=int(len(R)),
-        rotation_spread_deg=_axis_spread_deg(R),
+        rotation_spread_deg=axis_spread_deg(R),
         warnings=tuple(warnings),
         suggestions=suggestions,
     )

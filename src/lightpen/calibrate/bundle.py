@@ -31,10 +31,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..camera import Camera
 from ..geometry import rotvec_to_matrix
+from ..pose import pnp_candidates
 
 __all__ = [
     "Linearization",
@@ -44,8 +46,10 @@ __all__ = [
     "normal_blocks",
     "frame_information",
     "refine_frames",
+    "pose_candidates",
     "point_leverage",
     "rotation_spread",
+    "axis_spread_deg",
     "unobservable_directions",
     "unobservable_message",
 ]
@@ -99,7 +103,8 @@ class NormalBlocks:
 
 
 def _camera_points(leds, tip, pivot, rotations):
-    Y = np.einsum("kij,nj->kni", rotations, np.asarray(leds) - np.asarray(tip))
+    X = np.asarray(leds, dtype=np.float64) - np.asarray(tip, dtype=np.float64)
+    Y = X @ np.swapaxes(np.asarray(rotations, dtype=np.float64), 1, 2)  # (K, N, 3): R_k X_i
     q = np.asarray(pivot, dtype=np.float64)
     return Y, Y + (q[:, None, :] if q.ndim == 2 else q)
 
@@ -243,7 +248,10 @@ def point_leverage(lin: Linearization, weights: np.ndarray, T: np.ndarray | None
     w = np.asarray(weights, dtype=np.float64)
     blk = normal_blocks(lin, w)
     T = np.eye(6) if T is None else T
-    Ainv = np.linalg.pinv(blk.A, hermitian=True)
+    try:
+        Ainv = np.linalg.inv(blk.A)
+    except np.linalg.LinAlgError:
+        Ainv = np.linalg.pinv(blk.A, hermitian=True)
     AiB = Ainv @ blk.B
     S = blk.C.sum(axis=0) - np.einsum("kai,kaj->ij", blk.B, AiB)
     Sr = T.T @ S @ T
@@ -255,6 +263,42 @@ def point_leverage(lin: Linearization, weights: np.ndarray, T: np.ndarray | None
     JxP = Jr @ Prx[:, None] + Jx @ Pxx  # (K, N, 2, 6)
     H = JrP @ np.swapaxes(Jr, -1, -2) + JxP @ np.swapaxes(Jx, -1, -2)
     return H * w[..., None, None]
+
+
+def pose_candidates(leds: np.ndarray, xn: np.ndarray) -> list:
+    """Starting poses of one frame for :func:`refine_frames`.
+
+    IPPE's solutions (:func:`lightpen.pose.pnp_candidates`); where IPPE finds none, OpenCV's
+    SQPnP. IPPE goes through a homography, which the paper's bar does not determine when one of
+    its two off-line LEDs is missing (6 collinear LEDs and 1 off the line), although the pose
+    is determined.
+
+    Parameters
+    ----------
+    leds : ndarray of shape (M, 3)
+        Seen LEDs, target frame.
+    xn : ndarray of shape (M, 2)
+        Their undistorted normalized image points.
+
+    Returns
+    -------
+    list of (R, t)
+        target2camera rotations (3, 3) and translations (3,), in front of the camera.
+    """
+    c = [(x.R, x.t) for x in pnp_candidates(leds, xn)]
+    if c:
+        return c
+    try:
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3),
+            np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2),
+            np.eye(3),
+            None,
+            flags=cv2.SOLVEPNP_SQPNP,
+        )
+    except cv2.error:
+        return []
+    return [(cv2.Rodrigues(r)[0], t.ravel()) for r, t in zip(rvecs, tvecs) if t.ravel()[2] > 0]
 
 
 def _mix(mask: np.ndarray, new: Linearization, old: Linearization) -> Linearization:
@@ -386,6 +430,22 @@ def rotation_spread(rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     M = np.einsum("kai,kaj->ij", D, D) / max(len(R), 1)
     ev, V = np.linalg.eigh(M)
     return np.sqrt(np.clip(ev, 0.0, None)), V
+
+
+def axis_spread_deg(rotations: np.ndarray) -> np.ndarray:
+    """RMS rotation (deg, small-angle) that the poses give the target's x, y and z axes.
+
+    The diagonal of the matrix of :func:`rotation_spread`, in degrees.
+
+    Returns
+    -------
+    ndarray of shape (3,)
+    """
+    R = np.asarray(rotations, dtype=np.float64)
+    if len(R) == 0:
+        return np.zeros(3)
+    D = R - R.mean(axis=0)
+    return np.rad2deg(np.sqrt(np.einsum("kai,kai->i", D, D) / len(R)))
 
 
 _AXES = "xyz"

@@ -8,36 +8,45 @@ likelihood estimate, and its covariance sigma^2 [S^-1]_pp reaches the Cramer-Rao
 
 Pipeline:
 
-1. Initialisation. Per frame, PnP (IPPE's two solutions for the planar target, each refined by
-   LM); a frame whose best pose fits much worse than the others is retried leaving each LED out
-   (a reflection taken for an LED). The algebraic pivot solution (robustly reweighted) gives p and
-   q. Each frame then keeps the IPPE solution that, with its rotation refined under the pivot
-   constraint, reprojects best.
+1. Initialisation. Per frame, PnP (IPPE's two solutions for the planar target), each refined
+   in raw pixels; a frame whose best pose fits more than 5 times worse than the median is
+   retried leaving each LED out (a reflection taken for an LED), and the point that makes it fit
+   3 times better becomes a suspect that sits out the flip choice. The algebraic pivot solution
+   (Huber-reweighted on the pose residuals) gives p and q. Each frame then keeps the IPPE
+   solution that, with its rotation refined under the pivot constraint, reprojects best; after
+   the first joint fit, frames that fit worse than most try the other solution again.
 2. Observability. The rotation spread (:func:`lightpen.calibrate.bundle.rotation_spread`) says
    how much the poses turn each direction of the target frame; the tip's component along a
    direction is determined only through that motion. A direction turned by less than
-   ``min_rotation_spread_deg`` (default 5 deg RMS) is declared not observable: it keeps the
-   target file's nominal value, the other unknowns are fitted with it held, its standard
-   deviation is reported as infinite and a warning names the missing motion. The threshold is a
-   model-error argument: a pivot with a few hundredths of a millimetre of play, or a camera
-   calibration error of the same size on the pivot, moves the tip along a direction turned by
-   an RMS angle theta by about play / theta, i.e. > 10 times the play below 5 deg, so below it
-   the number would be governed by the model's flaws rather than by the data. A direction whose
-   information is numerically singular (relative eigenvalue < 1e-12 of the Jacobi-scaled Schur
-   complement) is treated the same way.
-3. Robust fit. Levenberg-Marquardt with iteratively reweighted least squares on the per-point
-   residual length (Huber or Cauchy loss; scale = ``loss_scale`` times a robust noise estimate
-   from the median residual, corrected for the degrees of freedom).
-4. Rejection. With the fitted noise sigma: a point whose squared residual length, over
-   sigma^2 (1 - leverage), exceeds the chi^2(2) quantile at 1 - alpha / M (M points, alpha =
-   ``false_rejection_rate``: the chance that a clean session loses any point) is rejected; a
-   frame with more than a third of its points rejected, or whose remaining residual RMS exceeds
-   the chi^2(dof_k) / dof_k quantile at 1 - alpha / K, is rejected whole (the tip slipped in the
-   cone). Thresholds can be given in units of sigma instead. Rejection and refit repeat until
-   nothing changes.
-5. Final fit. Plain least squares on the inliers (the ML estimate under Gaussian noise), then
-   sigma_hat^2 = SSR / (2M - 3K - 6) and tip_cov = sigma_hat^2 [S^-1]_pp, and a last rejection
-   check with sigma_hat.
+   ``min_rotation_spread_deg`` (default 5 deg RMS) is declared not observable: its standard
+   deviation is reported as infinite and a warning names the missing motion; it is still
+   fitted, so that the other axes stay unbiased and their standard deviations include its
+   uncertainty. The threshold is a model-error argument: a pivot with a few hundredths of a
+   millimetre of play, or a camera calibration error of that size at the pivot, moves the tip
+   along a direction turned by an RMS angle theta by about play / theta, more than 10 times the
+   play below 5 deg: there the number would be governed by the model's flaws, not by the data.
+   A direction turned by less than 1e-3 deg carries no information at all (its bound is 1e4
+   times the others' or more): it is held at the target file's nominal value, and a warning
+   says so. An axis left numerically singular in the information matrix (relative eigenvalue
+   below 1e-12 after Jacobi scaling) gets an infinite standard deviation too.
+3. Robust fit. Levenberg-Marquardt with iteratively reweighted least squares on each point's
+   residual length (Huber or Cauchy loss), at ``loss_scale`` times a robust noise estimate
+   (Huber's proposal-2 scale of the leverage-standardized residuals), re-estimated until stable.
+4. Rejection, with the fitted noise sigma and the standardized squared residual of each point,
+   e = r^T (I - H)^-1 r / sigma^2 (H: the point's 2 x 2 block of the hat matrix; e is chi^2(2)
+   under Gaussian noise, whatever the point's leverage): a point with e above the chi^2(2)
+   quantile at 1 - alpha / M (M points, alpha = ``false_rejection_rate``, the chance that a
+   clean session loses any point) is rejected; a frame with more than a third of its points
+   rejected, or whose remaining residual RMS exceeds the chi^2(dof_k) / dof_k quantile at
+   1 - alpha / K (dof_k from the leverages), is rejected whole (the tip slipped in the cone).
+   Thresholds can be given in units of sigma instead. Rejection and refit repeat until nothing
+   changes. These rejections are provisional: the noise estimate of a robust fit runs a few
+   per cent low.
+5. Final fit. Plain least squares on the inliers (the ML estimate under Gaussian noise) and
+   sigma_hat^2 = SSR / (2M - 3K - 6); the robust phase's rejections are retested against it
+   (a rejected point at its prediction residual, a rejected frame with its rotation refitted)
+   and put back if they pass; a last rejection loop with sigma_hat; then
+   tip_cov = sigma_hat^2 [S^-1]_pp from the Schur complement S.
 
 The Levenberg-Marquardt solver is written here rather than taken from SciPy because the
 rotations live on a manifold (left-multiplicative updates R_k <- exp([d_k]x) R_k), and the
@@ -56,14 +65,15 @@ from ..camera import Camera
 from ..errors import DegenerateError, InputError
 from ..geometry import rotvec_to_matrix
 from ..observations import Frame
-from ..pose import pnp_candidates
 from ..target import Target
-from .bounds import crlb
+from .bounds import SINGULAR_REL, crlb
 from .bundle import (
+    axis_spread_deg,
     frame_information,
     linearize,
     normal_blocks,
     point_leverage,
+    pose_candidates,
     refine_frames,
     unobservable_directions,
 )
@@ -75,7 +85,6 @@ __all__ = ["MLOptions", "calibrate_ml"]
 
 _LOSSES = ("huber", "cauchy", "linear")
 _DEFAULT_SCALE = {"huber": 1.345, "cauchy": 2.385, "linear": np.inf}
-_SINGULAR_REL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -291,7 +300,7 @@ def _refine_poses(camera, leds, R, t, uv, mask):
     """Refine target2camera poses in raw pixels (OpenCV's LM on normalized points stops early
     on this weakly conditioned target); returns (R, t, rms_px)."""
     R1, t1, cost, _ = refine_frames(
-        camera, leds, np.zeros(3), t, R, uv, mask, max_iterations=20, tolerance=1e-8
+        camera, leds, np.zeros(3), t, R, uv, mask, max_iterations=10, tolerance=1e-6
     )
     n = np.maximum(mask.sum(axis=1), 1)
     return R1, t1, np.sqrt(cost / n)
@@ -302,10 +311,11 @@ def _pnp(leds, pf: PreparedFrame, drop: int | None = None):
     keep = np.ones(pf.index.size, dtype=bool)
     if drop is not None:
         keep[drop] = False
-    c = pnp_candidates(leds[pf.index[keep]], pf.xn[keep])
+    obj, xn = leds[pf.index[keep]], pf.xn[keep]
+    c = pose_candidates(obj, xn)
     uv = np.full((leds.shape[0], 2), np.nan)
     uv[pf.index[keep]] = pf.uv[keep]
-    return [(x.R, x.t, uv) for x in c]
+    return [(R, t, uv) for R, t in c]
 
 
 def _refine_all(camera, leds, jobs: list) -> list:
@@ -837,7 +847,7 @@ def _covariance(camera, st: _State, sigma: float):
     Sr = T.T @ S @ T
     d = np.sqrt(np.maximum(np.diag(Sr), 1e-300))
     ev, W = np.linalg.eigh(Sr / np.outer(d, d))
-    good = ev > _SINGULAR_REL * ev.max()
+    good = ev > SINGULAR_REL * ev.max()
     Wg = W[:, good] / d[:, None]
     cov6 = sigma**2 * (T @ (Wg / ev[good]) @ Wg.T @ T.T)
     # Directions of the tip that are fixed (gauge) or numerically singular.
@@ -867,10 +877,9 @@ def _result(camera, target, st, sigma, dof, warnings, rejected, points, frame_rm
     idx = np.flatnonzero(st.active)
     _, s, ok = _residual_lengths(camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx], st.mask[idx])
     rms_px = float(np.sqrt(np.mean(s[ok] ** 2)))
-    bound = crlb(camera, target, st.p, st.q, st.R[idx], sigma, seen=st.mask[idx] & ok)
-    R = st.R[idx]
-    D = R - R.mean(axis=0)
-    spread_axes = np.rad2deg(np.sqrt(np.einsum("kai,kai->i", D, D) / len(R)))
+    # (computed at unit noise and scaled: the fitted sigma of noise-free data may be 0)
+    bound = crlb(camera, target, st.p, st.q, st.R[idx], 1.0, seen=st.mask[idx] & ok) * sigma**2
+    spread_axes = axis_spread_deg(st.R[idx])
     if not st.converged:
         warnings.append("Levenberg-Marquardt stopped at max_iterations before converging")
     n_rej = len(rejected)
