@@ -10,9 +10,9 @@
 * :func:`basis_hypotheses`: for other planar targets, homographies from every ordered 4-tuple of
   spots onto the best-conditioned 4-LED sets.
 
-Each hypothesis is a starting assignment of 4 LEDs with the count its homography predicts; the
-caller verifies it (:mod:`lightpen.detect.identify`). Everything is batched NumPy: there is no
-library for these projective-invariant searches.
+Each hypothesis is the assignment of every LED its homography predicts onto a spot, with that
+count; the caller verifies it (:mod:`lightpen.detect.identify`). Everything is batched NumPy:
+there is no library for these projective-invariant searches.
 """
 
 from __future__ import annotations
@@ -87,13 +87,17 @@ def _layout(target: Target) -> TargetLayout:
         for quad in combinations(range(n), 4):
             q = xy[list(quad)]
             areas = [
-                abs(np.cross(q[b] - q[a], q[c] - q[a])) / 2 for a, b, c in combinations(range(4), 3)
+                abs(_cross2(q[b] - q[a], q[c] - q[a])) / 2 for a, b, c in combinations(range(4), 3)
             ]
             score = min(areas) / extent**2
             if score > 1e-6:
                 bases.append((score, quad))
         bases.sort(key=lambda t: -t[0])
     return TargetLayout(line, s, np.setdiff1d(np.arange(n), line), tuple(q for _, q in bases))
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
 
 
 def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
@@ -233,11 +237,17 @@ def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 def score_homographies(
     H: np.ndarray, xy: np.ndarray, Q: np.ndarray, tol: float, facing: str
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """How many LEDs ``xy`` (N, 2) each homography (K, 3, 3) predicts within ``tol`` of a spot.
 
     A homography that puts the line at infinity between LEDs, or shows the target from the side
-    its LEDs do not face (see ``facing_sign``), counts 0.
+    its LEDs do not face (see :func:`facing_sign`), counts 0.
+
+    Returns
+    -------
+    counts : ndarray of shape (K,)
+    pred : ndarray of shape (K, N, 2)
+        Predicted LED points.
     """
     p = np.einsum("kij,nj->kni", H, np.column_stack([xy, np.ones(len(xy))]))
     w = p[..., 2]
@@ -251,7 +261,25 @@ def score_homographies(
             pred[..., None, 0] - Q[None, None, :, 0], pred[..., None, 1] - Q[None, None, :, 1]
         )
         hit = np.nan_to_num(D.min(axis=2), nan=np.inf) <= tol
-    return np.where(valid, hit.sum(axis=1), 0)
+    return np.where(valid, hit.sum(axis=1), 0), pred
+
+
+def greedy_assign(pred: np.ndarray, Q: np.ndarray, tol: float) -> np.ndarray:
+    """Assign each predicted LED (N, 2) to the nearest free spot of Q (M, 2) within ``tol``,
+    closest pairs first; -1 where none."""
+    out = np.full(len(pred), -1)
+    if len(Q) == 0:
+        return out
+    with np.errstate(invalid="ignore"):
+        D = np.hypot(pred[:, None, 0] - Q[None, :, 0], pred[:, None, 1] - Q[None, :, 1])
+        ii, jj = np.nonzero(D <= tol)
+    used = set()
+    for k in np.argsort(D[ii, jj], kind="stable"):
+        i, j = ii[k], jj[k]
+        if out[i] < 0 and j not in used:
+            out[i] = j
+            used.add(j)
+    return out
 
 
 def facing_sign(jac_det, facing: str):
@@ -304,7 +332,7 @@ def bar_hypotheses(
     if not line_hyps or len(layout.off) < 2:
         return [], 0
     best_line = max(c for c, _ in line_hyps)
-    src, dst, starts = [], [], []
+    src, dst = [], []
     for count, a in line_hyps:
         if count < best_line - 1:
             continue
@@ -322,14 +350,11 @@ def bar_hypotheses(
             )
             src.append(np.broadcast_to(xy[leds4], (len(pairs), 4, 2)))
             dst.append(Q[spots4])
-            start = np.full((len(pairs), n), -1)
-            start[:, leds4] = spots4
-            starts.append(start)
     if not src:
         return [], best_line
     H = homographies(np.concatenate(src), np.concatenate(dst))
-    counts = score_homographies(H, xy, Q, match_tol, facing)
-    return _best(np.concatenate(starts), counts, 5, 24), best_line
+    counts, pred = score_homographies(H, xy, Q, match_tol, facing)
+    return _best(counts, pred, Q, match_tol, 5, 24), best_line
 
 
 _PAIR_CACHE: dict = {}
@@ -352,12 +377,16 @@ def _general(xy: np.ndarray, leds4: np.ndarray) -> bool:
     return _GENERAL_CACHE[key]
 
 
-def _best(starts: np.ndarray, counts: np.ndarray, min_count: int, limit: int):
-    out = []
+def _best(counts, pred, Q, tol, min_count: int, limit: int):
+    """The top hypotheses as full assignments (every LED its homography put on a spot)."""
+    out, seen = [], set()
     for k in np.argsort(-counts, kind="stable")[:limit]:
         if counts[k] < min_count:
             break
-        out.append((int(counts[k]), starts[k]))
+        a = greedy_assign(pred[k], Q, tol)
+        if a.tobytes() not in seen:
+            seen.add(a.tobytes())
+            out.append((int(counts[k]), a))
     return out
 
 
@@ -376,7 +405,7 @@ def basis_hypotheses(
     ``max_spots`` spots the search (M^4 tuples) is not attempted. Arguments as
     :func:`bar_hypotheses`.
     """
-    m, n = len(Q), len(leds)
+    m = len(Q)
     if m < 4 or m > max_spots or not layout.basis:
         return []
     xy = leds[:, :2]
@@ -385,9 +414,7 @@ def basis_hypotheses(
     for quad in layout.basis[:max_bases]:
         quad = list(quad)
         src = np.ascontiguousarray(np.broadcast_to(xy[quad], (len(tuples), 4, 2)))
-        counts = score_homographies(homographies(src, Q[tuples]), xy, Q, match_tol, facing)
-        starts = np.full((len(tuples), n), -1)
-        starts[:, quad] = tuples
-        out += _best(starts, counts, 5, 10)
+        counts, pred = score_homographies(homographies(src, Q[tuples]), xy, Q, match_tol, facing)
+        out += _best(counts, pred, Q, match_tol, 5, 10)
     out.sort(key=lambda h: -h[0])
     return out

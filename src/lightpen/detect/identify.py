@@ -36,7 +36,13 @@ import numpy as np
 from ..camera import Camera
 from ..pose import Pose, in_general_position, pnp_candidates
 from ..target import Target
-from .hypotheses import bar_hypotheses, basis_hypotheses, facing_sign, target_layout
+from .hypotheses import (
+    bar_hypotheses,
+    basis_hypotheses,
+    facing_sign,
+    greedy_assign,
+    target_layout,
+)
 from .options import DetectOptions
 
 __all__ = ["Identification", "identify"]
@@ -128,10 +134,10 @@ class _Geometry:
             if not facing_sign(sign * np.linalg.det(H), self.facing):
                 return None, None
             return p[:, :2] / p[:, 2:3], None
-        if not self.planar:
-            poses = pnp_candidates(self.leds[idx], pts)
+        if refine or not self.planar:
+            poses = pnp_candidates(self.leds[idx], pts)  # both IPPE solutions, refined by LM
         else:
-            poses = _ippe(self.leds[idx], pts, refine)
+            poses = _ippe(self.leds[idx], pts)
         for pose in poses:
             P = pose.apply(self.leds)
             if np.all(P[:, 2] > 0) and facing_sign(
@@ -141,43 +147,18 @@ class _Geometry:
         return None, None
 
 
-def _ippe(leds, xn, refine: bool) -> list[Pose]:
-    """IPPE's two solutions; with ``refine``, the one that reprojects best refined by
-    Levenberg-Marquardt (a pose is needed only for the residuals of the final check)."""
+def _ippe(leds, xn) -> list[Pose]:
+    """IPPE's two solutions, unrefined (fast, for the re-assignment iterations)."""
     obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2)
-    K = np.eye(3)
     try:
-        _, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return []
-    out = []
-    for rv, tv in zip(rvecs, tvecs):
-        if refine:
-            rv, tv = cv2.solvePnPRefineLM(obj, img, K, None, rv.copy(), tv.copy(), _LM_CRITERIA)
-        R, _ = cv2.Rodrigues(rv)
-        out.append(Pose(R, tv.ravel()))
-    return out
+    return [Pose(cv2.Rodrigues(rv)[0], tv.ravel()) for rv, tv in zip(rvecs, tvecs)]
 
 
-_LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-12)
 _DETERMINED: dict = {}
-
-
-def _greedy(pred: np.ndarray, P: np.ndarray, tol: float) -> np.ndarray:
-    """Assign each predicted LED to the nearest free spot within ``tol``, closest pairs first."""
-    out = np.full(len(pred), -1)
-    if len(P) == 0:
-        return out
-    D = np.hypot(pred[:, None, 0] - P[None, :, 0], pred[:, None, 1] - P[None, :, 1])
-    ii, jj = np.nonzero(D <= tol)
-    used = set()
-    for k in np.argsort(D[ii, jj], kind="stable"):
-        i, j = ii[k], jj[k]
-        if out[i] < 0 and j not in used:
-            out[i] = j
-            used.add(j)
-    return out
 
 
 @dataclass(frozen=True)
@@ -202,7 +183,7 @@ def _verify(geo: _Geometry, assign: np.ndarray, Q: np.ndarray) -> _Verified | No
         pred, _ = geo.predict(idx, Q[assign[idx]])
         if pred is None:
             return None
-        new = _greedy(pred, Q, geo.match_tol)
+        new = greedy_assign(pred, Q, geo.match_tol)
         if np.array_equal(new, assign):
             break
         assign = new
@@ -296,7 +277,7 @@ def identify(
         have = np.all(np.isfinite(s), axis=1)
         if have.sum() >= 4:
             start = np.full(n, -1)
-            start[have] = _greedy(s[have], P, options.track_radius_px)
+            start[have] = greedy_assign(s[have], P, options.track_radius_px)
             v = _verify(geo, start, Q)
             if v is not None and geo.redundant(np.flatnonzero(v.assign >= 0)):
                 return accepted(v, True)

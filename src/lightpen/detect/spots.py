@@ -3,9 +3,10 @@
 Steps, each a pass over as little of the frame as it can:
 
 1. :func:`background_stats`: robust background level and noise from a sub-sampled grid of the
-   frame (about 16000 pixels, in 8 x 8 tiles): the threshold is the brightest tile's median
-   background plus ``threshold_sigma`` robust noise stds (1.4826 x the median absolute deviation
-   from each tile's median, so a background gradient does not inflate it).
+   frame (about 16000 pixels): a plane through the medians of 8 x 8 tiles models the
+   background (and its gradient); the threshold is the plane's highest value plus
+   ``threshold_sigma`` robust noise stds (1.4826 x the median absolute deviation about the
+   plane).
 2. :func:`candidate_windows`: one pass of ``cv2.compare`` + ``cv2.findNonZero`` over every
    ``scan_rows``-th row finds the bright pixels; they are grouped into windows by the connected
    components of a coarse grid of ``cell`` x ``cell`` px cells.
@@ -51,7 +52,7 @@ class BackgroundStats:
     Parameters
     ----------
     level : float
-        Median background (the brightest tile's).
+        Highest value of the fitted background plane.
     noise : float
         Robust std of the background noise.
     threshold : float
@@ -134,6 +135,10 @@ def _saturation_level(image: np.ndarray, options: DetectOptions) -> float:
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
     """Background level, noise and spot threshold of a frame (see the module notes).
 
+    The background is modelled as a plane fitted to the medians of 8 x 8 tiles of a sub-sampled
+    grid (tiles far off the plane, such as glare, left out); the level is the plane's highest
+    value in the frame and the noise the robust std of the samples about the plane.
+
     Raises
     ------
     FrameRejected
@@ -141,23 +146,31 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     """
     H, W = image.shape
     step = max(1, int(np.sqrt(H * W / 16384.0)))
-    s = image[step // 2 :: step, step // 2 :: step]
+    s = image[step // 2 :: step, step // 2 :: step].astype(np.float32)
     ny, nx = s.shape
+    sat = _saturation_level(image, options)
+    if np.mean(s >= sat) > 0.5:
+        raise FrameRejected("over-exposed: most of the frame is saturated")
     ty, tx = max(1, min(8, ny // 8)), max(1, min(8, nx // 8))
     by, bx = ny // ty, nx // tx
-    tiles = (
-        s[: ty * by, : tx * bx]
-        .reshape(ty, by, tx, bx)
-        .transpose(0, 2, 1, 3)
-        .reshape(ty * tx, by * bx)
-        .astype(np.float32)
-    )
-    sat = _saturation_level(image, options)
-    if np.mean(tiles >= sat) > 0.5:
-        raise FrameRejected("over-exposed: most of the frame is saturated")
-    med = np.median(tiles, axis=1)
-    noise = 1.4826 * float(np.median(np.abs(tiles - med[:, None])))
-    level = float(med.max())
+    tiles = s[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3)
+    med = np.median(tiles.reshape(ty * tx, by * bx), axis=1)
+    # Tile centres in frame pixels, a plane through the medians (robust refit without outliers).
+    cy = (np.arange(ty) * by + (by - 1) / 2) * step + step // 2
+    cx = (np.arange(tx) * bx + (bx - 1) / 2) * step + step // 2
+    gy, gx = np.meshgrid(cy, cx, indexing="ij")
+    A = np.column_stack([np.ones(ty * tx), gx.ravel() / W, gy.ravel() / H])
+    keep = np.ones(len(med), bool)
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(A[keep], med[keep], rcond=None)
+        r = med - A @ coef
+        spread = 1.4826 * np.median(np.abs(r[keep] - np.median(r[keep])))
+        keep = np.abs(r) <= max(3.0 * spread, 1.0)
+    ys = (np.arange(ny) * step + step // 2) / H
+    xs = (np.arange(nx) * step + step // 2) / W
+    resid = s - (coef[0] + coef[1] * xs[None, :] + coef[2] * ys[:, None])
+    noise = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
+    level = float(coef[0] + max(coef[1], 0.0) + max(coef[2], 0.0))  # highest corner
     threshold = level + max(options.threshold_sigma * noise, options.min_contrast)
     if threshold >= sat:
         raise FrameRejected(

@@ -94,7 +94,8 @@ class RenderOptions:
     occlude_prob : float
         Probability that each LED is hidden in a frame (on top of the scene's own unseen LEDs).
     reflections : int
-        Per frame: dim LED-like ghosts beside random LEDs (20-50 % of the LED's level).
+        Per frame: dim LED-like ghosts beside random LEDs (20-50 % of the LED's level, 0.6-1
+        of its size, 0-3 radii clear of it).
     second_lights : int
         Per frame: LED-like lights of 0.6-1.5 LED diameters anywhere in the frame.
     hot_pixels : int
@@ -382,32 +383,38 @@ def render_frame(
 
 
 def _distractors(uv, maps, level, options: RenderOptions, W, H, rng) -> list:
-    """Reflections beside LEDs and second lights, kept clear of the LEDs' own spots."""
+    """Reflections beside LEDs and second lights, clear of the LEDs' spots and of each other
+    (a distractor with no free place after 20 draws is left out)."""
     out = []
     if len(uv) == 0:
         return out
     radius = np.sqrt(np.abs(np.linalg.det(maps))).mean()  # mean LED radius in the image, px
-    clear = 2.2 * radius + 4.0 * options.psf_sigma_px + 2.0
+    gap = 4.0 * options.psf_sigma_px + 2.0
+    placed = [(c, radius) for c in uv]
 
     def free(c, r):
-        return bool(np.all(np.hypot(*(uv - c).T) > clear + r)) and 0 <= c[0] < W and 0 <= c[1] < H
+        inside = r + gap <= c[0] < W - r - gap and r + gap <= c[1] < H - r - gap
+        return inside and all(np.hypot(*(c - q)) > r + rq + gap for q, rq in placed)
 
     for _ in range(int(options.reflections)):
         for _attempt in range(20):
             i = rng.integers(len(uv))
-            ang = rng.uniform(0, 2 * np.pi)
             scale = rng.uniform(0.6, 1.0)
-            c = uv[i] + rng.uniform(2.5, 5.0) * radius * np.array([np.cos(ang), np.sin(ang)])
+            ang = rng.uniform(0, 2 * np.pi)
+            dist = (1.0 + scale) * radius + gap + rng.uniform(0.0, 3.0) * radius
+            c = uv[i] + dist * np.array([np.cos(ang), np.sin(ang)])
             if free(c, scale * radius):
                 out.append((c, scale * maps[i], rng.uniform(0.2, 0.5) * level[i]))
+                placed.append((c, scale * radius))
                 break
     for _ in range(int(options.second_lights)):
         for _attempt in range(20):
             r = rng.uniform(0.6, 1.5) * radius
-            c = np.array([rng.uniform(r + 8, W - r - 8), rng.uniform(r + 8, H - r - 8)])
+            c = np.array([rng.uniform(0, W), rng.uniform(0, H)])
             if free(c, r):
                 lev = rng.uniform(0.5, 1.0) * options.led_level * options.full_well
                 out.append((c, r * np.eye(2), lev))
+                placed.append((c, r))
                 break
     return out
 

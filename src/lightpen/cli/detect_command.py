@@ -1,0 +1,102 @@
+"""``lightpen detect``: find and identify the target's LEDs in images, write observations."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from ..camera import load_camera
+from ..detect import CENTRING_METHODS, DetectOptions, detect_images, expand_paths
+from ..errors import InputError
+from ..fileio import write_json
+from ..observations import frames_to_json
+from ..target import load_target
+from ._common import check_outputs
+
+PROGRESS_MIN_FILES = 20
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "detect",
+        help="find the LEDs in image files and write an observations file",
+        description="Find the target's LEDs in grey 8- or 16-bit images (files, folders or glob "
+        "patterns), centre them to sub-pixel precision, tell which LED is which, and write an "
+        "observations JSON. Each frame is named after its file without the extension. Frames "
+        "that cannot be used are listed with the reason. With --camera (advised), "
+        "identification is checked by a full pose on undistorted points.",
+    )
+    p.add_argument("images", nargs="+", metavar="IMAGES", help="image files, folders or globs")
+    p.add_argument("--target", required=True, metavar="FILE", help="target YAML")
+    p.add_argument("--camera", metavar="FILE", help="camera YAML/JSON (advised)")
+    p.add_argument("--out", required=True, metavar="OBSERVATIONS.json", help="output file")
+    p.add_argument("--group", type=int, choices=(1, 2), help="set this group on every frame")
+    p.add_argument(
+        "--centring",
+        choices=CENTRING_METHODS,
+        default="centroid",
+        help="sub-pixel centre: weighted centroid (default), Gaussian or blurred-disc fit",
+    )
+    p.add_argument(
+        "--threshold-sigma",
+        type=float,
+        default=DetectOptions.threshold_sigma,
+        metavar="K",
+        help="spot threshold in background noise stds (default %(default)g)",
+    )
+    p.add_argument("--track", action="store_true", help="search near the last frame's LEDs")
+    p.add_argument(
+        "--colour",
+        choices=("reject", "convert"),
+        default="reject",
+        help="what to do with colour images (default reject)",
+    )
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.set_defaults(func=run)
+
+
+def _progress(stream):
+    def show(done: int, total: int) -> None:
+        width = 30
+        filled = width * done // total
+        stream.write(f"\rdetect [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        if done == total:
+            stream.write("\n")
+        stream.flush()
+
+    return show
+
+
+def run(args) -> int:
+    files, _ = expand_paths(args.images)
+    check_outputs({"--out": args.out}, [args.target, args.camera, *files])
+    if os.path.exists(args.out) and not args.force:
+        raise InputError("already exists; use --force to replace it", args.out)
+    if not args.threshold_sigma > 0:
+        raise InputError(f"must be positive, got {args.threshold_sigma:g}", "--threshold-sigma")
+    target = load_target(args.target)
+    camera = load_camera(args.camera) if args.camera else None
+    options = DetectOptions(
+        centring=args.centring,
+        threshold_sigma=args.threshold_sigma,
+        track=args.track,
+        colour=args.colour,
+    )
+    progress = _progress(sys.stderr) if len(files) >= PROGRESS_MIN_FILES else None
+    frames, rejected = detect_images(args.images, target, camera, options, args.group, progress)
+    if not frames:
+        first = next(iter(rejected.items()), ("", ""))
+        raise InputError(
+            f"no usable frame in {len(rejected)} inputs (first: {first[0]}: {first[1]})",
+            args.images[0] if len(args.images) == 1 else "IMAGES",
+        )
+    doc = frames_to_json(frames)
+    doc["rejected"] = dict(rejected)
+    write_json(args.out, doc)
+    print(f"lightpen detect: {len(frames)} frames identified, {len(rejected)} rejected")
+    for name, reason in rejected.items():
+        print(f"  rejected {name}: {reason}")
+    if camera is None:
+        print("  (no --camera: identities were checked by homographies on raw pixels)")
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,205 @@
+"""LED identification from the target's geometry: every identity checked against the truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lightpen.camera import Camera
+from lightpen.detect import DetectOptions, identify
+from lightpen.detect.hypotheses import target_layout
+from lightpen.simulate import PoseSpec, preset, simulate_session
+from lightpen.target import Target, builtin_target
+
+# Centring noise of these synthetic spots, px (what the detector gives on bright LEDs).
+NOISE_PX = 0.02
+# An identity is right if the reported point is the LED's own spot: distractors are kept
+# 30 px (a spot diameter) from every LED, noise is 0.02 px, so 0.2 px separates the two.
+SAME_SPOT_PX = 0.2
+
+
+def _scene(rng, **changes):
+    spec = preset("paper-experiment", rng)
+    return simulate_session(dataclasses.replace(spec, **changes), rng)
+
+
+def _spots(rng, pts, occlude=0.0, n_distractors=0, camera=None):
+    """Detected spots: seen LEDs with noise, minus occluded ones, plus distractors of which
+    half lie near the bar (the hard case), in random order."""
+    seen = np.isfinite(pts[:, 0]) & (rng.random(len(pts)) >= occlude)
+    P = [pts[seen] + NOISE_PX * rng.standard_normal((seen.sum(), 2))]
+    known = pts[np.isfinite(pts[:, 0])]
+    for j in range(n_distractors):
+        if j % 2 == 0:
+            a, b = rng.choice(len(known), 2, replace=False)
+            q = known[a] + rng.uniform(-0.2, 1.2) * (known[b] - known[a]) + rng.normal(0, 15, 2)
+        else:
+            q = rng.uniform([0, 0], [camera.width, camera.height])
+        if np.hypot(*(known - q).T).min() > 30:
+            P.append(q[None])
+    P = np.vstack(P)
+    return P[rng.permutation(len(P))], seen
+
+
+def _wrong(result, pts) -> int:
+    err = np.hypot(*(result.points - pts).T)
+    return int(np.sum((result.index >= 0) & ~(err < SAME_SPOT_PX)))
+
+
+def test_clean_frames_all_identified():
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        s = _scene(rng)
+        cam, tgt = s.spec.camera, s.spec.target
+        for pts in s.truth.points:
+            P, seen = _spots(rng, pts)
+            r = identify(P, tgt, cam)
+            if seen[2] and seen[6] and seen.sum() >= 5:  # both LEDs off the bar visible
+                assert r.ok, r.reason
+                assert r.n_found == seen.sum() and _wrong(r, pts) == 0
+                assert r.max_px < 0.1  # residuals at the noise level, 0.02 px
+            assert r.pose is None or r.ok
+
+
+def test_any_in_plane_orientation_and_steep_tilts():
+    # gamma all around the circle (the bar upside down, sideways) and tilts up to 50 deg.
+    rng = np.random.default_rng(2)
+    poses = tuple(PoseSpec(None, float(g), float(b)) for g, b in zip(
+        np.linspace(0, 345, 24), np.tile([0.0, 25.0, -40.0, 50.0], 6)))  # fmt: skip
+    spec = dataclasses.replace(
+        preset("paper-experiment", rng), poses=poses, clip_to_image=False, angle_noise_deg=0.0
+    )
+    cam = spec.camera
+    big = Camera(cam.camera_matrix, cam.dist_coeffs, 8000, 8000)  # room for every orientation
+    s = simulate_session(dataclasses.replace(spec, camera=big), rng)
+    for pts in s.truth.points:
+        P, _ = _spots(rng, pts)
+        r = identify(P, s.spec.target, big)
+        assert r.ok, r.reason
+        assert r.n_found == 8 and _wrong(r, pts) == 0
+
+
+def test_distractors_and_occlusions_never_give_a_wrong_identity():
+    rng = np.random.default_rng(3)
+    accepted = total = 0
+    for _ in range(4):
+        s = _scene(rng)
+        cam, tgt = s.spec.camera, s.spec.target
+        for pts in s.truth.points:
+            P, seen = _spots(rng, pts, occlude=0.15, n_distractors=8, camera=cam)
+            r = identify(P, tgt, cam)
+            total += 1
+            if r.ok:
+                accepted += 1
+                assert _wrong(r, pts) == 0
+                assert r.n_found == int(np.count_nonzero(seen))  # every visible LED found
+            else:
+                assert r.reason
+    # With 15 % occlusion both LEDs off the bar are seen in ~72 % of frames.
+    assert accepted > 0.5 * total
+
+
+def test_single_led_off_the_bar_is_rejected_with_the_reason():
+    rng = np.random.default_rng(4)
+    s = _scene(rng)
+    pts = s.truth.points[3].copy()
+    pts[6] = np.nan  # LED 7 hidden: LED 3's place across the bar is unverifiable
+    P, _ = _spots(rng, pts)
+    r = identify(P, s.spec.target, s.spec.camera)
+    assert not r.ok and "off it" in r.reason
+    assert np.all(r.index == -1) and np.all(np.isnan(r.points))
+
+
+def test_without_a_camera_the_paper_bar_is_not_verifiable():
+    # A homography has two more degrees of freedom than a pose: the bar's two off-line LEDs are
+    # not over-determined, so identities are not reported (with the reason).
+    rng = np.random.default_rng(5)
+    s = _scene(rng)
+    P, _ = _spots(rng, s.truth.points[2])
+    r = identify(P, s.spec.target, None)
+    assert not r.ok and "camera" in r.reason
+
+
+def test_general_planar_target_without_camera():
+    # Six LEDs in general position: every LED is over-determined by a homography of the others.
+    leds = np.array([[0, 0, 0], [120, 10, 0], [60, 90, 0], [-30, 70, 0], [150, 80, 0],
+                     [40, 40, 0]], float)  # fmt: skip
+    tgt = Target("hexa", leds)
+    assert target_layout(tgt).line.size < 4
+    rng = np.random.default_rng(6)
+    spec = dataclasses.replace(
+        preset("paper-experiment", rng),
+        target=tgt,
+        true_tip=np.zeros(3),
+        pivot=np.array([0.0, 0.0, 1500.0]),
+        clip_to_image=False,
+    )
+    s = simulate_session(spec, rng)
+    for pts in s.truth.points[::3]:
+        P, seen = _spots(rng, pts, occlude=0.1, n_distractors=2, camera=spec.camera)
+        r = identify(P, tgt, None)
+        if seen.sum() >= 5:
+            assert r.ok, r.reason
+        if r.ok:
+            assert _wrong(r, pts) == 0
+
+
+def test_mirror_symmetric_views_are_ambiguous_without_the_facing_rule():
+    # Without a camera, the paper's bar has a skew mirror symmetry (x, y) -> (x - 30 y, -y) that
+    # swaps LEDs 3 and 7; only the side the LEDs face tells them apart.
+    rng = np.random.default_rng(7)
+    s = _scene(rng)
+    leds = s.spec.target.leds.copy()
+    mirrored = leds.copy()
+    mirrored[:, 0] -= 30 * leds[:, 1]
+    mirrored[:, 1] *= -1
+    assert np.allclose(np.sort(mirrored[:, 0]), np.sort(leds[:, 0]))
+    P, _ = _spots(rng, s.truth.points[1])
+    r = identify(P, s.spec.target, None, DetectOptions(facing="any"))
+    assert not r.ok  # ambiguous or not verifiable: never a guess
+
+
+def test_seed_from_previous_frame():
+    rng = np.random.default_rng(8)
+    s = _scene(rng)
+    cam, tgt = s.spec.camera, s.spec.target
+    pts = s.truth.points[5]
+    prev = pts + rng.normal(0, 8, pts.shape)  # the LEDs moved by about 10 px since
+    P, _ = _spots(rng, pts, n_distractors=4, camera=cam)
+    r = identify(P, tgt, cam, seed=prev)
+    assert r.ok and r.seeded and _wrong(r, pts) == 0
+    # A seed that points at the wrong spots (each LED at its neighbour's place) is not trusted.
+    r = identify(P, tgt, cam, seed=np.roll(prev, 1, axis=0))
+    assert r.ok and not r.seeded and _wrong(r, pts) == 0
+
+
+def test_lens_distortion_with_camera():
+    rng = np.random.default_rng(9)
+    spec = preset("paper-experiment", rng)
+    cam = spec.camera
+    dist = Camera(
+        cam.camera_matrix, np.array([-0.3, 0.2, 0.001, -0.001, 0.0]), cam.width, cam.height
+    )
+    s = simulate_session(dataclasses.replace(spec, camera=dist), rng)
+    n_ok = 0
+    for pts in s.truth.points:
+        P, seen = _spots(rng, pts)
+        r = identify(P, spec.target, dist)
+        n_ok += r.ok
+        if r.ok:
+            assert _wrong(r, pts) == 0 and r.max_px < 0.1
+    assert n_ok >= 15
+
+
+@pytest.mark.parametrize("n", [0, 3])
+def test_too_few_spots(n):
+    r = identify(np.zeros((n, 2)), builtin_target(), None)
+    assert not r.ok and ("no LED-like" in r.reason or "at least 4" in r.reason)
+
+
+def test_non_planar_target_needs_camera():
+    tgt = Target("t", np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 50.0]]))
+    r = identify(np.random.default_rng(0).random((4, 2)) * 100, tgt, None)
+    assert not r.ok and "non-planar" in r.reason
