@@ -263,3 +263,19 @@ def test_bad_input():
         MLOptions(false_rejection_rate=0)
     with pytest.raises(InputError, match="point_threshold"):
         MLOptions(point_threshold=-1.0)
+
+
+def test_robust_loss_without_rejection_resists_outliers():
+    # With reject=False the Huber fit itself is the estimate: slipped frames pull it far less
+    # than plain least squares (which the previous test shows moved by > 10 std).
+    spec = preset("paper-simulation", rng=1)
+    s = simulate_session(spec, rng=51)
+    frames, _, _ = contaminate(spec, s, 51, 0.2, 0.1, 1)
+    clean = calibrate_ml(spec.camera, spec.target, s.frames)
+    plain = calibrate_ml(spec.camera, spec.target, frames, MLOptions(loss="linear", reject=False))
+    robust = calibrate_ml(spec.camera, spec.target, frames, MLOptions(loss="cauchy", reject=False))
+    assert not robust.frames_rejected and not robust.details["rejected_points"]
+    e_plain = np.max(np.abs(plain.tip - s.truth.tip) / clean.tip_std)
+    e_robust = np.max(np.abs(robust.tip - s.truth.tip) / clean.tip_std)
+    assert e_robust < e_plain / 3
+    assert np.all(np.isfinite(robust.tip_std))

@@ -103,7 +103,9 @@ class MLOptions:
     tolerance : float
         Stop when the relative decrease of the cost falls below this.
     reject : bool
-        Reject outlier frames and points.
+        Reject outlier frames and points. Without rejection and with a robust loss the robust
+        fit is the estimate (covariance from its IRLS-weighted information, approximate);
+        ``loss="linear", reject=False`` is plain least squares.
     point_threshold : float or None
         Reject a point whose residual length exceeds this many sigma; None: automatic (the
         chi^2(2) quantile at 1 - false_rejection_rate / M, e.g. 4.4 sigma for 176 points).
@@ -798,6 +800,20 @@ def calibrate_ml(
                 break
             after_rejection()
             refit(opt.loss)
+    if not opt.reject and opt.loss != "linear":
+        # No rejection asked for: the robust fit is the estimate, with the covariance of its
+        # IRLS-weighted information at the robust noise scale (an approximation).
+        sigma = robust_sigma()
+        idx = np.flatnonzero(st.active)
+        _, s, ok = _residual_lengths(
+            camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx], st.mask[idx]
+        )
+        w = ok * _irls_weight(s, opt.loss, opt.scale * max(sigma, 1e-12))
+        record_rms()
+        dof = 2 * int(ok.sum()) - _n_params(st)
+        return _result(
+            camera, target, st, sigma, dof, warnings, rejected, rejected_points, frame_rms, opt, w
+        )
     robust_frames = [int(k) for k in np.flatnonzero(~st.active)]
     robust_points = list(rejected_points)
     # Final phase: plain least squares on the inliers (the ML estimate), the robust phase's
@@ -837,11 +853,12 @@ def _sigma_hat(camera, st: _State):
     return float(np.sqrt(np.sum(s[ok] ** 2) / dof)), dof
 
 
-def _covariance(camera, st: _State, sigma: float):
+def _covariance(camera, st: _State, sigma: float, weights=None):
     """Covariance of (p, q) at the fit, and the tip axes that are not determined."""
     idx = np.flatnonzero(st.active)
     lin = linearize(camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx])
-    blk = normal_blocks(lin, st.mask[idx] & lin.in_front)
+    w = (st.mask[idx] & lin.in_front).astype(float)
+    blk = normal_blocks(lin, w if weights is None else w * weights)
     S = frame_information(blk).sum(axis=0)
     T = st.T
     Sr = T.T @ S @ T
@@ -861,8 +878,8 @@ def _covariance(camera, st: _State, sigma: float):
     return cov6, bad_axes, sing_p.shape[1]
 
 
-def _result(camera, target, st, sigma, dof, warnings, rejected, points, frame_rms, opt):
-    cov6, bad_axes, n_sing = _covariance(camera, st, sigma)
+def _result(camera, target, st, sigma, dof, warnings, rejected, points, frame_rms, opt, w=None):
+    cov6, bad_axes, n_sing = _covariance(camera, st, sigma, w)
     warnings = list(warnings)
     if n_sing:
         warnings.append(
