@@ -10,6 +10,7 @@ import pytest
 
 from lightpen.calibrate.bounds import (
     crlb,
+    crlb_for_frames,
     fisher_information,
     frame_fisher_information,
     paper_protocol,
@@ -210,3 +211,19 @@ def test_plan_bad_input():
         plan_poses(cam, TARGET, paper_protocol(), pivot=np.zeros(3), distance=1000.0)
     with pytest.raises(InputError, match="sigma_px"):
         crlb(cam, TARGET, TARGET.tip, np.array([0, 0, 1500.0]), np.eye(3)[None], float("nan"))
+
+
+def test_crlb_for_frames_matches_the_bound_at_the_truth():
+    # From the frames alone (rotations refitted at the true tip and pivot, noise fitted), the
+    # bound agrees with the one at the true rotations and known noise to the precision of the
+    # fitted sigma (280 dof: 4 % std; 15 % is nearly 4 sigma).
+    spec = preset("paper-simulation", rng=3)
+    s = simulate_session(spec, rng=4)
+    t = s.truth
+    cov, sigma = crlb_for_frames(spec.camera, spec.target, s.frames, t.tip, t.pivot)
+    ref = crlb(spec.camera, spec.target, t.tip, t.pivot, t.rotations, 0.05)
+    assert sigma == pytest.approx(0.05, rel=0.15)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), np.sqrt(np.diag(ref)), rtol=0.15)
+    cov2, _ = crlb_for_frames(spec.camera, spec.target, s.frames, t.tip, t.pivot, 0.05)
+    # rotations refitted vs true (~1e-4 rad apart): the bound agrees to 2 % of its scale
+    np.testing.assert_allclose(cov2, ref, rtol=0.02, atol=0.02 * np.max(np.diag(ref)))

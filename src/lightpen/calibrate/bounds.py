@@ -27,14 +27,18 @@ from .bundle import (
     frame_information,
     linearize,
     normal_blocks,
+    pose_candidates,
+    refine_frames,
     rotation_spread,
     unobservable_message,
 )
+from .frames import prepare_frames
 
 __all__ = [
     "fisher_information",
     "frame_fisher_information",
     "crlb",
+    "crlb_for_frames",
     "covariance_from_information",
     "pose_rotations",
     "pivot_for_distance",
@@ -176,6 +180,71 @@ def crlb(
     info = fisher_information(camera, target, tip, pivot, rotations, sigma_px, seen)
     cov = covariance_from_information(info)
     return cov if include_pivot else cov[:3, :3]
+
+
+def crlb_for_frames(
+    camera: Camera,
+    target: Target,
+    frames,
+    tip: np.ndarray,
+    pivot: np.ndarray,
+    sigma_px: float | None = None,
+) -> tuple[np.ndarray, float]:
+    """Cramer-Rao bound of the tip for the frames of a recorded session, at a given estimate.
+
+    For any calibration method's (tip, pivot): each usable frame's rotation is fitted with
+    (tip, pivot) held (every PnP candidate refined, the best kept), then :func:`crlb` at those
+    rotations with the LEDs each frame saw. Lets ``calibrate`` report the bound beside any
+    method's result.
+
+    Parameters
+    ----------
+    camera : Camera
+    target : Target
+    frames : list of Frame
+    tip : ndarray of shape (3,)
+    pivot : ndarray of shape (3,)
+    sigma_px : float, optional
+        Image noise; default fitted as sqrt(SSR / (2M - 3K - 6)) from the residuals of that fit
+        (which overstates it if the estimate is off).
+
+    Returns
+    -------
+    cov : ndarray of shape (3, 3)
+        mm^2.
+    sigma_px : float
+        The noise used.
+    """
+    tip = check_array(tip, "tip", (3,))
+    pivot = check_array(pivot, "pivot", (3,))
+    prepared, _ = prepare_frames(camera, frames)
+    leds = target.leds
+    starts, owner, uvs = [], [], []
+    for k, pf in enumerate(prepared):
+        uv = np.full((target.n_leds, 2), np.nan)
+        uv[pf.index] = pf.uv
+        for R, _ in pose_candidates(leds[pf.index], pf.xn):
+            starts.append(R)
+            owner.append(k)
+            uvs.append(uv)
+    if not starts:
+        raise InputError("no frame has a pose: the bound needs frames with 4 or more LEDs")
+    uv = np.array(uvs)
+    seen = np.all(np.isfinite(uv), axis=-1)
+    R, _, cost, _ = refine_frames(
+        camera, leds, tip, np.broadcast_to(pivot, (len(starts), 3)), np.array(starts), uv,
+        seen.astype(float), free_pivot=False,
+    )  # fmt: skip
+    owner = np.array(owner)
+    best = [int(np.flatnonzero(owner == k)[np.argmin(cost[owner == k])]) for k in np.unique(owner)]
+    R, seen, cost = R[best], seen[best], cost[best]
+    if sigma_px is None:
+        dof = 2 * int(seen.sum()) - 3 * len(best) - 6
+        if dof <= 0:
+            raise InputError("too few frames to fit the image noise; give sigma_px")
+        sigma_px = float(np.sqrt(cost.sum() / dof))
+    cov = crlb(camera, target, tip, pivot, R, 1.0, seen=seen) * sigma_px**2
+    return cov, float(sigma_px)
 
 
 # --- planning ---------------------------------------------------------------------------------
