@@ -39,6 +39,10 @@ class DetectOptions:
     centring : str
         ``centroid`` (background-subtracted intensity-weighted centroid), ``gauss`` (elliptical
         Gaussian fit) or ``disc`` (fit of a uniform ellipse blurred by a Gaussian).
+    led_diameter_mm : float or None
+        Diameter of the LEDs' emitting discs. With it and a camera, each identified centre is
+        corrected for the perspective offset of a disc's image from the image of its centre
+        (:mod:`lightpen.detect.perspective`, a few thousandths of a px); None: no correction.
     saturation : float or None
         Pixel value counted as saturated; None: the image type's maximum.
     max_bright_fraction : float
@@ -76,6 +80,7 @@ class DetectOptions:
     max_elongation: float = 4.0
     margin_px: float = 3.0
     centring: str = "centroid"
+    led_diameter_mm: float | None = None
     saturation: float | None = None
     max_bright_fraction: float = 0.02
     match_tol_px: float = 3.0
@@ -114,5 +119,7 @@ class DetectOptions:
         for name in positive:
             if not float(getattr(self, name)) > 0:
                 raise InputError(f"{name} must be positive", "detect")
+        if self.led_diameter_mm is not None and not float(self.led_diameter_mm) > 0:
+            raise InputError("led_diameter_mm must be positive", "detect")
         if not float(self.margin_px) >= 0 or not float(self.min_contrast) >= 0:
             raise InputError("margin_px and min_contrast must be >= 0", "detect")

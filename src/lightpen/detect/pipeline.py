@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,7 @@ from ..target import Target
 from .identify import Identification, identify
 from .images import expand_paths, frame_name, read_frame_image
 from .options import DetectOptions
+from .perspective import perspective_offsets
 from .spots import BackgroundStats, FrameRejected, Spots, find_spots
 
 __all__ = ["FrameResult", "FrameDetector", "detect_frame", "detect_images"]
@@ -100,7 +102,17 @@ def detect_frame(
         spots = find_spots(image, options)
     except FrameRejected as exc:
         return _rejected(target.n_leds, exc.reason)
-    return FrameResult(identify(spots.xy, target, camera, options, seed), spots)
+    ident = identify(spots.xy, target, camera, options, seed)
+    return FrameResult(_corrected(ident, target, camera, options), spots)
+
+
+def _corrected(ident: Identification, target, camera, options: DetectOptions) -> Identification:
+    """Subtract the perspective offset of each LED's image (needs the LED size and a pose)."""
+    if not ident.ok or options.led_diameter_mm is None or ident.pose is None or camera is None:
+        return ident
+    pose = ident.pose
+    off = perspective_offsets(camera, pose.R, pose.t, target.leds, options.led_diameter_mm)
+    return dataclasses.replace(ident, points=ident.points - off)
 
 
 class FrameDetector:
@@ -159,7 +171,7 @@ class FrameDetector:
         ident = identify(spots.xy, self.target, self.camera, opt, seed=self._last)
         if not (ident.ok and ident.seeded):
             return None
-        return FrameResult(ident, spots, tracked=True)
+        return FrameResult(_corrected(ident, self.target, self.camera, opt), spots, tracked=True)
 
 
 def detect_images(

@@ -39,6 +39,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from ..camera import Camera, save_camera
+from ..detect.perspective import disc_images
 from ..errors import InputError
 from ..fileio import write_json
 from .scene import Session
@@ -169,52 +170,12 @@ def render_camera(camera: Camera, size: tuple | None) -> Camera:
 def led_ellipses(
     camera: Camera, R: np.ndarray, t: np.ndarray, leds: np.ndarray, radius_mm: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Image of each LED disc under one pose: its exact perspective ellipse.
+    """Exact perspective image of each LED disc: :func:`lightpen.detect.perspective.disc_images`.
 
-    The disc (centre ``R @ led + t``, in the plane spanned by the target's x and y axes) maps
-    to the ideal normalized image by the plane homography ``[r1, r2, P]``; its image conic is
-    ``H^-T diag(1, 1, -r^2) H^-1``, an ellipse whose centre is *not* the image of the disc's
-    centre. Lens distortion and the camera matrix then move the ellipse's centre exactly and
-    its shape by their local Jacobian (second-order error over a spot: negligible).
-
-    Parameters
-    ----------
-    camera : Camera
-    R : ndarray of shape (3, 3)
-    t : ndarray of shape (3,)
-        target2camera pose.
-    leds : ndarray of shape (N, 3)
-        LED centres in the target frame, mm.
-    radius_mm : float
-
-    Returns
-    -------
-    points : ndarray of shape (N, 2)
-        Projection of each LED centre, px: the saved truth (what the pose model needs).
-    centres : ndarray of shape (N, 2)
-        Centre of each LED's image ellipse, px (where a perfect centroid would land).
-    maps : ndarray of shape (N, 2, 2)
-        ``A`` such that the image is ``{centre + A @ w : |w| <= 1}``.
-    cos_view : ndarray of shape (N,)
-        Cosine between the disc normal and the direction to the camera (negative: seen from
-        behind).
+    Returns (points, centres, maps, cos_view): the projected LED centres (the saved truth), the
+    image ellipses' centres, their maps from the unit disc and the view cosines.
     """
-    P = leds @ R.T + t
-    points = camera.project(P)
-    n = len(P)
-    H = np.empty((n, 3, 3))
-    H[:, :, 0], H[:, :, 1], H[:, :, 2] = R[:, 0], R[:, 1], P
-    Hinv = np.linalg.inv(H)
-    C = np.einsum("nji,jk,nkl->nil", Hinv, np.diag([1.0, 1.0, -(radius_mm**2)]), Hinv)
-    M, m, f = C[:, :2, :2], C[:, :2, 2], C[:, 2, 2]
-    c = -np.linalg.solve(M, m[..., None])[..., 0]  # ellipse centre, normalized
-    k = np.einsum("ni,ni->n", m, c) + f  # (p - c)^T M (p - c) = -k on the conic
-    S = -M / k[:, None, None]  # (p - c)^T S (p - c) = 1
-    An = np.linalg.cholesky(np.linalg.inv(S))  # A A^T = S^-1
-    centres, J = camera.project(np.column_stack([c, np.ones(n)]), jacobian=True)
-    maps = J[:, :, :2] @ An
-    cos_view = -(P @ R[:, 2]) / np.linalg.norm(P, axis=1)
-    return points, centres, maps, cos_view
+    return disc_images(camera, R, t, leds, radius_mm)
 
 
 def spot_expected(

@@ -1,0 +1,75 @@
+"""The image of a circular LED: an ellipse whose centre is not the image of the LED's centre.
+
+A disc of radius r seen at a tilt projects to an ellipse centred about
+``f r^2 sin(2 tilt) / (2 Z^2)`` px from the projection of the disc's centre (0.005-0.008 px for
+the paper's 5 mm LEDs at 1900 mm tilted by 20-30 deg). A spot centre measures the ellipse's
+centre; the pose model needs the projection of the LED's centre. :func:`disc_images` gives both,
+exactly for a pinhole (the image conic of the disc through the plane homography), and
+:func:`perspective_offsets` the difference, which detection subtracts when the LED diameter is
+known. The renderer draws the same ellipses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..camera import Camera
+
+__all__ = ["disc_images", "perspective_offsets"]
+
+
+def disc_images(
+    camera: Camera, R: np.ndarray, t: np.ndarray, leds: np.ndarray, radius_mm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Image of each LED disc (in the plane of the target's x and y axes) under a pose.
+
+    The disc maps to the ideal normalized image by the plane homography ``H = [r1, r2, P]``
+    (P its centre in the camera frame); its image conic is ``H^-T diag(1, 1, -r^2) H^-1``.
+    Lens distortion and the camera matrix then move the conic's centre exactly and its shape by
+    their Jacobian there (a second-order error over a spot, negligible).
+
+    Parameters
+    ----------
+    camera : Camera
+    R : ndarray of shape (3, 3)
+    t : ndarray of shape (3,)
+        target2camera pose.
+    leds : ndarray of shape (N, 3)
+        LED centres in the target frame, mm.
+    radius_mm : float
+
+    Returns
+    -------
+    points : ndarray of shape (N, 2)
+        Projection of each LED centre, px.
+    centres : ndarray of shape (N, 2)
+        Centre of each LED's image ellipse, px.
+    maps : ndarray of shape (N, 2, 2)
+        ``A`` such that the image is ``{centre + A @ w : |w| <= 1}``, px.
+    cos_view : ndarray of shape (N,)
+        Cosine between the disc normal (target +z) and the direction to the camera.
+    """
+    P = np.asarray(leds, dtype=np.float64) @ R.T + t
+    points = camera.project(P)
+    n = len(P)
+    H = np.empty((n, 3, 3))
+    H[:, :, 0], H[:, :, 1], H[:, :, 2] = R[:, 0], R[:, 1], P
+    Hinv = np.linalg.inv(H)
+    C = np.einsum("nji,jk,nkl->nil", Hinv, np.diag([1.0, 1.0, -(radius_mm**2)]), Hinv)
+    M, m, f = C[:, :2, :2], C[:, :2, 2], C[:, 2, 2]
+    c = -np.linalg.solve(M, m[..., None])[..., 0]  # ellipse centre, normalized
+    k = np.einsum("ni,ni->n", m, c) + f  # (p - c)^T M (p - c) = -k on the conic
+    S = -M / k[:, None, None]  # (p - c)^T S (p - c) = 1
+    An = np.linalg.cholesky(np.linalg.inv(S))  # A A^T = S^-1
+    centres, J = camera.project(np.column_stack([c, np.ones(n)]), jacobian=True)
+    maps = J[:, :, :2] @ An
+    cos_view = -(P @ R[:, 2]) / np.linalg.norm(P, axis=1)
+    return points, centres, maps, cos_view
+
+
+def perspective_offsets(
+    camera: Camera, R: np.ndarray, t: np.ndarray, leds: np.ndarray, diameter_mm: float
+) -> np.ndarray:
+    """Ellipse centre minus projected LED centre, px, shape (N, 2) (see the module notes)."""
+    points, centres, _, _ = disc_images(camera, R, t, leds, 0.5 * diameter_mm)
+    return centres - points

@@ -1,0 +1,70 @@
+"""From rendered pixels to a calibrated tip: the whole chain on the paper's experiment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lightpen.calibrate.ml import calibrate_ml
+from lightpen.detect import DetectOptions, detect_frame, detect_images
+from lightpen.detect.perspective import perspective_offsets
+from lightpen.simulate import preset, simulate_session
+from lightpen.simulate.render import (
+    RenderOptions,
+    led_ellipses,
+    render_session,
+    write_session_images,
+)
+
+from .render_scenes import small_session
+
+
+@pytest.fixture(scope="module")
+def paper_images(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("paper")
+    session = simulate_session(preset("paper-experiment", 31), 32)
+    opt = RenderOptions(reflections=2, second_lights=1, hot_pixels=30, occlude_prob=0.05)
+    write_session_images(session, folder, opt, rng=33)
+    return folder, session
+
+
+def test_paper_experiment_from_pixels_to_tip(paper_images):
+    folder, session = paper_images
+    cam, tgt = session.spec.camera, session.spec.target
+    opt = DetectOptions(led_diameter_mm=5.0)
+    g1, rej1 = detect_images([str(folder / "group1")], tgt, cam, opt, group=1)
+    g2, rej2 = detect_images([str(folder / "group2")], tgt, cam, opt, group=2)
+    assert len(g1) >= 8 and len(g2) >= 8
+    for reason in {**rej1, **rej2}.values():  # occluded or border-cut LEDs, said so
+        assert "off it" in reason or "over-determined" in reason or "line" in reason
+    truth = dict(zip(session.truth.names, session.truth.points))
+    for f in g1 + g2:
+        found = np.isfinite(f.points[:, 0])
+        # Bright 27 px spots: centring error ~0.005 px; 0.03 px is 6 sigma.
+        assert np.all(np.hypot(*(f.points[found] - truth[f.name][found]).T) < 0.03)
+    result = calibrate_ml(cam, tgt, g1 + g2)
+    err = result.tip - session.truth.tip
+    # The reported uncertainty is honest: the true tip within 4 reported stds on every axis
+    # (a 6e-5 chance per axis of failing for a correct estimator). Stds are ~0.001 mm here.
+    assert np.all(np.abs(err) < 4 * result.tip_std), (err, result.tip_std)
+    assert np.all(result.tip_std < 0.01)
+
+
+def test_perspective_correction_is_applied_at_the_identified_pose():
+    session = small_session(seed=4)
+    k = len(session.frames) - 1  # tilted by about 30 deg
+    _, image, _ = render_session(session, RenderOptions(), rng=5)[k]
+    cam, tgt = session.spec.camera, session.spec.target
+    plain = detect_frame(image, tgt, cam)
+    fixed = detect_frame(image, tgt, cam, DetectOptions(led_diameter_mm=5.0))
+    assert plain.ok and fixed.ok
+    pose = plain.identification.pose
+    off = perspective_offsets(cam, pose.R, pose.t, tgt.leds, 5.0)
+    assert np.allclose(plain.points - fixed.points, off, equal_nan=True)
+    # The offsets are those of the renderer's true ellipses (the pose differs from the truth by
+    # the centring noise only; offsets vary by far less than 1e-4 px over that).
+    R, t = session.truth.rotations[k], session.truth.translations[k]
+    pts, centres, _, _ = led_ellipses(cam, R, t, tgt.leds, 2.5)
+    seen = np.isfinite(plain.points[:, 0])
+    assert np.allclose(off[seen], (centres - pts)[seen], atol=1e-4)
+    assert np.all(np.hypot(*off.T) > 1e-3)
