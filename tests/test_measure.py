@@ -68,14 +68,15 @@ def test_tip_cov_adds_rotated_calibration_covariance():
 def test_frame_ippe_cannot_solve():
     # A frame of the paper's experiment at gamma = 30 deg whose LEDs 7 and 8 fall outside the
     # image: six LEDs, only LED 3 off the bar's line. IPPE's homography is not determined by
-    # such a set and OpenCV returns no pose; the pose is determined, and SQPnP finds it.
+    # such a set and OpenCV returns no pose; the pose is determined, and the SQPnP fallback of
+    # pnp_candidates finds it.
     spec = preset("paper-experiment", rng=25)
     s = simulate_session(spec, rng=10025)
     f = next(fr for fr in s.frames if fr.name == "g1-10")
     seen = f.seen
     assert seen.sum() == 6
     xn = spec.camera.normalize(f.points[seen])
-    assert pnp_candidates(spec.target.leds[seen], xn) == []
+    assert pnp_candidates(spec.target.leds[seen], xn)
     assert pose_candidates(spec.target.leds[seen], xn)
     target = spec.target.with_tip(spec.true_tip)
     m = tip_in_camera(spec.camera, target, f, sigma_px=0.05)

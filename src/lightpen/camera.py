@@ -162,6 +162,12 @@ def check_camera_matrix(value, source: str | None = None) -> np.ndarray:
             f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}",
             source,
         )
+    if K[0, 1] != 0:
+        raise InputError(
+            f"camera_matrix has skew {K[0, 1]:g}; OpenCV's undistortion ignores skew, so lightpen "
+            "needs it 0 (OpenCV's calibration always gives 0)",
+            source,
+        )
     if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
         raise InputError(
             "camera_matrix is not a camera matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]",

@@ -147,7 +147,10 @@ def pnp_candidates(leds: np.ndarray, xn: np.ndarray, pixel_scale: float = 1e4) -
     """All PnP solutions, each refined by Levenberg-Marquardt, best first.
 
     For a planar LED set these are IPPE's two solutions (one of them the mirror-flip that a
-    nearly fronto-parallel planar target makes ambiguous); otherwise SQPnP's one.
+    nearly fronto-parallel planar target makes ambiguous); otherwise, or where IPPE finds none,
+    SQPnP's one. IPPE goes through a homography, which the paper's bar does not determine when
+    one of its two off-line LEDs is missing (6 collinear LEDs and 1 off the line), although the
+    pose is determined.
 
     Parameters
     ----------
@@ -164,11 +167,15 @@ def pnp_candidates(leds: np.ndarray, xn: np.ndarray, pixel_scale: float = 1e4) -
     obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(xn * pixel_scale, dtype=np.float64).reshape(-1, 1, 2)
     K = np.diag([pixel_scale, pixel_scale, 1.0])
-    flag = cv2.SOLVEPNP_IPPE if _is_coplanar(leds) else cv2.SOLVEPNP_SQPNP
-    try:
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
-    except cv2.error:
-        return []
+    rvecs, tvecs = (), ()
+    flags = [cv2.SOLVEPNP_IPPE] if _is_coplanar(leds) else []
+    for flag in flags + [cv2.SOLVEPNP_SQPNP]:
+        try:
+            _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
+        except cv2.error:
+            continue
+        if len(rvecs):
+            break
     out = []
     for rv, tv in zip(rvecs, tvecs):
         rv, tv = cv2.solvePnPRefineLM(obj, img, K, None, rv.copy(), tv.copy(), _LM_CRITERIA)

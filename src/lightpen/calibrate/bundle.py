@@ -31,7 +31,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from ..camera import Camera
@@ -266,12 +265,7 @@ def point_leverage(lin: Linearization, weights: np.ndarray, T: np.ndarray | None
 
 
 def pose_candidates(leds: np.ndarray, xn: np.ndarray) -> list:
-    """Starting poses of one frame for :func:`refine_frames`.
-
-    IPPE's solutions (:func:`lightpen.pose.pnp_candidates`); where IPPE finds none, OpenCV's
-    SQPnP. IPPE goes through a homography, which the paper's bar does not determine when one of
-    its two off-line LEDs is missing (6 collinear LEDs and 1 off the line), although the pose
-    is determined.
+    """Starting poses of one frame for :func:`refine_frames`: :func:`lightpen.pose.pnp_candidates`.
 
     Parameters
     ----------
@@ -285,20 +279,7 @@ def pose_candidates(leds: np.ndarray, xn: np.ndarray) -> list:
     list of (R, t)
         target2camera rotations (3, 3) and translations (3,), in front of the camera.
     """
-    c = [(x.R, x.t) for x in pnp_candidates(leds, xn)]
-    if c:
-        return c
-    try:
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3),
-            np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2),
-            np.eye(3),
-            None,
-            flags=cv2.SOLVEPNP_SQPNP,
-        )
-    except cv2.error:
-        return []
-    return [(cv2.Rodrigues(r)[0], t.ravel()) for r, t in zip(rvecs, tvecs) if t.ravel()[2] > 0]
+    return [(x.R, x.t) for x in pnp_candidates(leds, xn)]
 
 
 def _mix(mask: np.ndarray, new: Linearization, old: Linearization) -> Linearization:

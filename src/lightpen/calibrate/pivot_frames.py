@@ -30,7 +30,7 @@ def frame_poses(camera: Camera, target: Target, frames: list[Frame]):
         Reprojection RMS per frame, px.
     rejected : dict of str to str
     """
-    prepared, rejected = prepare_frames(camera, frames, target)
+    prepared, rejected = prepare_frames(camera, frames)
     names, Rs, ts, rms = [], [], [], []
     for f in prepared:
         pose = pnp_pose(target.leds[f.index], f.xn, camera.pixel_scale())

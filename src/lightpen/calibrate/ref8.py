@@ -7,9 +7,10 @@ Run on group 1 as in the paper, it cannot tell dz from the distance z0 (Fig. 4):
 changes under in-plane rotations. The result then flags z as unobservable or poorly observed.
 
 z counts as observed only if the frames' normals spread over at least ``min_tilt_span_deg``
-(sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts): the normals come from the same noisy poses as T_k, so with little tilt
-the fit is an errors-in-variables regression, biased towards dz = 0, whose residual-based
-covariance is far too optimistic. The raw LM value stays in ``details["corrections"]``.
+(sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts). The
+normals come from the same noisy poses as T_k, so with little tilt the fit is an
+errors-in-variables regression, biased towards dz = 0, whose residual-based covariance is far
+too optimistic. The raw LM value stays in ``details["corrections"]``.
 """
 
 from __future__ import annotations

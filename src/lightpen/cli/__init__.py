@@ -16,7 +16,7 @@ from ..errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("demo", "simulate", "calibrate", "reproduce", "pivot")
+COMMANDS = ("demo", "simulate", "calibrate", "plan", "reproduce", "pivot")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..calibrate import DEFAULT_METHOD, METHODS, TwoStepOptions
+from ..calibrate import DEFAULT_METHOD, METHODS, TwoStepOptions, calibrate
 from ..camera import load_camera
 from ..errors import InputError
 from ..fileio import write_json
@@ -69,8 +69,8 @@ def _options(method, args):
             raise InputError(
                 f"must be between 0 and 45 deg, got {args.sigma_beta:g}", "--sigma-beta"
             )
-        return {"options": TwoStepOptions(pose_method=args.pose, sigma_beta_deg=args.sigma_beta)}
-    return {}
+        return TwoStepOptions(pose_method=args.pose, sigma_beta_deg=args.sigma_beta)
+    return None
 
 
 def run(args) -> int:
@@ -80,7 +80,7 @@ def run(args) -> int:
     camera = load_camera(args.camera)
     target = load_target(args.target)
     frames = load_session(args, target.n_leds)
-    result = METHODS[args.method](camera, target, frames, **_options(args.method, args))
+    result = calibrate(args.method, camera, target, frames, _options(args.method, args))
     write_json(args.out, result.to_json())
     if args.report:
         from ..report import write_calibration_report  # matplotlib only when asked
@@ -130,6 +130,11 @@ def summary(result, args) -> str:
         lines.append(
             f"           repeatability {fmt_vec(d['repeatability_mm'])} mm; z resolution "
             f"{d['resolution_z_mm']:.3f} mm; sigma_z (eq 9) {d['sigma_z_eq9_mm']:.3f} mm"
+        )
+    if "crlb_tip_std" in d:
+        lines.append(
+            f"bound      {fmt_vec(d['crlb_tip_std'])} mm  (Cramer-Rao std for these frames at "
+            "this estimate)"
         )
     for w in result.warnings:
         lines.append(f"warning: {w}")
