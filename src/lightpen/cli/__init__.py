@@ -16,7 +16,16 @@ from ..errors import InputError
 
 __all__ = ["main"]
 
-COMMANDS = ("demo", "simulate", "calibrate", "plan", "reproduce", "pivot")
+COMMANDS = (
+    "demo",
+    "simulate",
+    "calibrate",
+    "plan",
+    "reproduce",
+    "pivot",
+    "features",
+    "camera-calibrate",
+)
 
 
 class _Parser(argparse.ArgumentParser):
