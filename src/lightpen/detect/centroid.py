@@ -171,7 +171,7 @@ def _start_cov(moments, blur: float) -> np.ndarray:
 
 def _solve(residual, p0, shape, x0, y0):
     try:
-        res = least_squares(residual, p0, method="lm", x_scale="jac", max_nfev=200 * len(p0))
+        res = least_squares(residual, p0, method="lm", x_scale="jac", max_nfev=50 * len(p0))
     except (ValueError, np.linalg.LinAlgError):
         return x0, y0, False
     x, y = float(res.x[0]), float(res.x[1])

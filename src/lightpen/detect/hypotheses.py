@@ -337,7 +337,9 @@ def bar_hypotheses(
         if count < best_line - 1:
             continue
         found = layout.line[a[layout.line] >= 0]
-        free = np.setdiff1d(np.arange(len(Q)), a[a >= 0])
+        used = np.zeros(len(Q), bool)
+        used[a[a >= 0]] = True
+        free = np.flatnonzero(~used)
         if len(free) < 2:
             continue
         pairs = free[_PAIRS(len(free))]  # (P, 2) ordered pairs of free spots

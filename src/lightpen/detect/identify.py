@@ -134,10 +134,10 @@ class _Geometry:
             if not facing_sign(sign * np.linalg.det(H), self.facing):
                 return None, None
             return p[:, :2] / p[:, 2:3], None
-        if refine or not self.planar:
-            poses = pnp_candidates(self.leds[idx], pts)  # both IPPE solutions, refined by LM
+        if not self.planar:
+            poses = pnp_candidates(self.leds[idx], pts)
         else:
-            poses = _ippe(self.leds[idx], pts)
+            poses = _ippe(self.leds[idx], pts, refine)
         for pose in poses:
             P = pose.apply(self.leds)
             if np.all(P[:, 2] > 0) and facing_sign(
@@ -147,17 +147,32 @@ class _Geometry:
         return None, None
 
 
-def _ippe(leds, xn) -> list[Pose]:
-    """IPPE's two solutions, unrefined (fast, for the re-assignment iterations)."""
+def _ippe(leds, xn, refine: bool = False) -> list[Pose]:
+    """IPPE's two solutions, best first; with ``refine`` the best one refined by
+    Levenberg-Marquardt (in pixel-like units: OpenCV's LM stops on absolute thresholds, which
+    normalized coordinates would meet far from the minimum, see :func:`pnp_candidates`)."""
     obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
-    img = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 1, 2)
+    img = np.ascontiguousarray(xn * _SCALE, dtype=np.float64).reshape(-1, 1, 2)
     try:
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, _K, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return []
-    return [Pose(cv2.Rodrigues(rv)[0], tv.ravel()) for rv, tv in zip(rvecs, tvecs)]
+    out = []
+    for rv, tv in zip(rvecs, tvecs):
+        if refine and not out:  # solvePnPGeneric sorts by reprojection error
+            rv, tv = cv2.solvePnPRefineLM(obj, img, _K, None, rv.copy(), tv.copy(), _LM_CRITERIA)
+        R, t = cv2.Rodrigues(rv)[0], tv.ravel()
+        P = leds @ R.T + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = P[:, :2] / P[:, 2:3] - xn
+        out.append(Pose(R, t, float(np.sqrt(np.mean(np.sum(d * d, axis=1))))))
+    out.sort(key=lambda p: p.rms if np.isfinite(p.rms) else np.inf)
+    return out
 
 
+_SCALE = 1e4
+_K = np.diag([_SCALE, _SCALE, 1.0])
+_LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
 _DETERMINED: dict = {}
 
 
@@ -307,8 +322,8 @@ def identify(
         if count + 1 < best_count:
             break
         key = start.tobytes()
-        if key in tried:
-            continue
+        if key in tried or any(not _conflict(start, w.assign) for w in verified.values()):
+            continue  # agrees with a verified assignment: it would verify to the same
         tried.add(key)
         v = _verify(geo, start, Q)
         if v is not None:

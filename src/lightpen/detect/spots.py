@@ -3,7 +3,7 @@
 Steps, each a pass over as little of the frame as it can:
 
 1. :func:`background_stats`: robust background level and noise from a sub-sampled grid of the
-   frame (about 16000 pixels): a plane through the medians of 8 x 8 tiles models the
+   frame (about 4000 pixels): a plane through the medians of 8 x 8 tiles models the
    background (and its gradient); the threshold is the plane's highest value plus
    ``threshold_sigma`` robust noise stds (1.4826 x the median absolute deviation about the
    plane).
@@ -145,7 +145,7 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
         If most of the frame is saturated, or the threshold reaches the saturation level.
     """
     H, W = image.shape
-    step = max(1, int(np.sqrt(H * W / 16384.0)))
+    step = max(1, int(np.sqrt(H * W / 4096.0)))  # about 4096 samples: the MAD to 2 %
     s = image[step // 2 :: step, step // 2 :: step].astype(np.float32)
     ny, nx = s.shape
     sat = _saturation_level(image, options)
@@ -160,12 +160,13 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     cx = (np.arange(tx) * bx + (bx - 1) / 2) * step + step // 2
     gy, gx = np.meshgrid(cy, cx, indexing="ij")
     A = np.column_stack([np.ones(ty * tx), gx.ravel() / W, gy.ravel() / H])
-    keep = np.ones(len(med), bool)
-    for _ in range(2):
-        coef, *_ = np.linalg.lstsq(A[keep], med[keep], rcond=None)
+    coef = np.array([np.median(med), 0.0, 0.0])  # start flat, at the median tile
+    for _ in range(3):
         r = med - A @ coef
-        spread = 1.4826 * np.median(np.abs(r[keep] - np.median(r[keep])))
+        spread = 1.4826 * np.median(np.abs(r - np.median(r)))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
+        if keep.sum() >= 3:
+            coef, *_ = np.linalg.lstsq(A[keep], med[keep], rcond=None)
     ys = (np.arange(ny) * step + step // 2) / H
     xs = (np.arange(nx) * step + step // 2) / W
     resid = s - (coef[0] + coef[1] * xs[None, :] + coef[2] * ys[:, None])
@@ -226,6 +227,31 @@ def candidate_windows(
     return out
 
 
+def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
+    """Clip windows to the frame and merge overlapping ones (each spot is then seen once)."""
+    boxes = []
+    for x0, y0, x1, y1 in search:
+        x0, y0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+        x1, y1 = min(int(np.ceil(x1)), W), min(int(np.ceil(y1)), H)
+        if x1 > x0 and y1 > y0:
+            boxes.append([x0, y0, x1, y1])
+    merged = True
+    while merged:
+        merged = False
+        out = []
+        for b in boxes:
+            for m in out:
+                if b[0] < m[2] and m[0] < b[2] and b[1] < m[3] and m[1] < b[3]:
+                    m[0], m[1] = min(m[0], b[0]), min(m[1], b[1])
+                    m[2], m[3] = max(m[2], b[2]), max(m[3], b[3])
+                    merged = True
+                    break
+            else:
+                out.append(list(b))
+        boxes = out
+    return [tuple(b) for b in boxes]
+
+
 def _disc_kernel(radius: float) -> np.ndarray:
     r = int(np.ceil(radius))
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
@@ -260,12 +286,7 @@ def find_spots(
     if search is None:
         windows = candidate_windows(image, T, options)
     else:
-        windows = []
-        for x0, y0, x1, y1 in search:
-            x0, y0 = max(int(x0), 0), max(int(y0), 0)
-            x1, y1 = min(int(np.ceil(x1)), W), min(int(np.ceil(y1)), H)
-            if x1 > x0 and y1 > y0:
-                windows.append((x0, y0, x1, y1))
+        windows = _merge_windows(search, W, H)
     dropped: dict[str, int] = {}
 
     def drop(reason):
@@ -277,7 +298,10 @@ def find_spots(
     for wx0, wy0, wx1, wy1 in windows:
         sub = image[wy0:wy1, wx0:wx1]
         mask = cv2.compare(sub, float(T), cv2.CMP_GT)
-        n, lab, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        # Grana's block-based labelling: 2.5x faster than the default on small windows.
+        n, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+            mask, 8, cv2.CV_32S, cv2.CCL_GRANA
+        )
         wh, ww = sub.shape
         for j in range(1, n):
             bx, by, bw, bh, area = (int(v) for v in st[j])
