@@ -8,7 +8,8 @@ method's ratio to the bound; then, for ml, the coverage of its reported 95 % int
 time of one ml calibration for 20 to 1000 frames, beside the algebraic pivot on the same frames.
 
 An RMS over N sessions has a relative sampling error of about 1 / sqrt(2 N) (5 % at N = 200),
-which the table prints: a ratio of 1.00 +/- 0.05 is at the bound.
+which the table prints: a ratio of 1.00 +/- 0.05 is at the bound. A coverage over N sessions has
+a sampling error of sqrt(0.95 * 0.05 / N) (1.5 % at N = 200, 1 % at N = 500).
 
 ref8 runs on group 1 as in the paper and reports z as not observable; its z column is the raw LM
 value it would have printed (marked ``*``).
@@ -138,7 +139,11 @@ def print_setup(label, errs, bounds, ml_std):
         print(f"{m:<12}{_fmt(rms, 4):<30}{_fmt(ratio, 2):<26}{star}")
     z = errs["ml"] / ml_std
     cover = 100 * np.mean(np.abs(z) <= Z95, axis=0)
-    print(f"ml 95 % interval coverage x, y, z: {_fmt(cover, 1)} %  (target 93-97 %)")
+    se = 100 * np.sqrt(0.95 * 0.05 / n)
+    print(
+        f"ml 95 % interval coverage x, y, z: {_fmt(cover, 1)} % +/- {se:.1f} sampling "
+        "(target 93-97 %)"
+    )
     ok = np.all(np.sqrt(np.mean(errs["ml"] ** 2, axis=0)) / crlb_rms <= 1.10)
     print(f"ml within 1.10x of the CRLB on every axis: {'yes' if ok else 'NO'}")
 
