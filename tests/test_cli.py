@@ -48,7 +48,7 @@ def test_simulate_refuses_to_overwrite(sim, capsys):
     _one_line_error(capsys, "--force")
 
 
-@pytest.mark.parametrize("method", ["two-step", "ref8", "pivot"])
+@pytest.mark.parametrize("method", ["ml", "two-step", "ref8", "pivot"])
 def test_calibrate_result_json(sim, tmp_path, method, capsys):
     out = tmp_path / "r.json"
     code = _calibrate(sim, out, "--method", method)
@@ -63,7 +63,8 @@ def test_calibrate_result_json(sim, tmp_path, method, capsys):
         _one_line_error(capsys, "z of the tip is not observable", "tilted", "without z")
         return
     assert code == 0
-    tol = 0.5 if method == "two-step" else 8.0  # mm: a few reported sigma of each method
+    # mm: several reported sigma of each method at 0.05 px and 1900 mm
+    tol = {"ml": 0.1, "two-step": 0.5, "pivot": 8.0}[method]
     assert np.abs(np.array(doc["tip"]) - truth["tip"]).max() < tol
     assert "tip" in capsys.readouterr().out
 
@@ -110,10 +111,10 @@ def _bad_obs(sim, tmp_path, edit):
     return p
 
 
-def _run_obs(sim, obs, out):
+def _run_obs(sim, obs, out, method="two-step"):
     cam, tgt, _ = _files(sim)
     return main(["calibrate", "--camera", cam, "--target", tgt, "--observations", str(obs),
-                 "--out", str(out)])  # fmt: skip
+                 "--out", str(out), "--method", method])  # fmt: skip
 
 
 def test_frame_with_three_leds_is_rejected_and_the_run_goes_on(sim, tmp_path, capsys):
@@ -152,7 +153,14 @@ def test_nan_in_observations(sim, tmp_path, capsys):
     _one_line_error(capsys, str(p), "NaN")
 
 
-def test_small_tilt_span(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "method, needles",
+    [
+        ("two-step", ["group 2 tilts span only", "z of the tip needs"]),
+        ("ml", ["z of the tip is not observable", "add frames tilted", "without z"]),
+    ],
+)
+def test_small_tilt_span(tmp_path, capsys, method, needles):
     import dataclasses
 
     from lightpen.cli.simulate_command import write_session
@@ -163,8 +171,8 @@ def test_small_tilt_span(tmp_path, capsys):
         dataclasses.replace(p, beta_deg=p.beta_deg / 10) if p.group == 2 else p for p in spec.poses
     )
     write_session(simulate_session(dataclasses.replace(spec, poses=poses), 1), str(tmp_path))
-    assert _calibrate(tmp_path, tmp_path / "r.json") == 2
-    _one_line_error(capsys, "group 2 tilts span only", "z of the tip needs")
+    assert _calibrate(tmp_path, tmp_path / "r.json", "--method", method) == 2
+    _one_line_error(capsys, *needles)
 
 
 @pytest.mark.parametrize(
@@ -219,7 +227,7 @@ def test_reproduce_small(tmp_path, capsys):
 def test_demo(capsys):
     assert main(["demo"]) == 0
     out = capsys.readouterr().out
-    assert "true tip" in out and "(default)" in out
+    assert "true tip" in out and "ml (default)" in out
 
 
 def test_console_script_has_no_traceback(tmp_path):

@@ -23,7 +23,7 @@ METHODS = {
     "ref8": calibrate_ref8,
     "pivot": calibrate_pivot,
 }
-DEFAULT_METHOD = "two-step"
+DEFAULT_METHOD = "ml"  # the best on every setup of benchmarks/tip_calibration.py
 
 __all__ = [
     "CalibrationResult",
