@@ -64,7 +64,9 @@ def test_detect_writes_observations(scene, capsys):
     # An existing output is not replaced without --force.
     assert run(argv) == 2
     assert "already exists" in capsys.readouterr().out
-    assert run([*argv, "--force", "--centring", "disc", "--track"]) == 0
+    assert run([*argv, "--force", "--centring", "centroid", "--track", "--led-diameter", "5"]) == 0
+    assert len(load_observations(str(out), n_leds=8)) == len(frames)
+    assert run([*argv, "--force", "--led-diameter", "-1"]) == 2
 
 
 def test_without_camera_the_paper_bar_gives_nothing_usable(scene, capsys):

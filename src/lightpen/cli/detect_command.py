@@ -34,8 +34,16 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--centring",
         choices=CENTRING_METHODS,
-        default="centroid",
-        help="sub-pixel centre: weighted centroid (default), Gaussian or blurred-disc fit",
+        default="disc",
+        help="sub-pixel centre: blurred-disc fit (default; within 1.2x of the Cramer-Rao bound), "
+        "weighted centroid (fastest) or Gaussian fit",
+    )
+    p.add_argument(
+        "--led-diameter",
+        type=float,
+        metavar="MM",
+        help="LED disc diameter: with --camera, correct each centre for the perspective offset "
+        "of a tilted disc's image (a few thousandths of a px)",
     )
     p.add_argument(
         "--threshold-sigma",
@@ -74,6 +82,8 @@ def run(args) -> int:
         raise InputError("already exists; use --force to replace it", args.out)
     if not args.threshold_sigma > 0:
         raise InputError(f"must be positive, got {args.threshold_sigma:g}", "--threshold-sigma")
+    if args.led_diameter is not None and not args.led_diameter > 0:
+        raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
     target = load_target(args.target)
     camera = load_camera(args.camera) if args.camera else None
     options = DetectOptions(
@@ -81,6 +91,7 @@ def run(args) -> int:
         threshold_sigma=args.threshold_sigma,
         track=args.track,
         colour=args.colour,
+        led_diameter_mm=args.led_diameter,
     )
     progress = _progress(sys.stderr) if len(files) >= PROGRESS_MIN_FILES else None
     frames, rejected = detect_images(args.images, target, camera, options, args.group, progress)
