@@ -224,10 +224,55 @@ def test_reproduce_small(tmp_path, capsys):
     assert doc["runs"] == 4 and len(doc["ours"]["corrected_tip_std_mm"]) == 3
 
 
-def test_demo(capsys):
+def _demo_tip_error(out: str) -> tuple[np.ndarray, np.ndarray]:
+    line = next(ln for ln in out.splitlines() if ln.startswith("ml (default)"))
+    nums = [float(x) for x in line.replace("(", ",").replace(")", ",").split(",")[1:]
+            if x.strip() and x.strip()[0] in "-0123456789"]  # fmt: skip
+    return np.array(nums[3:6]), np.array(nums[6:9])
+
+
+def test_demo_from_pixels(capsys):
+    # rendered frames -> detection -> calibration; the truth must lie within 3 reported std
+    # (the renderer's noise gives ~0.001 mm std, the perspective offset is corrected)
     assert main(["demo"]) == 0
     out = capsys.readouterr().out
-    assert "true tip" in out and "ml (default)" in out
+    assert "rendered the paper's experiment" in out and "22 of 22 frames identified" in out
+    err, std = _demo_tip_error(out)
+    assert np.all(np.abs(err) < 3 * std), out
+
+
+def test_demo_from_points(capsys):
+    assert main(["demo", "--points", "--seed", "2"]) == 0
+    out = capsys.readouterr().out
+    err, std = _demo_tip_error(out)
+    assert np.all(np.abs(err) < 4 * std), out
+
+
+def test_simulate_images_then_calibrate_the_folder(tmp_path, capsys):
+    d = tmp_path / "s"
+    assert main(["simulate", "--preset", "paper-experiment", "--seed", "4", "--images",
+                 "--out", str(d)]) == 0  # fmt: skip
+    assert len(list((d / "group1").glob("*.png"))) == 11
+    assert len(list((d / "group2").glob("*.png"))) == 11
+    cam, tgt = str(d / "camera.yaml"), str(d / "target.yaml")
+    args = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r.json"),
+            "--led-diameter", "5"]  # fmt: skip
+    assert main(args + ["--observations", str(d)]) == 0
+    doc = json.loads((d / "r.json").read_text())
+    truth = json.loads((d / "truth.json").read_text())
+    err = np.array(doc["tip"]) - truth["tip"]
+    assert np.all(np.abs(err) < 4 * np.array(doc["tip_std"])), (err, doc["tip_std"])
+    # the two folders as --group1/--group2 give the same frames, with groups, for two-step
+    args2 = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r2.json"),
+             "--group1", str(d / "group1"), "--group2", str(d / "group2"), "--method",
+             "two-step"]  # fmt: skip
+    assert main(args2) == 0
+    assert json.loads((d / "r2.json").read_text())["method"] == "two-step"
+    # an empty folder: one line, exit 2
+    (tmp_path / "empty").mkdir()
+    assert main(["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r3.json"),
+                 "--observations", str(tmp_path / "empty")]) == 2  # fmt: skip
+    _one_line_error(capsys, "no image files found")
 
 
 def test_console_script_has_no_traceback(tmp_path):

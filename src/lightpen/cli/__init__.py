@@ -19,6 +19,7 @@ __all__ = ["main"]
 COMMANDS = (
     "demo",
     "simulate",
+    "detect",
     "calibrate",
     "plan",
     "reproduce",

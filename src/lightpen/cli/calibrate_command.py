@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..calibrate import DEFAULT_METHOD, METHODS, TwoStepOptions, calibrate
 from ..camera import load_camera
 from ..errors import InputError
 from ..fileio import write_json
-from ..observations import load_observations
+from ..sessions import load_frames
 from ..target import load_target, save_target
 from ._common import check_outputs, fmt_vec
 
@@ -23,9 +25,13 @@ def add_parser(sub) -> None:
     p.add_argument("--camera", required=True, metavar="FILE", help="camera YAML/JSON")
     p.add_argument("--target", required=True, metavar="FILE", help="target YAML")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--observations", metavar="FILE", help="observations JSON (with groups)")
-    src.add_argument("--group1", metavar="FILE", help="group 1 (in-plane rotations)")
-    p.add_argument("--group2", metavar="FILE", help="group 2 (tilts); with --group1")
+    src.add_argument(
+        "--observations",
+        metavar="FILE|DIR",
+        help="observations JSON, or an image folder (with group1/ and group2/ for two groups)",
+    )
+    src.add_argument("--group1", metavar="FILE|DIR", help="group 1 (in-plane rotations)")
+    p.add_argument("--group2", metavar="FILE|DIR", help="group 2 (tilts); with --group1")
     p.add_argument("--method", choices=sorted(METHODS), default=DEFAULT_METHOD)
     p.add_argument(
         "--pose",
@@ -43,24 +49,37 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="RESULT.json", help="result JSON")
     p.add_argument("--write-target", metavar="CALIBRATED.yaml", help="target with calibrated tip")
     p.add_argument("--report", metavar="FILE.html", help="self-contained HTML report with figures")
+    p.add_argument(
+        "--led-diameter",
+        type=float,
+        metavar="MM",
+        help="image folders: LED diameter, to correct the perspective offset of tilted LEDs",
+    )
     p.set_defaults(func=run)
 
 
-def load_session(args, n_leds: int):
-    """The frames named on the command line, groups from the files or from --group1/2."""
+def load_session(args, target, camera):
+    """The frames named on the command line (files or image folders) and the images rejected."""
+    opts = None
+    if args.led_diameter is not None:
+        from ..detect import DetectOptions
+
+        if not args.led_diameter > 0:
+            raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
+        opts = DetectOptions(centring="disc", led_diameter_mm=args.led_diameter)
     if args.observations:
         if args.group2:
             raise InputError("use --group2 with --group1, not with --observations", "--group2")
-        return load_observations(args.observations, n_leds)
+        return load_frames(args.observations, target, camera, detect_options=opts)
     if not args.group2:
         raise InputError("--group1 needs --group2", "--group1")
-    frames = load_observations(args.group1, n_leds, group=1)
-    frames2 = load_observations(args.group2, n_leds, group=2)
+    frames, rejected = load_frames(args.group1, target, camera, 1, opts)
+    frames2, rejected2 = load_frames(args.group2, target, camera, 2, opts)
     names = {f.name for f in frames}
     clash = [f.name for f in frames2 if f.name in names]
     if clash:
         raise InputError(f"frame name {clash[0]!r} is also in {args.group1}", args.group2)
-    return frames + frames2
+    return frames + frames2, {**rejected, **rejected2}
 
 
 def _options(method, args):
@@ -79,8 +98,11 @@ def run(args) -> int:
     check_outputs(outputs, inputs)
     camera = load_camera(args.camera)
     target = load_target(args.target)
-    frames = load_session(args, target.n_leds)
+    frames, not_detected = load_session(args, target, camera)
     result = calibrate(args.method, camera, target, frames, _options(args.method, args))
+    if not_detected:
+        rejected = {**not_detected, **result.frames_rejected}
+        result = dataclasses.replace(result, frames_rejected=rejected)
     write_json(args.out, result.to_json())
     if args.report:
         from ..report import write_calibration_report  # matplotlib only when asked

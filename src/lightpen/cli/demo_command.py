@@ -1,14 +1,20 @@
-"""``lightpen demo``: the main job on the built-in example, with no arguments."""
+"""``lightpen demo``: the main job on the built-in example, with no arguments.
+
+Simulates the paper's experiment, renders its 22 frames, finds and identifies the LEDs in the
+pixels, calibrates the tip with every method and prints each result beside the truth.
+"""
 
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 
-from ..calibrate import DEFAULT_METHOD, METHODS
+from ..calibrate import DEFAULT_METHOD, METHODS, calibrate
 from ..errors import DegenerateError
 from ..fileio import write_json
+from ..observations import Frame
 from ._common import fmt_vec
 from .simulate_command import build_session, write_session
 
@@ -16,31 +22,80 @@ from .simulate_command import build_session, write_session
 def add_parser(sub) -> None:
     p = sub.add_parser(
         "demo",
-        help="simulate the paper's experiment, calibrate it, show the result beside the truth",
-        description="Simulate the paper's Section 4 experiment (1900 mm, 11 + 11 images), "
-        "calibrate the tip with every method and print each beside the truth.",
+        help="simulate and render the paper's experiment, detect, calibrate, compare to truth",
+        description="Simulate the paper's Section 4 experiment (1900 mm, 11 + 11 images), render "
+        "the frames, detect and identify the LEDs, calibrate the tip with every method and "
+        "print each beside the truth.",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--points",
+        action="store_true",
+        help="skip the images: calibrate the simulated image points (0.05 px noise)",
+    )
     p.add_argument("--out", metavar="DIR", help="also write the session and results here")
     p.set_defaults(func=run)
 
 
+def _from_pixels(session, seed: int):
+    """Render the session, detect every frame; frames, rejections and centring error (px)."""
+    from ..detect import DetectOptions, FrameDetector
+    from ..simulate.render import RenderOptions, render_session
+
+    spec = session.spec
+    options = RenderOptions(reflections=1, hot_pixels=20)
+    rendered = render_session(session, options, np.random.default_rng([seed, 1]))
+    # the LEDs are 5 mm discs: correct the perspective offset of their tilted images
+    detect = DetectOptions(centring="disc", led_diameter_mm=options.led_diameter_mm)
+    detector = FrameDetector(spec.target, spec.camera, detect)
+    groups = {f.name: f.group for f in session.frames}
+    frames, rejected, errors = [], {}, []
+    for name, image, truth in rendered:
+        result = detector(image)
+        if not result.ok:
+            rejected[name] = result.reason
+            continue
+        frames.append(Frame(name, result.points.copy(), groups[name]))
+        both = np.all(np.isfinite(result.points) & np.isfinite(truth), axis=1)
+        errors.append(result.points[both] - truth[both])
+    err = np.concatenate(errors) if errors else np.zeros((0, 2))
+    rms = float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) if len(err) else float("nan")
+    return frames, rejected, rms, rendered[0][1].shape
+
+
 def run(args) -> int:
+    t0 = time.perf_counter()
     session = build_session("paper-experiment", args.seed)
     spec, truth = session.spec, session.truth
     if args.out:
         write_session(session, args.out)
-    print(
-        f"simulated the paper's experiment: {len(session.frames)} frames at "
-        f"{np.linalg.norm(truth.pivot):.0f} mm, {spec.pixel_noise} px noise (seed {args.seed})"
-    )
+    distance = np.linalg.norm(truth.pivot)
+    if args.points:
+        frames, rejected = session.frames, {}
+        print(
+            f"simulated the paper's experiment: {len(frames)} frames at {distance:.0f} mm, "
+            f"{spec.pixel_noise} px image-point noise (seed {args.seed})"
+        )
+    else:
+        frames, rejected, rms, shape = _from_pixels(session, args.seed)
+        print(
+            f"rendered the paper's experiment: {len(session.frames)} frames of {shape[1]} x "
+            f"{shape[0]} px at {distance:.0f} mm, with a reflection and hot pixels (seed "
+            f"{args.seed})"
+        )
+        print(
+            f"detected   {len(frames)} of {len(session.frames)} frames identified; LED centres "
+            f"{rms:.4f} px RMS from the renderer's truth"
+        )
+        for name, why in rejected.items():
+            print(f"           rejected {name}: {why}")
     print(f"true tip             {fmt_vec(truth.tip)} mm")
     order = [DEFAULT_METHOD] + [m for m in METHODS if m != DEFAULT_METHOD]
     for m in order:
         try:
-            r = METHODS[m](spec.camera, spec.target, session.frames)
+            r = calibrate(m, spec.camera, spec.target, frames)
         except DegenerateError as exc:
-            print(f"{m:<10} failed: {exc.message}")
+            print(f"{m:<20} failed: {exc.message}")
             continue
         tag = " (default)" if m == DEFAULT_METHOD else ""
         print(
@@ -53,4 +108,5 @@ def run(args) -> int:
             write_json(os.path.join(args.out, f"result-{m}.json"), r.to_json())
     if args.out:
         print(f"wrote {args.out}/")
+    print(f"({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import numpy as np
+
 from ..camera import save_camera
 from ..errors import InputError
 from ..fileio import write_json
@@ -13,6 +15,7 @@ from ..simulate import PRESETS, preset, simulate_session
 from ..target import save_target
 
 OUTPUT_FILES = ("camera.yaml", "target.yaml", "observations.json", "truth.json")
+IMAGE_OUTPUTS = ("group1", "group2", "frames", "images-truth.json", "images-camera.yaml")
 
 
 def add_parser(sub) -> None:
@@ -28,6 +31,11 @@ def add_parser(sub) -> None:
     p.add_argument("--pixel-noise", type=float, metavar="PX", help="override image noise std")
     p.add_argument("--angle-noise", type=float, metavar="DEG", help="override pose angle noise")
     p.add_argument("--drop-prob", type=float, metavar="P", help="probability an LED is unseen")
+    p.add_argument(
+        "--images",
+        action="store_true",
+        help="also render the frames (8-bit PNG) into group1/ and group2/",
+    )
     p.add_argument("--force", action="store_true", help="replace files of an earlier simulation")
     p.set_defaults(func=run)
 
@@ -35,7 +43,8 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError("exists and is not a folder", args.out)
-    existing = [f for f in OUTPUT_FILES if os.path.exists(os.path.join(args.out, f))]
+    names = OUTPUT_FILES + (IMAGE_OUTPUTS if args.images else ())
+    existing = [f for f in names if os.path.exists(os.path.join(args.out, f))]
     if existing and not args.force:
         raise InputError(
             f"already holds {', '.join(existing)}; use --force to replace them", args.out
@@ -51,10 +60,17 @@ def run(args) -> int:
         args.preset, args.seed, args.pixel_noise, args.angle_noise, args.drop_prob
     )
     write_session(session, args.out)
+    if args.images:
+        from ..simulate.render import RenderOptions, write_session_images
+
+        rng = np.random.default_rng([args.seed, 1])
+        write_session_images(session, args.out, RenderOptions(), rng=rng, fmt="png")
     n1 = sum(f.group == 1 for f in session.frames)
     n2 = sum(f.group == 2 for f in session.frames)
     print(
-        f"wrote {args.out}/: {n1} + {n2} frames of preset {args.preset} (seed {args.seed}); "
+        f"wrote {args.out}/: {n1} + {n2} frames of preset {args.preset} (seed {args.seed})"
+        + (", rendered into group1/ and group2/" if args.images else "")
+        + "; "
         f"true tip {tuple(round(float(x), 4) for x in session.truth.tip)} mm"
     )
     return 0
@@ -62,8 +78,6 @@ def run(args) -> int:
 
 def build_session(name, seed, pixel_noise=None, angle_noise=None, drop_prob=None):
     """Simulate a preset with optional overrides; one seed drives scene and noise."""
-    import numpy as np
-
     rng = np.random.default_rng(seed)
     spec = preset(name, rng)
     changes = {}

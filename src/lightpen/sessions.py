@@ -1,0 +1,69 @@
+"""Loading the frames of a session: an observations file, or a folder of images to detect.
+
+A folder holding ``group1/`` and ``group2/`` (as ``lightpen simulate --images`` writes it) gives
+frames of both groups; any other folder gives its images' frames with no group.
+"""
+
+from __future__ import annotations
+
+import os
+
+from .camera import Camera
+from .errors import InputError
+from .observations import Frame, load_observations
+from .target import Target
+
+__all__ = ["load_frames", "GROUP_FOLDERS"]
+
+GROUP_FOLDERS = {1: "group1", 2: "group2"}
+
+
+def load_frames(
+    path: str,
+    target: Target,
+    camera: Camera | None = None,
+    group: int | None = None,
+    detect_options=None,
+    progress=None,
+) -> tuple[list[Frame], dict[str, str]]:
+    """Frames from an observations JSON file or from an image folder.
+
+    Parameters
+    ----------
+    path : str
+        Observations JSON, or a folder of images (``group1/`` and ``group2/`` sub-folders are
+        taken as the two groups).
+    target : Target
+    camera : Camera, optional
+        Used by detection to verify identities with a full pose.
+    group : int, optional
+        Set every frame's group (``--group1`` / ``--group2``).
+    detect_options : lightpen.detect.DetectOptions, optional
+    progress : callable, optional
+        ``progress(done, total)`` during detection.
+
+    Returns
+    -------
+    frames : list of Frame
+    rejected : dict of str to str
+        Images that gave no frame, with the reason (empty for an observations file).
+    """
+    if not os.path.isdir(path):
+        return load_observations(path, target.n_leds, group=group), {}
+    from .detect import DetectOptions, detect_images  # image stack only when images are given
+
+    options = detect_options or DetectOptions(centring="disc")
+    subs = {g: os.path.join(path, d) for g, d in GROUP_FOLDERS.items()}
+    if group is None and all(os.path.isdir(p) for p in subs.values()):
+        parts = [(subs[g], g) for g in (1, 2)]
+    else:
+        parts = [(path, group)]
+    frames, rejected = [], {}
+    for folder, g in parts:
+        f, r = detect_images([folder], target, camera, options, group=g, progress=progress)
+        frames += f
+        rejected.update(r)
+    if not frames:
+        why = next(iter(rejected.values()), "no image identified")
+        raise InputError(f"no usable frame in the images (e.g. {why})", path)
+    return frames, rejected
