@@ -1,0 +1,110 @@
+"""Per-frame measuring: detection, then the tip in the camera frame with its covariance.
+
+:func:`measure_images` runs a :class:`~lightpen.detect.FrameDetector` (which seeds and, in
+tracking mode, windows each frame with the last one) over a frame source and measures every
+identified frame with :func:`lightpen.measure.tip_in_camera`; :func:`measure_observations` does
+the same from already detected LED points (an observations file). Both yield one
+:class:`FrameOutcome` per frame, measured or with the reason it could not be.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+from ..camera import Camera
+from ..detect import DetectOptions, FrameDetector
+from ..errors import DegenerateError
+from ..measure import TipMeasurement, tip_in_camera
+from ..observations import Frame
+from ..target import Target
+from .sources import SourceFrame
+
+__all__ = ["FrameOutcome", "measure_frame", "measure_images", "measure_observations"]
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """One frame of a measuring run.
+
+    Parameters
+    ----------
+    name : str
+    tip : TipMeasurement or None
+        The tip in the camera frame with its covariance from image noise only (the calibration's
+        share is added by whoever reports it); None if the frame gave no tip.
+    reason : str or None
+        Why ``tip`` is None (unreadable, LEDs not found or not identified, no pose).
+    """
+
+    name: str
+    tip: TipMeasurement | None
+    reason: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.tip is not None
+
+
+def measure_frame(
+    camera: Camera, target: Target, frame: Frame, sigma_px: float | None = None
+) -> FrameOutcome:
+    """Measure the tip in one frame of identified LED points.
+
+    Parameters
+    ----------
+    camera : Camera
+    target : Target
+        With the calibrated tip.
+    frame : Frame
+    sigma_px : float, optional
+        Known image noise per coordinate, px; default fitted from the frame's residuals.
+    """
+    try:
+        return FrameOutcome(frame.name, tip_in_camera(camera, target, frame, sigma_px))
+    except DegenerateError as exc:
+        reason = exc.message
+        prefix = f"frame {frame.name!r}: "
+        return FrameOutcome(frame.name, None, reason.removeprefix(prefix))
+
+
+def measure_images(
+    frames: Iterable[SourceFrame],
+    camera: Camera,
+    target: Target,
+    options: DetectOptions | None = None,
+    sigma_px: float | None = None,
+) -> Iterator[FrameOutcome]:
+    """Detect and measure every frame of a source, in order.
+
+    Parameters
+    ----------
+    frames : iterable of SourceFrame
+    camera : Camera
+    target : Target
+    options : DetectOptions, optional
+    sigma_px : float, optional
+
+    Yields
+    ------
+    FrameOutcome
+    """
+    detector = FrameDetector(target, camera, options)
+    for item in frames:
+        if item.image is None:
+            detector.reset()
+            yield FrameOutcome(item.name, None, item.reason or "no image")
+            continue
+        result = detector(item.image)
+        if not result.ok:
+            yield FrameOutcome(item.name, None, result.reason or "LEDs not identified")
+            continue
+        yield measure_frame(camera, target, Frame(item.name, result.points.copy()), sigma_px)
+
+
+def measure_observations(
+    frames: Iterable[Frame], camera: Camera, target: Target, sigma_px: float | None = None
+) -> Iterator[FrameOutcome]:
+    """Measure every frame of detected LED points (e.g. from an observations file), in order."""
+    for frame in frames:
+        yield measure_frame(camera, target, frame, sigma_px)
