@@ -1,0 +1,538 @@
+"""``lightpen measure``: points with the calibrated pen, from images, a video or a live camera.
+
+Every measured frame is appended to ``--out`` and every point to ``--points`` as it is taken,
+each row flushed, so an interruption (Ctrl-C, a crash) keeps everything measured so far.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from contextlib import ExitStack
+
+import numpy as np
+
+from ..camera import load_camera
+from ..detect import DetectOptions
+from ..errors import InputError
+from ..fileio import read_json, write_json
+from ..measuring import (
+    GenICamCamera,
+    ImageFiles,
+    LiveCamera,
+    StillAverager,
+    StillConfig,
+    VideoFile,
+    measure_images,
+    measure_observations,
+    run_steps,
+)
+from ..observations import load_observations
+from ..points_io import PointsCsvWriter, read_points_csv
+from ..target import load_target
+from ._common import check_outputs, fmt_vec
+
+__all__ = ["add_parser", "run"]
+
+FRAME_COLUMNS = ("rms_px", "n_leds", "sigma_px")
+POINT_COLUMNS = ("frames", "first_frame", "last_frame", "scatter_ratio", "closed_by")
+FORMAT = "lightpen-measurement"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "measure",
+        help="measure points with the calibrated pen (images, video or live camera)",
+        description="Measure the probe tip in the camera frame in every frame, and average the "
+        "frames taken while the tip rests on a point (the pen may pivot about it) into measured "
+        "points with their uncertainty. Frames and points are appended to the CSV files as "
+        "they are taken (each row flushed): Ctrl-C or a crash keeps every point so far. An "
+        "existing output is never replaced without --force (or extended without --append).",
+    )
+    p.add_argument("images", nargs="*", metavar="IMAGES", help="image files, folders or globs")
+    p.add_argument("--camera", required=True, metavar="FILE", help="camera YAML/JSON")
+    p.add_argument(
+        "--target",
+        required=True,
+        metavar="CALIBRATED.yaml",
+        help="target with the calibrated tip (lightpen calibrate --write-target)",
+    )
+    src = p.add_argument_group("other frame sources (instead of IMAGES)")
+    src.add_argument("--video", metavar="FILE", help="a video file (lossless codec advised)")
+    src.add_argument(
+        "--live", metavar="INDEX_OR_URL", help="a live camera: OpenCV device index or stream URL"
+    )
+    src.add_argument(
+        "--genicam",
+        metavar="PRODUCER.cti",
+        help="a GenICam camera through its GenTL producer (needs the optional harvesters package)",
+    )
+    src.add_argument("--device", type=int, default=0, help="GenICam device index (default 0)")
+    src.add_argument(
+        "--observations", metavar="FILE", help="LED points already detected (lightpen detect)"
+    )
+    src.add_argument("--max-frames", type=int, metavar="N", help="stop after N frames")
+    out = p.add_argument_group("outputs")
+    out.add_argument("--out", metavar="FRAMES.csv", help="one row per measured frame")
+    out.add_argument("--points", metavar="POINTS.csv", help="one row per measured point")
+    out.add_argument("--json", metavar="FILE.json", help="summary: points, rejected frames")
+    mode = out.add_mutually_exclusive_group()
+    mode.add_argument("--force", action="store_true", help="replace existing outputs")
+    mode.add_argument("--append", action="store_true", help="add rows to existing CSV outputs")
+    avg = p.add_argument_group("points")
+    avg.add_argument(
+        "--window",
+        type=int,
+        default=StillConfig.window,
+        metavar="N",
+        help="frames per point (default %(default)s; 0: the whole still period)",
+    )
+    avg.add_argument(
+        "--max-std", type=float, metavar="MM", help="or close a point once its std is below MM"
+    )
+    avg.add_argument(
+        "--min-frames",
+        type=int,
+        default=StillConfig.min_frames,
+        metavar="N",
+        help="fewest frames of a point (default %(default)s)",
+    )
+    avg.add_argument(
+        "--motion-mm",
+        type=float,
+        default=StillConfig.min_motion_mm,
+        metavar="MM",
+        help="moves shorter than this never end a point (default %(default)s)",
+    )
+    avg.add_argument(
+        "--prefix", default="p", help="points are named PREFIX1, PREFIX2, ... (default p)"
+    )
+    meas = p.add_argument_group("measurement")
+    meas.add_argument(
+        "--sigma-px",
+        type=float,
+        metavar="S",
+        help="image noise per coordinate, px (default: fitted from each frame's residuals)",
+    )
+    meas.add_argument(
+        "--calibration",
+        metavar="RESULT.json",
+        help="calibration result (lightpen calibrate --out): its tip covariance is added",
+    )
+    meas.add_argument(
+        "--led-diameter",
+        type=float,
+        metavar="MM",
+        help="LED disc diameter: corrects each spot centre for perspective",
+    )
+    p.set_defaults(func=run)
+
+
+# -- setting up ------------------------------------------------------------------------------
+
+
+def _source_kind(args) -> str:
+    given = [
+        name
+        for name, value in (
+            ("IMAGES", args.images),
+            ("--video", args.video),
+            ("--live", args.live),
+            ("--genicam", args.genicam),
+            ("--observations", args.observations),
+        )
+        if value
+    ]
+    if len(given) != 1:
+        what = "none" if not given else " and ".join(given)
+        raise InputError(
+            f"give exactly one frame source: IMAGES..., --video, --live, --genicam or "
+            f"--observations (got {what})",
+            "measure",
+        )
+    return given[0]
+
+
+def _config(args) -> StillConfig:
+    options = {
+        "window": "--window",
+        "max_std_mm": "--max-std",
+        "min_frames": "--min-frames",
+        "min_motion_mm": "--motion-mm",
+    }
+    try:
+        return StillConfig(
+            window=None if args.window == 0 else args.window,
+            max_std_mm=args.max_std,
+            min_frames=args.min_frames,
+            min_motion_mm=args.motion_mm,
+        )
+    except InputError as exc:
+        raise InputError(exc.message, options.get(exc.source, exc.source)) from None
+
+
+def _check_numbers(args) -> None:
+    if args.sigma_px is not None and not (np.isfinite(args.sigma_px) and args.sigma_px > 0):
+        raise InputError(f"must be a positive number of px, got {args.sigma_px:g}", "--sigma-px")
+    if args.led_diameter is not None and not args.led_diameter > 0:
+        raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"must be >= 1, got {args.max_frames}", "--max-frames")
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", args.prefix):
+        raise InputError(f"must be letters, digits, _ . - (got {args.prefix!r})", "--prefix")
+
+
+def _check_existing(outputs: dict, args) -> str:
+    mode = "overwrite" if args.force else "append" if args.append else "new"
+    paths = [p for p in outputs.values() if p]
+    for i, a in enumerate(paths):
+        for b in paths[i + 1 :]:
+            if os.path.realpath(a) == os.path.realpath(b):
+                raise InputError("named by two outputs", a)
+    for option, path in outputs.items():
+        if not path or not os.path.exists(path):
+            continue
+        if mode == "new":
+            raise InputError(
+                "already exists; use --force to replace it or --append to add to it", path
+            )
+        if mode == "append" and option == "--json":
+            raise InputError(
+                "already exists; --append adds rows to the CSV outputs only: name another --json "
+                "file or use --force",
+                path,
+            )
+    return mode
+
+
+def _calibration_cov(path: str | None, target) -> np.ndarray | None:
+    if not path:
+        return None
+    doc = read_json(path)
+    if not isinstance(doc, dict) or "tip_cov" not in doc or "tip" not in doc:
+        raise InputError("expected a calibration result JSON with tip and tip_cov", path)
+    try:
+        tip = np.asarray(doc["tip"], dtype=np.float64)
+        cov = np.asarray(doc["tip_cov"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(
+            "tip_cov has unknown entries (an axis was not observable): no usable covariance", path
+        ) from None
+    if tip.shape != (3,) or cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+        raise InputError("tip must be 3 numbers and tip_cov a finite 3 x 3 matrix", path)
+    if np.max(np.abs(tip - target.tip)) > 1e-6:
+        raise InputError(
+            f"its tip {fmt_vec(tip)} is not the target's {fmt_vec(target.tip)}: not the "
+            "calibration of this target file",
+            path,
+        )
+    return 0.5 * (cov + cov.T)
+
+
+def _next_index(path: str | None, prefix: str, mode: str) -> int:
+    """First point number in append mode: after the points already in the file."""
+    if mode != "append" or not path or not os.path.exists(path) or os.path.getsize(path) == 0:
+        return 1
+    try:
+        names = read_points_csv(path).names
+    except InputError as exc:
+        if "no points" in exc.message:
+            return 1
+        raise
+    pat = re.compile(re.escape(prefix) + r"(\d+)")
+    nums = [int(m.group(1)) for m in map(pat.fullmatch, names) if m]
+    return max(nums, default=0) + 1
+
+
+def _open_source(kind: str, args, files, target):
+    if kind == "IMAGES":
+        return files
+    if kind == "--video":
+        return VideoFile(args.video, args.max_frames)
+    if kind == "--live":
+        return LiveCamera(args.live, args.max_frames)
+    if kind == "--genicam":
+        return GenICamCamera(args.genicam, args.device, args.max_frames)
+    frames = load_observations(args.observations, target.n_leds)
+    return frames[: args.max_frames] if args.max_frames else frames
+
+
+# -- the run ---------------------------------------------------------------------------------
+
+
+class _Line:
+    """One updating status line on a terminal (nothing when the stream is not a TTY)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        isatty = getattr(stream, "isatty", None)
+        self.on = bool(isatty and isatty())
+        self.shown = False
+
+    def show(self, text: str) -> None:
+        if self.on:
+            self.stream.write("\r" + text + "\x1b[K")
+            self.stream.flush()
+            self.shown = True
+
+    def clear(self) -> None:
+        if self.on and self.shown:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+            self.shown = False
+
+
+class _Recorder:
+    """Writes each step to the outputs as it comes and keeps the counts for the summary."""
+
+    def __init__(self, frames_out, points_out, tip_cov, config, line: _Line):
+        self.frames_out, self.points_out = frames_out, points_out
+        self.tip_cov, self.config, self.line = tip_cov, config, line
+        self.total = self.measured = 0
+        self.rejected: dict[str, str] = {}
+        self.points: list = []
+
+    def step(self, step, averager: StillAverager) -> None:
+        o = step.outcome
+        if o is not None:
+            self.total += 1
+            if o.ok:
+                self.measured += 1
+                self._frame(o)
+            else:
+                self.rejected[o.name] = o.reason
+        for point in step.points:
+            self.point(point)
+        if o is not None:
+            self._status(o, averager)
+
+    def _frame(self, o) -> None:
+        m = o.tip
+        cov = m.cov if self.tip_cov is None else m.cov + m.pose.R @ self.tip_cov @ m.pose.R.T
+        if self.frames_out is not None:
+            self.frames_out.write(
+                o.name,
+                m.tip_in_camera,
+                cov,
+                rms_px=f"{m.rms_px:.4f}",
+                n_leds=m.n_leds,
+                sigma_px=f"{m.sigma_px:.4f}",
+            )
+
+    def point(self, p) -> None:
+        self.points.append(p)
+        if self.points_out is not None:
+            self.points_out.write(
+                p.name,
+                p.point,
+                p.cov,
+                frames=p.n_frames,
+                first_frame=p.frames[0],
+                last_frame=p.frames[-1],
+                scatter_ratio="" if not np.isfinite(p.scatter_ratio) else f"{p.scatter_ratio:.3f}",
+                closed_by=p.closed_by,
+            )
+        self.line.clear()
+        print(
+            f"{p.name}  {fmt_vec(p.point, 3)} mm  std {fmt_vec(p.std, 3)} mm  {p.n_frames} frames",
+            flush=True,
+        )
+
+    def _status(self, o, averager: StillAverager) -> None:
+        if not self.line.on:
+            return
+        n = self.config.window or "-"
+        if o.ok:
+            text = f"{o.name}: tip {fmt_vec(o.tip.tip_in_camera, 2)} std {fmt_vec(o.tip.std, 3)}"
+        else:
+            text = f"{o.name}: {o.reason[:48]}"
+        s = averager.state()
+        if s is not None and s.held:
+            text += " | point taken: move to the next"
+        elif s is not None:
+            text += f" | window {s.n_frames}/{n} std {s.std.max():.3f} mm"
+        self.line.show(text + f" | {len(self.points)} points")
+
+
+def _writer(path, columns, mode, stack: ExitStack, created: list):
+    if not path:
+        return None
+    existed = os.path.exists(path)
+    w = stack.enter_context(PointsCsvWriter(path, columns, mode=mode))
+    if not (existed and mode == "append"):
+        created.append(path)
+    return w
+
+
+def _point_json(p) -> dict:
+    return {
+        "name": p.name,
+        "point": p.point,
+        "std": p.std,
+        "cov": p.cov,
+        "cov_propagated": p.cov_propagated,
+        "cov_empirical": p.cov_empirical,
+        "scatter_ratio": p.scatter_ratio,
+        "sigma_px": p.sigma_px,
+        "closed_by": p.closed_by,
+        "frames": list(p.frames),
+    }
+
+
+def run(args) -> int:
+    kind = _source_kind(args)
+    config = _config(args)
+    _check_numbers(args)
+    files = ImageFiles(args.images, DetectOptions()) if kind == "IMAGES" else None
+    inputs = [args.camera, args.target, args.calibration, args.video, args.genicam]
+    inputs += [args.observations] + (files.files if files else [])
+    outputs = {"--out": args.out, "--points": args.points, "--json": args.json}
+    check_outputs(outputs, inputs)
+    mode = _check_existing(outputs, args)
+    camera = load_camera(args.camera)
+    target = load_target(args.target)
+    tip_cov = _calibration_cov(args.calibration, target)
+    warnings = []
+    if not np.any(target.tip):
+        warnings.append(
+            "the target's tip is the nominal origin: is this the calibrated target "
+            "(lightpen calibrate --write-target)?"
+        )
+    if not any(outputs.values()):
+        warnings.append("no --out, --points or --json: the points are only printed")
+    first = _next_index(args.points, args.prefix, mode)
+    averager = StillAverager(config, tip_cov, args.prefix, first)
+    line = _Line(sys.stderr)
+    created: list[str] = []
+    interrupted = False
+    with ExitStack() as stack:
+        source = _open_source(kind, args, files, target)
+        if hasattr(source, "close"):
+            stack.callback(source.close)
+        frames_out = _writer(args.out, FRAME_COLUMNS, mode, stack, created)
+        points_out = _writer(args.points, POINT_COLUMNS, mode, stack, created)
+        rec = _Recorder(frames_out, points_out, tip_cov, config, line)
+        if kind == "--observations":
+            outcomes = measure_observations(source, camera, target, args.sigma_px)
+        else:
+            live = kind in ("--video", "--live", "--genicam")
+            options = DetectOptions(
+                track=live,
+                colour="convert" if live else "reject",
+                led_diameter_mm=args.led_diameter,
+            )
+            outcomes = measure_images(source, camera, target, options, args.sigma_px)
+        try:
+            for step in run_steps(outcomes, averager):
+                rec.step(step, averager)
+        except KeyboardInterrupt:
+            interrupted = True
+            for p in averager.finish():
+                rec.point(p)
+        line.clear()
+    if rec.measured == 0:
+        for path in created:
+            if os.path.exists(path):
+                os.unlink(path)
+        where = _source_name(kind, args)
+        if rec.total == 0:
+            raise InputError(
+                "interrupted before the first frame" if interrupted else "no frames", where
+            )
+        name, why = next(iter(rec.rejected.items()))
+        raise InputError(f"no usable frame in {rec.total} (first: {name}: {why})", where)
+    if not rec.points:
+        warnings.append(f"no point taken: no still period of {config.min_frames} frames or more")
+    if args.json:
+        write_json(
+            args.json,
+            _summary_json(args, kind, source, target, config, rec, averager, interrupted, warnings),
+        )
+    _print_summary(rec, averager, interrupted, warnings, args)
+    if interrupted and kind not in ("--live", "--genicam"):
+        return 130
+    return 0
+
+
+def _source_name(kind: str, args) -> str:
+    return {
+        "IMAGES": args.images[0] if len(args.images) == 1 else "IMAGES",
+        "--video": args.video,
+        "--live": str(args.live),
+        "--genicam": args.genicam,
+        "--observations": args.observations,
+    }[kind]
+
+
+def _summary_json(args, kind, source, target, config, rec, averager, interrupted, warnings):
+    return {
+        "format": FORMAT,
+        "version": 1,
+        "camera": args.camera,
+        "target": args.target,
+        "tip": target.tip,
+        "source": {"kind": kind.lstrip("-").lower(), "name": _source_name(kind, args)},
+        "settings": {
+            "window": config.window,
+            "max_std_mm": config.max_std_mm,
+            "min_frames": config.min_frames,
+            "motion_alpha": config.motion_alpha,
+            "min_motion_mm": config.min_motion_mm,
+            "sigma_px": args.sigma_px,
+            "calibration": args.calibration,
+        },
+        "frames_total": rec.total,
+        "frames_measured": rec.measured,
+        "points": [_point_json(p) for p in rec.points],
+        "frames_rejected": rec.rejected,
+        "frames_not_in_points": dict(averager.skipped),
+        "interrupted": interrupted,
+        "outputs": {"out": args.out, "points": args.points},
+        "warnings": warnings,
+    }
+
+
+def _grouped(reasons: dict) -> list[str]:
+    by = {}
+    for name, why in reasons.items():
+        by.setdefault(why, []).append(name)
+    out = []
+    for why, names in by.items():
+        shown = (
+            ", ".join(names) if len(names) <= 3 else f"{names[0]} ... {names[-1]} ({len(names)})"
+        )
+        out.append(f"  {shown}: {why}")
+    return out
+
+
+def _print_summary(rec, averager, interrupted, warnings, args) -> None:
+    err = sys.stderr
+    head = "interrupted: kept" if interrupted else "lightpen measure:"
+    print(
+        f"{head} {rec.total} frames, {rec.measured} measured, {len(rec.rejected)} rejected; "
+        f"{len(rec.points)} points",
+        file=err,
+    )
+    if rec.rejected:
+        print("rejected frames:", file=err)
+        for text in _grouped(rec.rejected):
+            print(text, file=err)
+    if averager.skipped:
+        print("measured frames in no point:", file=err)
+        for text in _grouped(averager.skipped):
+            print(text, file=err)
+    for w in warnings:
+        print(f"warning: {w}", file=err)
+    written = [
+        f"{p} ({n})"
+        for p, n in (
+            (args.out, f"{rec.measured} frames"),
+            (args.points, f"{len(rec.points)} points"),
+            (args.json, "summary"),
+        )
+        if p
+    ]
+    if written:
+        verb = "appended to" if args.append else "wrote"
+        print(f"{verb} " + ", ".join(written), file=err)
