@@ -88,6 +88,9 @@ def test_images_to_frames_points_and_json(run_files, tmp_path, capsys):
     assert o.out.count(" frames\n") == 4 and o.out.startswith("p1  (")
     assert "26 frames, 26 measured, 0 rejected; 4 points" in o.err
     assert "\r" not in o.err  # not a terminal: no live line
+    few = tmp_path / "few.csv"
+    assert _run(folder / "frames", *_base(run_files), "--out", few, "--max-frames", 4) == 0
+    assert read_points_csv(few).names == session.names[:4]
 
 
 def test_never_overwrites_without_force_and_appends(run_files, tmp_path):

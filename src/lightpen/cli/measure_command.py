@@ -247,6 +247,8 @@ def _next_index(path: str | None, prefix: str, mode: str) -> int:
 
 def _open_source(kind: str, args, files, target):
     if kind == "IMAGES":
+        if args.max_frames:
+            files.files = files.files[: args.max_frames]
         return files
     if kind == "--video":
         return VideoFile(args.video, args.max_frames)
