@@ -58,7 +58,8 @@ class StillConfig:
         whole still period (it closes when the pen moves or the run ends).
     max_std_mm : float or None
         Also close as soon as the point's largest std (per camera axis) is at most this, mm,
-        with at least ``min_frames`` frames.
+        with at least ``min_frames`` frames. The std tested is the image-noise part (the
+        calibration's share is the same for any number of frames, so it cannot be waited out).
     min_frames : int
         Fewest frames of a point; a shorter still period gives none.
     motion_alpha : float
@@ -420,7 +421,7 @@ class StillAverager:
         if cfg.window is not None and n >= cfg.window:
             reason = "window"
         elif cfg.max_std_mm is not None and n >= max(cfg.min_frames, 2):
-            p = _average(self._window, "", "", self.tip_cov)
+            p = _average(self._window, "", "", None)
             if float(p.std.max()) <= cfg.max_std_mm:
                 reason = "max-std"
         if reason is None:
