@@ -24,6 +24,7 @@ COMMANDS = (
     "plan",
     "reproduce",
     "pivot",
+    "measure",
     "features",
     "camera-calibrate",
 )
