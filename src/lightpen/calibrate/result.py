@@ -62,12 +62,17 @@ class CalibrationResult:
         return np.stack([self.tip - half, self.tip + half], axis=1)
 
     def to_json(self) -> dict:
-        """The result JSON of DESIGN.md (non-finite numbers become null)."""
+        """The result JSON of DESIGN.md (non-finite numbers become null).
+
+        An axis the poses cannot observe (infinite std) has ``null`` as its tip value, never a
+        number; the fitted value, if any, stays in ``tip_unobserved_fit`` for diagnosis.
+        """
+        ok = self.observable
         doc = {
             "format": "lightpen-calibration",
             "version": 1,
             "method": self.method,
-            "tip": self.tip,
+            "tip": np.where(ok, self.tip, np.nan),
             "tip_std": self.tip_std,
             "tip_cov": np.where(np.isfinite(self.tip_cov), self.tip_cov, np.nan),
             "tip_ci95": self.tip_ci95,
@@ -78,5 +83,7 @@ class CalibrationResult:
             "rejection_reasons": dict(self.frames_rejected),
             "warnings": list(self.warnings),
         }
+        if not np.all(ok):
+            doc["tip_unobserved_fit"] = self.tip
         doc.update(self.details)
         return to_jsonable(doc)
