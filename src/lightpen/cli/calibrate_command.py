@@ -131,7 +131,7 @@ def run(args) -> int:
 def summary(result, args) -> str:
     lines = [
         f"method     {result.method}",
-        f"tip        {fmt_vec(result.tip)} mm  (target frame)",
+        f"tip        {fmt_vec(np.where(result.observable, result.tip, np.nan))} mm  (target frame)",
         f"tip std    {fmt_vec(result.tip_std)} mm",
         f"pivot      {fmt_vec(result.pivot, 3)} mm  (camera frame)",
         f"rms        {result.rms_px:.3f} px",
@@ -166,4 +166,3 @@ def summary(result, args) -> str:
 
 
 __all__ = ["add_parser", "run", "summary", "load_session"]
-_ = np  # numpy is used by callers through fmt_vec
