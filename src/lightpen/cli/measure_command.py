@@ -1,7 +1,8 @@
 """``lightpen measure``: points with the calibrated pen, from images, a video or a live camera.
 
 Every measured frame is appended to ``--out`` and every point to ``--points`` as it is taken,
-each row flushed, so an interruption (Ctrl-C, a crash) keeps everything measured so far.
+each row flushed, so an interruption (Ctrl-C, a crash) keeps everything measured so far. The
+``--json`` summary and the ``--report`` page are written at the end of the run (also after Ctrl-C).
 """
 
 from __future__ import annotations
@@ -77,6 +78,11 @@ def add_parser(sub) -> None:
     out.add_argument("--out", metavar="FRAMES.csv", help="one row per measured frame")
     out.add_argument("--points", metavar="POINTS.csv", help="one row per measured point")
     out.add_argument("--json", metavar="FILE.json", help="summary: points, rejected frames")
+    out.add_argument(
+        "--report",
+        metavar="FILE.html",
+        help="self-contained HTML report with figures, written at the end of the run",
+    )
     mode = out.add_mutually_exclusive_group()
     mode.add_argument("--force", action="store_true", help="replace existing outputs")
     mode.add_argument("--append", action="store_true", help="add rows to existing CSV outputs")
@@ -197,10 +203,10 @@ def _check_existing(outputs: dict, args) -> str:
             raise InputError(
                 "already exists; use --force to replace it or --append to add to it", path
             )
-        if mode == "append" and option == "--json":
+        if mode == "append" and option in ("--json", "--report"):
             raise InputError(
-                "already exists; --append adds rows to the CSV outputs only: name another --json "
-                "file or use --force",
+                f"already exists; --append adds rows to the CSV outputs only: name another "
+                f"{option} file or use --force",
                 path,
             )
     return mode
@@ -288,17 +294,20 @@ class _Line:
 class _Recorder:
     """Writes each step to the outputs as it comes and keeps the counts for the summary."""
 
-    def __init__(self, frames_out, points_out, tip_cov, config, line: _Line):
+    def __init__(self, frames_out, points_out, tip_cov, config, line: _Line, keep: bool = False):
         self.frames_out, self.points_out = frames_out, points_out
         self.tip_cov, self.config, self.line = tip_cov, config, line
         self.total = self.measured = 0
         self.rejected: dict[str, str] = {}
         self.points: list = []
+        self.outcomes: list | None = [] if keep else None  # every frame, for --report
 
     def step(self, step, averager: StillAverager) -> None:
         o = step.outcome
         if o is not None:
             self.total += 1
+            if self.outcomes is not None:
+                self.outcomes.append(o)
             if o.ok:
                 self.measured += 1
                 self._frame(o)
@@ -389,7 +398,12 @@ def run(args) -> int:
     files = ImageFiles(args.images, DetectOptions()) if kind == "IMAGES" else None
     inputs = [args.camera, args.target, args.calibration, args.video, args.genicam]
     inputs += [args.observations] + (files.files if files else [])
-    outputs = {"--out": args.out, "--points": args.points, "--json": args.json}
+    outputs = {
+        "--out": args.out,
+        "--points": args.points,
+        "--json": args.json,
+        "--report": args.report,
+    }
     check_outputs(outputs, inputs)
     mode = _check_existing(outputs, args)
     camera = load_camera(args.camera)
@@ -402,7 +416,7 @@ def run(args) -> int:
             "(lightpen calibrate --write-target)?"
         )
     if not any(outputs.values()):
-        warnings.append("no --out, --points or --json: the points are only printed")
+        warnings.append("no --out, --points, --json or --report: the points are only printed")
     first = _next_index(args.points, args.prefix, mode)
     averager = StillAverager(config, tip_cov, args.prefix, first)
     line = _Line(sys.stderr)
@@ -414,7 +428,7 @@ def run(args) -> int:
             stack.callback(source.close)
         frames_out = _writer(args.out, FRAME_COLUMNS, mode, stack, created)
         points_out = _writer(args.points, POINT_COLUMNS, mode, stack, created)
-        rec = _Recorder(frames_out, points_out, tip_cov, config, line)
+        rec = _Recorder(frames_out, points_out, tip_cov, config, line, keep=bool(args.report))
         if kind == "--observations":
             outcomes = measure_observations(source, camera, target, args.sigma_px)
         else:
@@ -451,10 +465,34 @@ def run(args) -> int:
             args.json,
             _summary_json(args, kind, source, target, config, rec, averager, interrupted, warnings),
         )
+    if args.report:
+        _write_report(args, kind, camera, target, config, tip_cov, rec, averager, interrupted,
+                      warnings)  # fmt: skip
     _print_summary(rec, averager, interrupted, warnings, args)
     if interrupted and kind not in ("--live", "--genicam"):
         return 130
     return 0
+
+
+def _write_report(args, kind, camera, target, config, tip_cov, rec, averager, interrupted,
+                  warnings) -> None:  # fmt: skip
+    from ..measuring import MeasureResult
+    from ..report import RunInfo, write_measurement_report  # matplotlib only when asked
+
+    result = MeasureResult(
+        tuple(rec.points), tuple(rec.outcomes), dict(rec.rejected), dict(averager.skipped)
+    )
+    info = RunInfo(
+        source=f"{kind.lstrip('-').lower()}: {_source_name(kind, args)}",
+        camera_file=args.camera,
+        target_file=args.target,
+        calibration_file=args.calibration,
+        sigma_px=args.sigma_px,
+        led_diameter_mm=args.led_diameter,
+        interrupted=interrupted,
+        warnings=tuple(warnings),
+    )
+    write_measurement_report(args.report, result, camera, target, config, info, tip_cov)
 
 
 def _source_name(kind: str, args) -> str:
@@ -532,6 +570,7 @@ def _print_summary(rec, averager, interrupted, warnings, args) -> None:
             (args.out, f"{rec.measured} frames"),
             (args.points, f"{len(rec.points)} points"),
             (args.json, "summary"),
+            (args.report, "report"),
         )
         if p
     ]

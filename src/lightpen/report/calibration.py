@@ -21,11 +21,10 @@ from ..observations import Frame
 from ..target import Target
 from . import html as H
 from .figures import fig_coverage, fig_residuals, fig_tilt_slope, fig_tip_per_frame, to_png
+from .html import NOT_OBSERVABLE, fmt_num
 from .residuals import FrameResiduals, frame_angles_deg, frame_residuals
 
 __all__ = ["calibration_report", "write_calibration_report", "fmt_num", "truth_tip_pivot"]
-
-NOT_OBSERVABLE = "not observable"
 
 # Detail keys shown as figures (or too large for the table), never in the details table.
 _PLOTTED = {"group1", "group2", "positions", "pivot_residuals_mm", "frame_rms_px", "pivot_cov"}
@@ -58,12 +57,6 @@ _LABELS = {
     "n_frames": ("frames used", ""),
     "rejected_points": ("points rejected", ""),
 }
-
-
-def fmt_num(v, digits: int = 4) -> str:
-    """A number as the report prints it; non-finite as "not observable"."""
-    v = float(v)
-    return f"{v:.{digits}f}" if np.isfinite(v) else NOT_OBSERVABLE
 
 
 def truth_tip_pivot(truth):
@@ -140,14 +133,8 @@ def _numbers(result: CalibrationResult, truth_tip) -> list:
     if used:
         blocks.append(H.paragraph("Frames used: " + ", ".join(used), cls="names"))
     if result.frames_rejected:
-        by_reason: dict = {}
-        for name, why in result.frames_rejected.items():
-            by_reason.setdefault(why, []).append(name)
-        rej = [
-            [why, str(len(names)), H.Raw(_names_html(names))] for why, names in by_reason.items()
-        ]
         blocks.append(H.Raw("<h3>Rejected frames</h3>"))
-        blocks.append(H.table(["reason", "count", "frames"], rej, num_cols=(1,)))
+        blocks.append(H.reasons_table(result.frames_rejected))
     else:
         blocks.append(H.paragraph("No frame was rejected."))
     details = []
@@ -161,10 +148,6 @@ def _numbers(result: CalibrationResult, truth_tip) -> list:
         blocks.append(H.Raw(f"<h3>Details of the {H.esc(result.method)} method</h3>"))
         blocks.append(H.table(["quantity", "value", "unit"], details, num_cols=(1,)))
     return blocks
-
-
-def _names_html(names) -> str:
-    return f'<span class="names">{H.esc(", ".join(names))}</span>'
 
 
 def _warnings(result: CalibrationResult) -> list:

@@ -10,7 +10,24 @@ import base64
 import html as _html
 from dataclasses import dataclass
 
-__all__ = ["Raw", "esc", "page", "section", "table", "image", "notice", "paragraph"]
+import numpy as np
+
+__all__ = [
+    "Raw",
+    "esc",
+    "page",
+    "section",
+    "table",
+    "image",
+    "notice",
+    "paragraph",
+    "fmt_num",
+    "names_html",
+    "reasons_table",
+    "NOT_OBSERVABLE",
+]
+
+NOT_OBSERVABLE = "not observable"
 
 CSS = """
 :root { color-scheme: light; }
@@ -27,6 +44,7 @@ th, td { border: 1px solid #d9dde3; padding: 4px 10px; text-align: left; vertica
 th { background: #eef1f5; font-weight: 600; }
 td.num { font-family: ui-monospace, "DejaVu Sans Mono", Menlo, Consolas, monospace;
          text-align: right; white-space: nowrap; }
+.bad { color: #a14b00; font-weight: 700; }
 td.na { color: #b3261e; font-weight: 600; text-align: center; }
 table.kv th { width: 15em; }
 .notice { border-radius: 6px; padding: 10px 16px; margin: 14px 0; }
@@ -127,7 +145,7 @@ def table(header: list | None, rows: list, cls: str | None = None, num_cols=()) 
         for j, c in enumerate(row):
             if j == 0 and header is None:
                 cells.append(f"<th>{esc(c)}</th>")
-            elif c == "not observable":
+            elif c == NOT_OBSERVABLE:
                 cells.append(f'<td class="na">{esc(c)}</td>')
             elif j in num:
                 cells.append(f'<td class="num">{esc(c)}</td>')
@@ -150,3 +168,41 @@ def notice(title: str, items: list, kind: str = "warn") -> Raw:
     lis = "".join(f"<li>{esc(i)}</li>" for i in items)
     body = f"<ul>{lis}</ul>" if items else ""
     return Raw(f'<div class="notice {esc(kind)}" role="note"><h3>{esc(title)}</h3>{body}</div>')
+
+
+def fmt_num(v, digits: int = 4) -> str:
+    """A number as the reports print it; non-finite as "not observable"."""
+    v = float(v)
+    return f"{v:.{digits}f}" if np.isfinite(v) else NOT_OBSERVABLE
+
+
+def names_html(names, max_names: int | None = None) -> str:
+    """Frame names, comma separated; past ``max_names`` the first and last few are shown and
+    the whole list folds out (nothing is left out of the page)."""
+    names = list(names)
+    text = f'<span class="names">{esc(", ".join(names))}</span>'
+    if max_names is None or len(names) <= max_names:
+        return text
+    h = max(1, max_names // 2)
+    short = ", ".join(names[:h]) + ", ..., " + ", ".join(names[-h:])
+    return f"<details><summary>{esc(short)}</summary>{text}</details>"
+
+
+def reasons_table(reasons: dict, max_names: int | None = None) -> Raw:
+    """Frames grouped by reason: one row per distinct reason with its count and the frames.
+
+    Parameters
+    ----------
+    reasons : dict of str to str
+        Frame name -> reason, in frame order.
+    max_names : int, optional
+        Longer lists of names fold (see :func:`names_html`).
+    """
+    by_reason: dict = {}
+    for name, why in reasons.items():
+        by_reason.setdefault(why, []).append(name)
+    rows = [
+        [why, str(len(names)), Raw(names_html(names, max_names))]
+        for why, names in by_reason.items()
+    ]
+    return table(["reason", "count", "frames"], rows, num_cols=(1,))

@@ -1,0 +1,476 @@
+"""The measuring-run report: one self-contained HTML page for a ``lightpen measure`` run.
+
+Sections: warnings (first, boxed), the measured points (coordinates, std, frames, scatter ratio,
+how each closed), the distances between consecutive points with their std, the figures (tip per
+frame over the run with the points' windows, each point's frames around it, the points on two
+planes with their error ellipses, per-frame reprojection RMS), the frames (rejected ones and
+measured ones in no point, grouped by reason; every frame in a folded table) and the settings.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from .. import __version__
+from ..camera import Camera
+from ..errors import DegenerateError
+from ..features import distance
+from ..fileio import atomic_write_text
+from ..measuring.run import MeasureResult
+from ..measuring.still import StillConfig
+from ..target import Target
+from . import html as H
+from .figures import to_png
+from .html import fmt_num
+from .measure_figures import (
+    KIND_STYLE,
+    PLANES,
+    ellipse_magnification,
+    fig_frame_rms,
+    fig_point_scatter,
+    fig_points_planes,
+    fig_tip_trace,
+    frame_kinds,
+)
+
+__all__ = ["RunInfo", "measurement_report", "write_measurement_report", "scatter_p_value"]
+
+# A point is flagged when its frames' scatter fails the chi-square test of scatter_p_value at
+# this level. On honest simulated runs (the measure_scenes square, 0.05 px, sigma fitted per
+# frame) 0.5 % of 398 points of 5 frames and 0.8 % of 120 points of 30 frames were flagged: the
+# test's tail is heavier than chi-square (each frame's noise is fitted from 10 degrees of
+# freedom), so the nominal 1 % level would flag 2.8 % and 1.7 %.
+SCATTER_LEVEL = 0.001
+# More than this share of frames without a tip is worth a look (lighting, occlusion, focus).
+REJECTED_WARN = 0.25
+ELLIPSE_SIGMA = 2.0
+_MAX_NAMES = 12
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What a measuring run was given, as the report names it.
+
+    Parameters
+    ----------
+    source : str
+        The frame source, e.g. ``"images: frames/"`` or ``"live: 0"``.
+    camera_file, target_file, calibration_file : str or None
+        Files the run read (the calibration result whose tip covariance was added).
+    sigma_px : float or None
+        Image noise given per coordinate, px (None: fitted per frame).
+    led_diameter_mm : float or None
+        LED diameter for the perspective correction of spot centres (None: no correction).
+    interrupted : bool
+        The run was stopped (Ctrl-C) before its source ended.
+    warnings : tuple of str
+        Warnings of the run (shown with the report's own).
+    """
+
+    source: str = ""
+    camera_file: str | None = None
+    target_file: str | None = None
+    calibration_file: str | None = None
+    sigma_px: float | None = None
+    led_diameter_mm: float | None = None
+    interrupted: bool = False
+    warnings: tuple = ()
+
+
+def scatter_p_value(cov_propagated, cov_empirical, n_frames: int) -> float:
+    """Chi-square test that a point's frames scatter no more than their image noise says.
+
+    With the point's propagated covariance P and the observed one E (the frames' scatter), the
+    eigenvalues l of P^-1 E are the squared scatter ratios per direction (the point's
+    ``scatter_ratio`` is sqrt(max l)). For frames that scatter as their noise says (equal frame
+    covariances), (n - 1) sum(l) is chi-square with 3 (n - 1) degrees of freedom; the p-value
+    is its upper tail. The sum, not the largest l, is tested: its distribution is known, and
+    excess scatter in any direction raises it.
+
+    Parameters
+    ----------
+    cov_propagated, cov_empirical : ndarray of shape (3, 3)
+        mm^2.
+    n_frames : int
+
+    Returns
+    -------
+    float
+        NaN for a single frame or a non-finite covariance.
+    """
+    n = int(n_frames)
+    P = np.asarray(cov_propagated, dtype=np.float64)
+    E = np.asarray(cov_empirical, dtype=np.float64)
+    if n < 2 or not (np.all(np.isfinite(P)) and np.all(np.isfinite(E))):
+        return float("nan")
+    total = float(np.trace(np.linalg.solve(P, E)))  # sum of the eigenvalues l
+    return float(chi2.sf((n - 1) * total, 3 * (n - 1)))
+
+
+def _scatter_flagged(p) -> bool:
+    pv = scatter_p_value(p.cov_propagated, p.cov_empirical, p.n_frames)
+    return bool(np.isfinite(pv) and pv < SCATTER_LEVEL)
+
+
+def _closed_text(p, config: StillConfig) -> str:
+    if p.closed_by == "window":
+        return f"window full ({config.window} frames)"
+    if p.closed_by == "max-std" and config.max_std_mm is not None:
+        return f"std at most {config.max_std_mm:g} mm"
+    return {"motion": "the pen moved", "end": "end of the run"}.get(p.closed_by, p.closed_by)
+
+
+def _distances(points) -> list[tuple]:
+    """(first, second, Distance or None) for consecutive points (None: they coincide)."""
+    out = []
+    for a, b in zip(points[:-1], points[1:]):
+        try:
+            d = distance(a.point, b.point, a.cov, b.cov, names=(a.name, b.name))
+        except DegenerateError:
+            d = None
+        out.append((a, b, d))
+    return out
+
+
+def _warnings(result: MeasureResult, config: StillConfig, info: RunInfo, dists) -> list[str]:
+    out = list(info.warnings)
+    n = len(result.frames)
+    if info.interrupted:
+        out.append(
+            "the run was interrupted: the points are those taken before it stopped (an open "
+            "window was closed as it was, see 'closed by')"
+        )
+    if not result.measured:
+        out.append(f"no frame gave a tip ({n} frames)")
+    elif not result.points:
+        out.append(f"no point taken: no still period of {config.min_frames} frames or more")
+    if n and len(result.rejected) > REJECTED_WARN * n:
+        out.append(
+            f"{len(result.rejected)} of {n} frames gave no tip "
+            f"({100.0 * len(result.rejected) / n:.0f} %): see 'Rejected frames'"
+        )
+    for p in result.points:
+        if _scatter_flagged(p):
+            pv = scatter_p_value(p.cov_propagated, p.cov_empirical, p.n_frames)
+            out.append(
+                f"{p.name}: its frames scatter more than their image noise explains, up to "
+                f"{p.scatter_ratio:.1f} times in the worst direction (chi-square test of the "
+                f"scatter: p = {pv:.1e}, below {SCATTER_LEVEL:g}): the pen slipped or shook, a "
+                "probe error turns with the pen, or the noise model is too kind; its std is the "
+                "observed scatter"
+            )
+        elif p.n_frames == 1:
+            out.append(f"{p.name} is a single frame: its scatter cannot be checked")
+        if p.closed_by == "end" and config.window is not None and p.n_frames < config.window:
+            out.append(
+                f"{p.name} has {p.n_frames} frames, fewer than the window of {config.window}: "
+                "the run ended while it was open"
+            )
+    for _, _, d in dists:
+        if d is not None:
+            out += [f"distance {d.names[0]}-{d.names[1]}: {w}" for w in d.warnings]
+    return list(dict.fromkeys(out))  # once each, in order
+
+
+def _points_section(result: MeasureResult, config: StillConfig, tip_cov) -> H.Raw:
+    points = result.points
+    if not points:
+        return H.section("Measured points", [H.paragraph("No point was taken.")], "points")
+    rows = []
+    for p in points:
+        r = p.scatter_ratio
+        ratio = "-" if not np.isfinite(r) else f"{r:.2f}"
+        if _scatter_flagged(p):
+            ratio = H.Raw(f'<span class="bad">{H.esc(ratio)}</span>')
+        rows.append(
+            [p.name]
+            + [fmt_num(v) for v in p.point]
+            + [fmt_num(v) for v in p.std]
+            + [str(p.n_frames), ratio, fmt_num(p.sigma_px, 3), _closed_text(p, config)]
+            + [
+                H.Raw(f"{H.esc(p.frames[0])} ...<br>{H.esc(p.frames[-1])}")
+                if p.n_frames > 1
+                else p.frames[0]
+            ]
+        )
+    header = ["point", "x", "y", "z", "std x", "std y", "std z", "frames", "scatter ratio"]
+    header += ["sigma (px)", "closed by", "first ... last frame"]
+    blocks = [H.table(header, rows, num_cols=range(1, 10))]
+    share = (
+        "The std includes the calibration's tip uncertainty, added once per point (it is common "
+        "to all of a point's frames)."
+        if tip_cov is not None
+        else "The std is from the images alone: no calibration covariance was given, so the "
+        "calibrated tip's own error (common to every point) is not in it."
+    )
+    blocks.append(
+        H.paragraph(
+            "Camera frame, mm (x right, y down, z forward). Each point is the generalized "
+            "least-squares mean of its frames; its std is the larger of the propagated image "
+            "noise and the frames' observed scatter, direction by direction. The scatter ratio "
+            "is observed / propagated in the worst direction; it is flagged when the frames fail "
+            f"a chi-square test of their scatter at the {SCATTER_LEVEL:g} level. "
+            f"sigma: the window's pooled image noise per coordinate. {share}",
+            cls="caption",
+        )
+    )
+    return H.section("Measured points", blocks, "points")
+
+
+def _distances_section(dists) -> H.Raw | None:
+    if not dists:
+        return None
+    rows = []
+    for a, b, d in dists:
+        if d is None:
+            rows.append([a.name, b.name, fmt_num(0.0), "-", "the points coincide"])
+        else:
+            rows.append(
+                [a.name, b.name, fmt_num(d.distance), fmt_num(d.std), "; ".join(d.warnings)]
+            )
+    blocks = [
+        H.table(["from", "to", "distance (mm)", "std (mm)", "note"], rows, num_cols=(2, 3)),
+        H.paragraph(
+            "Consecutive points in the order taken. std by first-order propagation of the two "
+            "points' covariances, taken as independent (as lightpen features does).",
+            cls="caption",
+        ),
+    ]
+    return H.section("Distances between consecutive points", blocks, "distances")
+
+
+def _figures(result: MeasureResult) -> list:
+    out = []
+    fig = fig_tip_trace(result)
+    if fig is not None:
+        cap = (
+            "The tip in the camera frame in every frame, in the order taken. Shaded: each "
+            "point's window (its first to last frame), with the point as a black segment. "
+            "Markers: what became of each frame; rejected frames (no tip) are red ticks along "
+            "the bottom."
+        )
+        out.append(
+            H.section("Tip per frame", [H.image(to_png(fig), "tip per frame", cap)], "trace")
+        )
+    fig = fig_point_scatter(result)
+    if fig is not None:
+        cap = (
+            "Each point's frames as deviations from the point (mm), with error bars of 2 std "
+            "from the frame's image noise alone; grey band: the point's reported 2 std. Frames "
+            "scattering beyond their bars are what a scatter ratio above 1 says."
+        )
+        out.append(
+            H.section(
+                "Frames around each point",
+                [H.image(to_png(fig), "frames around each point", cap)],
+                "scatter",
+            )
+        )
+    fig = fig_points_planes(result.points, ELLIPSE_SIGMA)
+    if fig is not None:
+        mags = [ellipse_magnification(result.points, pl[:2], ELLIPSE_SIGMA) for pl in PLANES]
+        how = ", ".join(
+            f"{'ab'[i]}: " + (f"magnified {m:g} times to be seen" if m > 1 else "to scale")
+            for i, m in enumerate(mags)
+        )
+        cap = (
+            f"The measured points on two planes of the camera frame, joined in the order taken, "
+            f"with their {ELLIPSE_SIGMA:g}-sigma error ellipses (the covariance projected on "
+            f"the plane; in 2D the {ELLIPSE_SIGMA:g}-sigma ellipse holds 86 % of the "
+            f"probability), drawn ({how})."
+        )
+        out.append(
+            H.section(
+                "Points and their error ellipses",
+                [H.image(to_png(fig), "measured points with error ellipses", cap)],
+                "points-figure",
+            )
+        )
+    fig = fig_frame_rms(result)
+    if fig is not None:
+        cap = (
+            "RMS reprojection error of each frame's pose (length of the 2D residual, px), "
+            "coloured by what became of the frame; points' windows shaded. A frame far above "
+            "the median has a misdetected or partly hidden LED."
+        )
+        out.append(
+            H.section(
+                "Reprojection error per frame",
+                [H.image(to_png(fig), "per-frame reprojection RMS", cap)],
+                "rms",
+            )
+        )
+    return out
+
+
+def _frames_section(result: MeasureResult, info: RunInfo) -> H.Raw:
+    fk = frame_kinds(result)
+    counts = {k: int(fk.mask(k).sum()) for k in KIND_STYLE}
+    kv = [
+        ["frames", str(len(result.frames))],
+        ["gave a tip", str(len(result.measured))],
+        ["rejected (no tip)", str(len(result.rejected))],
+        ["in a point", str(counts["point"])],
+    ]
+    for kind in ("moving", "outlier", "held", "other"):
+        if counts[kind]:
+            kv.append([KIND_STYLE[kind][0], str(counts[kind])])
+    kv.append(["interrupted", "yes" if info.interrupted else "no"])
+    blocks = [H.table(None, kv, cls="kv")]
+    blocks.append(H.Raw("<h3>Rejected frames</h3>"))
+    if result.rejected:
+        blocks.append(H.reasons_table(result.rejected, _MAX_NAMES))
+    else:
+        blocks.append(H.paragraph("No frame was rejected: every frame gave a tip."))
+    if result.skipped:
+        blocks.append(H.Raw("<h3>Measured frames in no point</h3>"))
+        blocks.append(H.reasons_table(result.skipped, _MAX_NAMES))
+    rows = []
+    for i, f in enumerate(result.frames):
+        if f.ok:
+            m = f.tip
+            where = fk.point[i] or KIND_STYLE[fk.kinds[i]][0]
+            rows.append(
+                [str(i), f.name, where]
+                + [fmt_num(v) for v in m.tip_in_camera]
+                + [fmt_num(v) for v in m.std]
+                + [fmt_num(m.rms_px, 3), str(m.n_leds)]
+            )
+        else:
+            rows.append([str(i), f.name, f"rejected: {f.reason}"] + ["-"] * 8)
+    tab = H.table(
+        ["#", "frame", "went into", "x", "y", "z", "std x", "std y", "std z", "RMS (px)", "LEDs"],
+        rows,
+        num_cols=(0, *range(3, 11)),
+    )
+    blocks.append(
+        H.Raw(
+            "<details><summary>Every frame (tip in the camera frame, mm; std from its image "
+            f"noise)</summary>{tab.html}</details>"
+        )
+    )
+    return H.section("Frames", blocks, "frames")
+
+
+def _settings_section(
+    camera: Camera, target: Target, config: StillConfig, info: RunInfo, tip_cov
+) -> H.Raw:
+    K = camera.camera_matrix
+    cam = f"{camera.width} x {camera.height} px, f = {K[0, 0]:.1f} px"
+    tgt = f"{target.name}, {target.n_leds} LEDs, tip ({', '.join(fmt_num(v) for v in target.tip)})"
+    if tip_cov is not None:
+        std = np.sqrt(np.clip(np.diag(np.asarray(tip_cov, dtype=np.float64)), 0.0, None))
+        cal = (info.calibration_file or "given") + (
+            f": tip std ({', '.join(fmt_num(v) for v in std)}) mm, added once to each point"
+        )
+    else:
+        cal = "not given (points' std from the images alone)"
+    rows = [
+        ["frame source", info.source or "-"],
+        ["camera", (f"{info.camera_file}: " if info.camera_file else "") + cam],
+        ["target", (f"{info.target_file}: " if info.target_file else "") + tgt + " mm"],
+        ["calibration covariance", cal],
+        [
+            "window",
+            f"{config.window} frames" if config.window is not None else "the whole still period",
+        ],
+        [
+            "close when std at most",
+            "-" if config.max_std_mm is None else f"{config.max_std_mm:g} mm",
+        ],
+        ["fewest frames of a point", str(config.min_frames)],
+        [
+            "motion test",
+            f"chi-square(3) level {config.motion_alpha:g} (d^2 > {config.motion_threshold:.1f}), "
+            f"and moves over {config.min_motion_mm:g} mm",
+        ],
+        ["hold after a point", "yes" if config.hold else "no"],
+        ["a move needs the next frame to confirm it", "yes" if config.confirm else "no"],
+        ["image noise", "fitted per frame" if info.sigma_px is None else f"{info.sigma_px:g} px"],
+        [
+            "LED perspective correction",
+            "no" if info.led_diameter_mm is None else f"LED diameter {info.led_diameter_mm:g} mm",
+        ],
+    ]
+    return H.section("Settings", [H.table(None, rows, cls="kv")], "settings")
+
+
+def measurement_report(
+    result: MeasureResult,
+    camera: Camera,
+    target: Target,
+    config: StillConfig | None = None,
+    info: RunInfo | None = None,
+    tip_cov=None,
+) -> str:
+    """The HTML report of a measuring run.
+
+    Parameters
+    ----------
+    result : MeasureResult
+        The run: every frame in order (with its tip and covariance or the reason it has none),
+        the points, and the measured frames in no point with the reason.
+    camera : Camera
+    target : Target
+        The calibrated target the run measured with.
+    config : StillConfig, optional
+        How frames were grouped into points (default: the defaults).
+    info : RunInfo, optional
+        Source, file names, noise and correction settings, interruption, the run's warnings.
+    tip_cov : ndarray of shape (3, 3), optional
+        The calibration's tip covariance, if it was added to the points.
+
+    Returns
+    -------
+    str
+        A self-contained HTML document (figures embedded as PNG data URIs, inline CSS, no
+        scripts, no network references).
+    """
+    config = config or StillConfig()
+    info = info or RunInfo()
+    points = list(result.points)
+    dists = _distances(points)
+    warnings = _warnings(result, config, info, dists)
+    body = []
+    if warnings:
+        body.append(H.notice(f"Warnings ({len(warnings)})", warnings, kind="warn"))
+    else:
+        body.append(H.notice("No warnings", [], kind="ok"))
+    body.append(_points_section(result, config, tip_cov))
+    section = _distances_section(dists)
+    if section is not None:
+        body.append(section)
+    body += _figures(result)
+    body.append(_frames_section(result, info))
+    body.append(_settings_section(camera, target, config, info, tip_cov))
+    n = len(result.frames)
+    subtitle = (
+        f"{len(points)} point{'s' if len(points) != 1 else ''} from {n} frame"
+        f"{'s' if n != 1 else ''} ({len(result.measured)} with a tip)"
+        + (f"; source {info.source}" if info.source else "")
+        + f"; target {target.name}; camera {camera.width} x {camera.height} px"
+        + ("; interrupted" if info.interrupted else "")
+    )
+    footer = (
+        f"lightpen {__version__}. Units: mm and px. Points and tips in the camera frame (OpenCV: "
+        "x right, y down, z forward); the target's tip in its own frame. Frames are numbered in "
+        "the order taken."
+    )
+    return H.page("Measuring report", body, subtitle=subtitle, footer=footer)
+
+
+def write_measurement_report(
+    path: str | os.PathLike,
+    result: MeasureResult,
+    camera: Camera,
+    target: Target,
+    config: StillConfig | None = None,
+    info: RunInfo | None = None,
+    tip_cov=None,
+) -> None:
+    """Write :func:`measurement_report` to ``path`` atomically (UTF-8)."""
+    atomic_write_text(path, measurement_report(result, camera, target, config, info, tip_cov))
