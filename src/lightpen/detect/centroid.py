@@ -1,11 +1,13 @@
 """Sub-pixel centre of one spot: weighted centroid, or a fitted spot model.
 
-All functions work on a small patch (float64, background not yet removed) in the patch's own
-pixel coordinates (x = column, y = row; origin at the centre of the patch's top-left pixel).
+All functions work on a small patch (uint8, uint16 or float64, background not yet removed) in
+the patch's own pixel coordinates (x = column, y = row; origin at the centre of the patch's
+top-left pixel).
 
-* :func:`weighted_centroid`: background-subtracted intensity-weighted centroid over a region
-  (the spot's above-threshold pixels grown by a margin that holds the PSF tails). Weights are
-  not clipped at zero, so background noise does not bias it.
+* :func:`spot_moments`: background-subtracted intensity-weighted centroid over a region (the
+  spot's above-threshold pixels grown by a margin that holds the PSF tails), its flux and
+  second moments. Centroid weights are not clipped at zero, so background noise does not bias
+  it.
 * :func:`fit_gauss`: least-squares fit of an elliptical Gaussian plus a constant background.
 * :func:`fit_disc`: least-squares fit of a uniform ellipse with a Gaussian-blurred edge (an LED
   disc seen at an angle, blurred by the lens) plus a constant background.
@@ -17,61 +19,70 @@ written with SciPy's ``least_squares``: no library fits these spot models.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
-__all__ = ["weighted_centroid", "ring_background", "second_moments", "fit_gauss", "fit_disc"]
+__all__ = [
+    "ring_background",
+    "spot_moments",
+    "fit_gauss",
+    "fit_disc",
+]
 
 
 def ring_background(patch: np.ndarray) -> float:
     """Median of the patch's outermost ring of pixels (the local background level)."""
     ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
-    return float(np.median(ring))
+    ring.sort()
+    n = len(ring)
+    return 0.5 * (float(ring[(n - 1) // 2]) + float(ring[n // 2]))
 
 
-def weighted_centroid(
+def spot_moments(
     patch: np.ndarray, region: np.ndarray, background: float
-) -> tuple[float, float, float]:
-    """Background-subtracted intensity-weighted centroid.
+) -> tuple[float, float, float, tuple[float, float, float]]:
+    """Background-subtracted centroid, flux and second moments of a spot, in one go.
+
+    Two calls of OpenCV's ``moments`` (sums in double precision) on the weights
+    ``patch - background`` over the region: as they are, then clipped at zero.
 
     Parameters
     ----------
     patch : ndarray of shape (h, w)
-    region : ndarray of shape (h, w), bool
+        uint8, uint16 or float64.
+    region : ndarray of shape (h, w), uint8 (0 or 1) or bool
         Pixels that take part.
     background : float
 
     Returns
     -------
     x, y : float
-        Centre in patch pixels (NaN if the flux is not positive).
+        Centroid with weights ``patch - background`` (not clipped at zero, so background noise
+        does not bias it), patch pixels; NaN if the flux is not positive.
     flux : float
         Background-subtracted sum over the region.
+    moments : tuple of float
+        Second central moments (cxx, cxy, cyy) about (x, y) with weights clipped at zero, px^2
+        (zeros if the flux is not positive).
     """
-    w = np.where(region, patch - background, 0.0)
-    flux = float(w.sum())
+    w = np.subtract(patch, float(background), dtype=np.float64)
+    w *= region
+    m = cv2.moments(w)
+    flux = m["m00"]
     if not flux > 0:
-        return float("nan"), float("nan"), flux
-    h, wd = patch.shape
-    x = float(w.sum(axis=0) @ np.arange(wd)) / flux
-    y = float(w.sum(axis=1) @ np.arange(h)) / flux
-    return x, y, flux
-
-
-def second_moments(patch: np.ndarray, region: np.ndarray, background: float, x: float, y: float):
-    """Intensity-weighted second central moments (cxx, cxy, cyy) over ``region`` (weights >= 0)."""
-    w = np.where(region, np.maximum(patch - background, 0.0), 0.0)
-    s = w.sum()
-    if not s > 0:
-        return 0.0, 0.0, 0.0
-    h, wd = patch.shape
-    dx = np.arange(wd) - x
-    dy = np.arange(h) - y
-    cxx = float(w.sum(axis=0) @ (dx * dx)) / s
-    cyy = float(w.sum(axis=1) @ (dy * dy)) / s
-    cxy = float(dy @ w @ dx) / s
-    return cxx, cxy, cyy
+        return float("nan"), float("nan"), flux, (0.0, 0.0, 0.0)
+    x, y = m["m10"] / flux, m["m01"] / flux
+    np.maximum(w, 0.0, out=w)
+    m = cv2.moments(w)
+    s = m["m00"]
+    # Central moments about (x, y), not about the clipped weights' own centroid.
+    mx, my = m["m10"] / s, m["m01"] / s
+    cxx = m["m20"] / s - 2.0 * x * mx + x * x
+    cyy = m["m02"] / s - 2.0 * y * my + y * y
+    cxy = m["m11"] / s - x * my - y * mx + x * y
+    return x, y, flux, (cxx, cxy, cyy)
 
 
 def _grid(patch):

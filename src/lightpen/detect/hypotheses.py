@@ -17,6 +17,7 @@ there is no library for these projective-invariant searches.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from itertools import combinations, permutations
 
@@ -100,6 +101,20 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
+def _principal_axes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroid, direction and normal (unit vectors) of the total least-squares line through
+    points P (K, 2): the 2 x 2 scatter matrix's eigenvectors in closed form."""
+    c = P.mean(axis=0)
+    d = P - c
+    (sxx, sxy), (_, syy) = (d.T @ d).tolist()
+    a = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    ca, sa = math.cos(a), math.sin(a)
+    return c, np.array([ca, sa]), np.array([-sa, ca])
+
+
+_PAIR_INDEX: dict = {}
+
+
 def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
     """Sets of at least ``min_count`` points of ``Q`` (M, 2) on one line, largest first.
 
@@ -109,26 +124,32 @@ def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
     m = len(Q)
     if m < min_count:
         return []
-    i, j = np.triu_indices(m, 1)
+    if m not in _PAIR_INDEX:
+        _PAIR_INDEX[m] = np.triu_indices(m, 1)
+    i, j = _PAIR_INDEX[m]
     d = Q[j] - Q[i]
     norm = np.hypot(d[:, 0], d[:, 1])
     keep = norm > 0
     i, d, norm = i[keep], d[keep], norm[keep]
-    nrm = np.column_stack([-d[:, 1], d[:, 0]]) / norm[:, None]
-    dist = np.abs(np.einsum("pk,pmk->pm", nrm, Q[None, :, :] - Q[i][:, None, :]))
+    nx, ny = -d[:, 1] / norm, d[:, 0] / norm
+    # Distance of every point from the line through each pair.
+    dist = np.abs(
+        nx[:, None] * (Q[None, :, 0] - Q[i, 0][:, None])
+        + ny[:, None] * (Q[None, :, 1] - Q[i, 1][:, None])
+    )
     inl = dist <= tol
     counts = inl.sum(axis=1)
+    order = np.argsort(-counts, kind="stable")
+    order = order[counts[order] >= min_count]
     seen, refit, out = set(), set(), []
-    for p in np.argsort(-counts, kind="stable"):
-        if counts[p] < min_count:
-            break
-        members = np.flatnonzero(inl[p])
-        if members.tobytes() in refit:
+    for p in order:
+        key = inl[p].tobytes()
+        if key in refit:
             continue
-        refit.add(members.tobytes())
-        c = Q[members].mean(axis=0)
-        _, _, vt = np.linalg.svd(Q[members] - c)
-        members = np.flatnonzero(np.abs((Q - c) @ vt[1]) <= tol)
+        refit.add(key)
+        members = np.flatnonzero(inl[p])
+        c, _, nrm = _principal_axes(Q[members])
+        members = np.flatnonzero(np.abs((Q - c) @ nrm) <= tol)
         key = members.tobytes()
         if len(members) >= min_count and key not in seen:
             seen.add(key)
@@ -136,10 +157,51 @@ def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
     return out
 
 
+@dataclass(frozen=True)
+class _QuadTable:
+    """The image-independent part of :func:`line_maps` for L bar LEDs and K points on a line."""
+
+    points: np.ndarray  # (A, 4) every 4 of the K points, in order along the line
+    leds: np.ndarray  # (B, 4) every 4 of the L bar LEDs, in order along the bar
+    log_cr: np.ndarray  # (B,) log cross-ratio of each LED quadruple
+    points3: np.ndarray  # (A, 3) points 1, 2, 4 of each quadruple
+    kept3: np.ndarray  # (B, 3) LEDs 1, 2, 4 of each quadruple
+    reversed3: np.ndarray  # (B, 3) LEDs 4, 3, 1
+
+
+_QUAD_TABLES: dict = {}
+
+
+def _quad_table(s: np.ndarray, k: int) -> _QuadTable:
+    key = (s.tobytes(), k)
+    if key not in _QUAD_TABLES:
+        pts = np.array(list(combinations(range(k), 4)), dtype=np.intp).reshape(-1, 4)
+        leds = np.array(list(combinations(range(len(s)), 4)), dtype=np.intp).reshape(-1, 4)
+        _QUAD_TABLES[key] = _QuadTable(
+            pts,
+            leds,
+            _log_cross_ratio(*s[leds].T),
+            pts[:, [0, 1, 3]],
+            leds[:, [0, 1, 3]],
+            leds[:, [3, 2, 0]],
+        )
+    return _QUAD_TABLES[key]
+
+
+def _log_cross_ratio(a, b, c, d):
+    """log of the cross-ratio (c - a)(d - b) / ((c - b)(d - a)) of points a < b < c < d on a
+    line (positive; the same for d, c, b, a: a perspective view keeps it, in either order)."""
+    return np.log((c - a) * (d - b)) - np.log((c - b) * (d - a))
+
+
 def line_maps(
     Q: np.ndarray, members: np.ndarray, s: np.ndarray, tol: float, keep: int
 ) -> list[tuple[int, np.ndarray]]:
     """1D projective maps of the bar's LED coordinates ``s`` (L,) onto an image line.
+
+    Every 4 spots of the line whose cross-ratio matches that of 4 bar LEDs (within what
+    ``tol`` on each spot allows, to first order, doubled) propose the map through three of the
+    pairs, in the bar's order and reversed; each map predicts every bar LED on the line.
 
     Returns
     -------
@@ -147,21 +209,38 @@ def line_maps(
         ``assignment`` of shape (L,): the spot (index into Q) of each bar LED or -1; at least 4
         LEDs matched within ``tol``, most first, distinct.
     """
-    c = Q[members].mean(axis=0)
-    _, _, vt = np.linalg.svd(Q[members] - c)
-    t = (Q[members] - c) @ vt[0]
+    c, u, _ = _principal_axes(Q[members])
+    t = (Q[members] - c) @ u
     order = np.argsort(t)
     members, t = members[order], t[order]
-    it = np.array(list(combinations(range(len(t)), 3)))
-    js = np.array(list(combinations(range(len(s)), 3)))
-    ii = np.repeat(it, len(js), axis=0)
-    jj = np.tile(js, (len(it), 1))
+    if len(t) < 4:
+        return []
+    tab = _quad_table(s, len(t))
+    a, b, cc, d = t[tab.points].T
+    with np.errstate(divide="ignore", invalid="ignore"):  # coincident points: no match
+        # |d log cr / d t_i| summed over the 4 points: the cross-ratio's slack for tol on each.
+        slack = (
+            2.0
+            * tol
+            * (
+                np.abs(1 / (d - a) - 1 / (cc - a))
+                + np.abs(1 / (cc - b) - 1 / (d - b))
+                + np.abs(1 / (cc - a) - 1 / (cc - b))
+                + np.abs(1 / (d - b) - 1 / (d - a))
+            )
+        )
+        gap = np.abs(_log_cross_ratio(a, b, cc, d)[:, None] - tab.log_cr[None, :])
+        qi, qj = np.nonzero(gap <= slack[:, None])
+    if len(qi) == 0:
+        return []
+    # Points 1, 2, 4 of each quadruple onto LEDs 1, 2, 4 (order kept) or 4, 3, 1 (reversed).
+    ii = tab.points3[qi]
     ii = np.concatenate([ii, ii])
-    jj = np.concatenate([jj, jj[:, ::-1]])  # order kept, then reversed
+    jj = np.concatenate([tab.kept3[qj], tab.reversed3[qj]])
     t1, t2, t3 = t[ii].T
     s1, s2, s3 = s[jj].T
     # The cross-ratio is kept: (t - t1)(t2 - t3) / ((t - t3)(t2 - t1)) equals the same of s,
-    # solved for t at every bar LED's s (closed form, vectorized over all triple pairs).
+    # solved for t at every bar LED's s (closed form, vectorized over all maps).
     with np.errstate(divide="ignore", invalid="ignore"):
         r = ((s[None, :] - s1[:, None]) * (s2 - s3)[:, None]) / (
             (s[None, :] - s3[:, None]) * (s2 - s1)[:, None]
@@ -172,19 +251,22 @@ def line_maps(
     rows = np.arange(len(ii))
     pred[rows, jj[:, 0]], pred[rows, jj[:, 1]], pred[rows, jj[:, 2]] = t1, t2, t3
     # A view of a line in front of the camera is monotone (no vanishing point between LEDs).
-    steps = np.diff(pred, axis=1)
-    ok = np.all(np.isfinite(pred), axis=1) & (np.all(steps > 0, axis=1) | np.all(steps < 0, axis=1))
+    steps = pred[:, 1:] - pred[:, :-1]
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(steps.sum(axis=1)) & ((steps > 0).all(axis=1) | (steps < 0).all(axis=1))
     pred = pred[ok]
     if len(pred) == 0:
         return []
-    near, dist = _nearest_sorted(t, pred)
-    hit = dist <= tol
-    assign = np.where(hit, members[near], -1)
+    # The spot nearest each predicted LED (few spots: all distances).
+    dist = np.abs(pred[:, :, None] - t)
+    near = dist.argmin(axis=2)
+    hit = np.take_along_axis(dist, near[..., None], axis=2)[..., 0] <= tol
     counts = hit.sum(axis=1)
     enough = counts >= 4
     if not np.any(enough):
         return []
-    assign, counts = assign[enough], counts[enough]
+    assign = np.where(hit[enough], members[near[enough]], -1)
+    counts = counts[enough]
     codes = (assign + 1) @ (len(Q) + 1) ** np.arange(assign.shape[1], dtype=np.int64)
     _, first = np.unique(codes, return_index=True)
     assign, counts = assign[first], counts[first]
@@ -194,15 +276,6 @@ def line_maps(
     assign, counts = assign[injective], counts[injective]
     order = np.argsort(-counts, kind="stable")[:keep]
     return [(int(counts[k]), assign[k]) for k in order]
-
-
-def _nearest_sorted(t: np.ndarray, x: np.ndarray):
-    """Index into sorted ``t`` of the nearest value to each ``x``, and the distance."""
-    j = np.clip(np.searchsorted(t, x), 1, len(t) - 1)
-    left, right = t[j - 1], t[j]
-    use_left = (x - left) < (right - x)
-    near = np.where(use_left, j - 1, j)
-    return near, np.abs(x - t[near])
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -228,10 +301,14 @@ def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     A[:, 1::2, 6], A[:, 1::2, 7] = -x * v, -y * v
     b[:, 0::2], b[:, 1::2] = u, v
     H = np.full((K, 9), np.nan)
-    ok = np.abs(np.linalg.det(A)) > 1e-300
-    if np.any(ok):
-        H[ok, :8] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-        H[ok, 8] = 1.0
+    H[:, 8] = 1.0
+    try:
+        H[:, :8] = np.linalg.solve(A, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # some singular: solve the others
+        ok = np.abs(np.linalg.det(A)) > 1e-300
+        if np.any(ok):
+            H[ok, :8] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+        H[~ok] = np.nan
     return H.reshape(K, 3, 3)
 
 
@@ -246,36 +323,52 @@ def score_homographies(
     Returns
     -------
     counts : ndarray of shape (K,)
-    pred : ndarray of shape (K, N, 2)
-        Predicted LED points.
+    dist2 : ndarray of shape (K, N, M)
+        Squared distance of each predicted LED from each spot (inf where the prediction is not
+        finite).
     """
-    p = np.einsum("kij,nj->kni", H, np.column_stack([xy, np.ones(len(xy))]))
-    w = p[..., 2]
+    p = H @ np.vstack([xy.T, np.ones(len(xy))])  # (K, 3, N)
+    w = p[:, 2]
     sign = np.sign(w[:, 0])
-    valid = np.all(w * sign[:, None] > 0, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # NaN (singular) rows: not valid
+        valid = np.all(w * sign[:, None] > 0, axis=1)
         if facing != "any":
-            valid &= facing_sign(sign * np.linalg.det(np.nan_to_num(H)), facing)
-        pred = p[..., :2] / w[..., None]
-        D = np.hypot(
-            pred[..., None, 0] - Q[None, None, :, 0], pred[..., None, 1] - Q[None, None, :, 1]
-        )
-        hit = np.nan_to_num(D.min(axis=2), nan=np.inf) <= tol
-    return np.where(valid, hit.sum(axis=1), 0), pred
+            h = H
+            det = (
+                h[:, 0, 0] * (h[:, 1, 1] * h[:, 2, 2] - h[:, 1, 2] * h[:, 2, 1])
+                - h[:, 0, 1] * (h[:, 1, 0] * h[:, 2, 2] - h[:, 1, 2] * h[:, 2, 0])
+                + h[:, 0, 2] * (h[:, 1, 0] * h[:, 2, 1] - h[:, 1, 1] * h[:, 2, 0])
+            )
+            valid &= facing_sign(sign * det, facing)
+        du = (p[:, 0] / w)[..., None] - Q[:, 0]
+        dv = (p[:, 1] / w)[..., None] - Q[:, 1]
+        D2 = du * du + dv * dv
+        D2[np.isnan(D2)] = np.inf
+    hit = D2.min(axis=2) <= tol * tol
+    return np.where(valid, hit.sum(axis=1), 0), D2
 
 
 def greedy_assign(pred: np.ndarray, Q: np.ndarray, tol: float) -> np.ndarray:
     """Assign each predicted LED (N, 2) to the nearest free spot of Q (M, 2) within ``tol``,
     closest pairs first; -1 where none."""
-    out = np.full(len(pred), -1)
     if len(Q) == 0:
-        return out
+        return np.full(len(pred), -1)
+    du = pred[:, None, 0] - Q[None, :, 0]
+    dv = pred[:, None, 1] - Q[None, :, 1]
+    return _greedy(du * du + dv * dv, tol * tol)
+
+
+def _greedy(D2: np.ndarray, tol2: float) -> np.ndarray:
+    """:func:`greedy_assign` from the squared distances D2 (N, M) (NaN: never within)."""
+    out = np.full(D2.shape[0], -1)
     with np.errstate(invalid="ignore"):
-        D = np.hypot(pred[:, None, 0] - Q[None, :, 0], pred[:, None, 1] - Q[None, :, 1])
-        ii, jj = np.nonzero(D <= tol)
+        ii, jj = np.nonzero(D2 <= tol2)
+    if len(ii) == len(np.unique(ii)) == len(np.unique(jj)):
+        out[ii] = jj  # no LED or spot with two candidates: nothing to choose
+        return out
     used = set()
-    for k in np.argsort(D[ii, jj], kind="stable"):
-        i, j = ii[k], jj[k]
+    for k in np.argsort(D2[ii, jj], kind="stable").tolist():
+        i, j = int(ii[k]), int(jj[k])
         if out[i] < 0 and j not in used:
             out[i] = j
             used.add(j)
@@ -321,42 +414,45 @@ def bar_hypotheses(
     bar_count : int
         Most bar LEDs matched on one image line (0 if no line of 4 spots matches the bar).
     """
-    n = len(leds)
+    m = len(Q)
     xy = leds[:, :2]
     line_hyps = []
     for members in line_sets(Q, line_tol, 4)[:6]:
-        for count, a in line_maps(Q, members, layout.s, match_tol, keep=12):
-            full = np.full(n, -1)
-            full[layout.line] = a
-            line_hyps.append((count, full))
+        line_hyps += line_maps(Q, members, layout.s, match_tol, keep=12)
     if not line_hyps or len(layout.off) < 2:
         return [], 0
-    best_line = max(c for c, _ in line_hyps)
+    counts = np.array([c for c, _ in line_hyps])
+    best_line = int(counts.max())
+    on_line = np.array([a for c, a in line_hyps])[counts >= best_line - 1]  # (h, L) spots
+    # The first and last bar LEDs found, and every ordered pair of spots free in each.
+    found = on_line >= 0
+    first = np.argmax(found, axis=1)
+    last = found.shape[1] - 1 - np.argmax(found[:, ::-1], axis=1)
+    rows = np.arange(len(on_line))
+    used = np.zeros((len(on_line), m + 1), bool)
+    used[rows[:, None], on_line] = True  # -1 marks column m
+    pairs = _PAIRS(m)
+    hyp, pair = np.nonzero(~used[:, pairs[:, 0]] & ~used[:, pairs[:, 1]])
+    if len(hyp) == 0:
+        return [], best_line
+    ends = np.column_stack([layout.line[first], layout.line[last]])  # (h, 2) LEDs
+    xy_key = xy.tobytes()
     src, dst = [], []
-    for count, a in line_hyps:
-        if count < best_line - 1:
+    for o1, o2 in combinations(layout.off.tolist(), 2):
+        ok = np.array([_general(xy_key, xy, (i, j, o1, o2)) for i, j in ends.tolist()])
+        general = ok[hyp]
+        if not np.any(general):
             continue
-        found = layout.line[a[layout.line] >= 0]
-        used = np.zeros(len(Q), bool)
-        used[a[a >= 0]] = True
-        free = np.flatnonzero(~used)
-        if len(free) < 2:
-            continue
-        pairs = free[_PAIRS(len(free))]  # (P, 2) ordered pairs of free spots
-        for o1, o2 in combinations(layout.off, 2):
-            leds4 = np.array([found[0], found[-1], o1, o2])
-            if not _general(xy, leds4):
-                continue
-            spots4 = np.column_stack(
-                [np.full(len(pairs), a[found[0]]), np.full(len(pairs), a[found[-1]]), pairs]
-            )
-            src.append(np.broadcast_to(xy[leds4], (len(pairs), 4, 2)))
-            dst.append(Q[spots4])
+        h = hyp[general]
+        leds4 = np.column_stack([ends[h], np.full((len(h), 2), (o1, o2))])
+        spots4 = np.column_stack([on_line[h, first[h]], on_line[h, last[h]], pairs[pair[general]]])
+        src.append(xy[leds4])
+        dst.append(Q[spots4])
     if not src:
         return [], best_line
     H = homographies(np.concatenate(src), np.concatenate(dst))
-    counts, pred = score_homographies(H, xy, Q, match_tol, facing)
-    return _best(counts, pred, Q, match_tol, 5, 24), best_line
+    counts, D2 = score_homographies(H, xy, Q, match_tol, facing)
+    return _best(counts, D2, match_tol, 5, 24), best_line
 
 
 _PAIR_CACHE: dict = {}
@@ -372,22 +468,37 @@ def _PAIRS(m: int) -> np.ndarray:
 _GENERAL_CACHE: dict = {}
 
 
-def _general(xy: np.ndarray, leds4: np.ndarray) -> bool:
-    key = (xy.tobytes(), leds4.tobytes())
+def _general(xy_key: bytes, xy: np.ndarray, leds4: tuple) -> bool:
+    """The 4 LEDs ``leds4`` of the layout ``xy`` (its bytes: ``xy_key``) determine a homography."""
+    key = (xy_key, leds4)
     if key not in _GENERAL_CACHE:
-        _GENERAL_CACHE[key] = in_general_position(xy[leds4])
+        _GENERAL_CACHE[key] = in_general_position(xy[list(leds4)])
     return _GENERAL_CACHE[key]
 
 
-def _best(counts, pred, Q, tol, min_count: int, limit: int):
-    """The top hypotheses as full assignments (every LED its homography put on a spot)."""
+def _best(counts, D2, tol, min_count: int, limit: int):
+    """The top hypotheses as full assignments (every LED its homography put on a spot).
+
+    ``D2`` (K, N, M): each hypothesis' squared LED-to-spot distances. Where every LED has at
+    most one spot within ``tol`` and no spot is within ``tol`` of two LEDs, the greedy
+    assignment is that one-to-one match (taken for all such hypotheses at once); otherwise
+    :func:`greedy_assign`'s.
+    """
+    top = np.argsort(-counts, kind="stable")[:limit]
+    top = top[counts[top] >= min_count]
+    if len(top) == 0:
+        return []
+    Dk = D2[top]
+    near = Dk <= tol * tol
+    simple = (near.sum(axis=2) <= 1).all(axis=1) & (near.sum(axis=1) <= 1).all(axis=1)
+    direct = np.where(near.any(axis=2), near.argmax(axis=2), -1)
     out, seen = [], set()
-    for k in np.argsort(-counts, kind="stable")[:limit]:
-        if counts[k] < min_count:
-            break
-        a = greedy_assign(pred[k], Q, tol)
-        if a.tobytes() not in seen:
-            seen.add(a.tobytes())
+    for k, d, easy, a in zip(top.tolist(), Dk, simple.tolist(), direct):
+        if not easy:
+            a = _greedy(d, tol * tol)
+        key = a.tobytes()
+        if key not in seen:
+            seen.add(key)
             out.append((int(counts[k]), a))
     return out
 
@@ -416,7 +527,8 @@ def basis_hypotheses(
     for quad in layout.basis[:max_bases]:
         quad = list(quad)
         src = np.ascontiguousarray(np.broadcast_to(xy[quad], (len(tuples), 4, 2)))
-        counts, pred = score_homographies(homographies(src, Q[tuples]), xy, Q, match_tol, facing)
-        out += _best(counts, pred, Q, match_tol, 5, 10)
+        H = homographies(src, Q[tuples])
+        counts, D2 = score_homographies(H, xy, Q, match_tol, facing)
+        out += _best(counts, D2, match_tol, 5, 10)
     out.sort(key=lambda h: -h[0])
     return out

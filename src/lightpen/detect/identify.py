@@ -44,6 +44,7 @@ from .hypotheses import (
     target_layout,
 )
 from .options import DetectOptions
+from .posefit import refine_pose
 
 __all__ = ["Identification", "identify"]
 
@@ -98,30 +99,44 @@ class _Geometry:
         self.max_res = options.max_residual_px / self.scale
         self.line_tol = options.line_tol_px / self.scale
         self.facing = options.facing
+        self._key = (self.leds.tobytes(), camera is None)
+        self._obj = np.ascontiguousarray(self.leds, dtype=np.float64).reshape(-1, 1, 3)
 
     def determined(self, idx) -> bool:
         """The LEDs ``idx`` determine the model (pose with a camera, homography without)."""
-        idx = np.asarray(idx, dtype=int)
-        if len(idx) < 4:
-            return False
-        key = (self.leds.tobytes(), self.camera is None, int(np.sum(1 << idx)))
+        mask = int(np.sum(1 << np.asarray(idx, dtype=np.int64))) if len(idx) else 0
+        return self._determined(mask)
+
+    def _determined(self, mask: int) -> bool:
+        key = self._key + (mask,)
         if key not in _DETERMINED:
-            X = self.leds[idx]
-            if self.camera is None:
-                _DETERMINED[key] = in_general_position(X[:, :2])
+            idx = [k for k in range(self.n) if mask >> k & 1]
+            if len(idx) < 4:
+                _DETERMINED[key] = False
+            elif self.camera is None:
+                _DETERMINED[key] = in_general_position(self.leds[idx, :2])
             else:
+                X = self.leds[idx]
                 sv = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
                 _DETERMINED[key] = bool(sv[1] > 1e-6 * max(sv[0], 1e-12))
         return _DETERMINED[key]
 
     def redundant(self, idx) -> bool:
         """Every LED of ``idx`` is over-determined: ``idx`` minus any one still determines."""
-        idx = list(idx)
-        return all(self.determined(idx[:k] + idx[k + 1 :]) for k in range(len(idx)))
+        mask = int(np.sum(1 << np.asarray(idx, dtype=np.int64))) if len(idx) else 0
+        key = self._key + (mask, "redundant")
+        if key not in _DETERMINED:
+            bits = [1 << k for k in range(self.n) if mask >> k & 1]
+            _DETERMINED[key] = len(bits) > 0 and all(self._determined(mask ^ b) for b in bits)
+        return _DETERMINED[key]
 
-    def predict(self, idx, pts, refine: bool = False):
+    def predict(self, idx, pts, refine: bool = False, start: Pose | None = None):
         """Fit to LEDs ``idx`` seen at ``pts`` (K, 2): (predicted points of all LEDs (N, 2),
-        pose or None), or (None, None) if no valid model fits."""
+        pose or None), or (None, None) if no valid model fits.
+
+        With a camera and a planar target, ``start`` (a nearby pose, e.g. the last frame's)
+        is refined by Levenberg-Marquardt instead of solving afresh by IPPE.
+        """
         idx = np.asarray(idx, dtype=int)
         if self.camera is None:
             H, _ = cv2.findHomography(self.leds[idx, :2], pts, 0)
@@ -136,10 +151,12 @@ class _Geometry:
             return p[:, :2] / p[:, 2:3], None
         if not self.planar:
             poses = pnp_candidates(self.leds[idx], pts)
+        elif start is not None:
+            poses = _refined(self._obj[idx], pts, start)
         else:
-            poses = _ippe(self.leds[idx], pts, refine)
+            poses = _ippe(self._obj[idx], pts, refine)
         for pose in poses:
-            P = pose.apply(self.leds)
+            P = self.leds @ pose.R.T + pose.t
             if np.all(P[:, 2] > 0) and facing_sign(
                 float(pose.R[:, 2] @ P.mean(axis=0)), self.facing
             ):
@@ -147,32 +164,35 @@ class _Geometry:
         return None, None
 
 
-def _ippe(leds, xn, refine: bool = False) -> list[Pose]:
-    """IPPE's two solutions, best first; with ``refine`` the best one refined by
-    Levenberg-Marquardt (in pixel-like units: OpenCV's LM stops on absolute thresholds, which
-    normalized coordinates would meet far from the minimum, see :func:`pnp_candidates`)."""
-    obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
-    img = np.ascontiguousarray(xn * _SCALE, dtype=np.float64).reshape(-1, 1, 2)
+def _ippe(obj, xn, refine: bool = False) -> list[Pose]:
+    """IPPE's two solutions for LEDs ``obj`` (K, 1, 3) seen at ``xn`` (K, 2), best first; with
+    ``refine`` the best one refined (:func:`lightpen.detect.posefit.refine_pose`). IPPE runs
+    in pixel-like units (see :func:`pnp_candidates`). Each pose's ``rms`` is left NaN: the
+    caller measures the residuals it needs."""
+    img = (xn * _SCALE).reshape(-1, 1, 2)
     try:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, _K, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return []
     out = []
-    for rv, tv in zip(rvecs, tvecs):
-        if refine and not out:  # solvePnPGeneric sorts by reprojection error
-            rv, tv = cv2.solvePnPRefineLM(obj, img, _K, None, rv.copy(), tv.copy(), _LM_CRITERIA)
+    for rv, tv in zip(rvecs, tvecs):  # solvePnPGeneric sorts by reprojection error
         R, t = cv2.Rodrigues(rv)[0], tv.ravel()
-        P = leds @ R.T + t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = P[:, :2] / P[:, 2:3] - xn
-        out.append(Pose(R, t, float(np.sqrt(np.mean(np.sum(d * d, axis=1))))))
-    out.sort(key=lambda p: p.rms if np.isfinite(p.rms) else np.inf)
+        if refine and not out:
+            fit = refine_pose(obj.reshape(-1, 3), xn, R, t)
+            if fit is not None:
+                R, t = fit[0], fit[1]
+        out.append(Pose(R, t))
     return out
+
+
+def _refined(obj, xn, start: Pose) -> list[Pose]:
+    """``start`` refined on LEDs ``obj`` (K, 1, 3) seen at ``xn`` (K, 2), as :func:`_ippe`."""
+    fit = refine_pose(obj.reshape(-1, 3), xn, start.R, start.t)
+    return [] if fit is None else [Pose(fit[0], fit[1])]
 
 
 _SCALE = 1e4
 _K = np.diag([_SCALE, _SCALE, 1.0])
-_LM_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
 _DETERMINED: dict = {}
 
 
@@ -188,32 +208,46 @@ class _Verified:
         return int(np.count_nonzero(self.assign >= 0))
 
 
-def _verify(geo: _Geometry, assign: np.ndarray, Q: np.ndarray) -> _Verified | None:
-    """Fit, re-assign to the predictions, refit, drop large residuals (see the module notes)."""
+def _verify(
+    geo: _Geometry, assign: np.ndarray, Q: np.ndarray, start: Pose | None = None
+) -> _Verified | None:
+    """Fit, re-assign to the predictions, refit, drop large residuals (see the module notes).
+
+    ``start``: a pose near the answer (the last frame's), refined instead of solved afresh.
+    """
     assign = assign.copy()
+    fit = None  # (assignment, predictions, pose) of the last fit
     for _ in range(4):
         idx = np.flatnonzero(assign >= 0)
         if not geo.determined(idx):
             return None
-        pred, _ = geo.predict(idx, Q[assign[idx]])
+        pred, pose = geo.predict(idx, Q[assign[idx]], refine=True, start=start)
         if pred is None:
             return None
+        fit = (assign, pred, pose)
         new = greedy_assign(pred, Q, geo.match_tol)
         if np.array_equal(new, assign):
             break
         assign = new
     for _ in range(geo.n):
         idx = np.flatnonzero(assign >= 0)
-        if not geo.determined(idx):
-            return None
-        pred, pose = geo.predict(idx, Q[assign[idx]], refine=True)
-        if pred is None:
-            return None
+        if fit is None or fit[0] is not assign:
+            if not geo.determined(idx):
+                return None
+            pred, pose = geo.predict(idx, Q[assign[idx]], refine=True, start=start)
+            if pred is None:
+                return None
+        else:
+            _, pred, pose = fit
+        fit = None
         r = np.hypot(*(pred[idx] - Q[assign[idx]]).T)
         worst = int(np.argmax(r))
         if r[worst] <= geo.max_res:
             rms = float(np.sqrt(np.mean(r * r)))
+            if pose is not None:
+                pose = Pose(pose.R, pose.t, rms)
             return _Verified(assign, rms * geo.scale, float(r[worst]) * geo.scale, pose)
+        assign = assign.copy()
         assign[idx[worst]] = -1
     return None
 
@@ -245,6 +279,7 @@ def identify(
     camera: Camera | None = None,
     options: DetectOptions | None = None,
     seed: np.ndarray | None = None,
+    seed_pose: Pose | None = None,
 ) -> Identification:
     """Assign spots to the target's LEDs.
 
@@ -258,7 +293,11 @@ def identify(
         Identification then works on undistorted normalized points and fits a full pose.
     options : DetectOptions, optional
     seed : ndarray of shape (N, 2), optional
-        The previous frame's LED points, px (NaN where unseen).
+        The previous frame's LED points (or their prediction for this frame), px (NaN where
+        unseen).
+    seed_pose : Pose, optional
+        The previous frame's target2camera pose: with a camera and a planar target, the seeded
+        assignment's pose is refined from it instead of solved afresh (verified as strictly).
 
     Returns
     -------
@@ -293,9 +332,10 @@ def identify(
         if have.sum() >= 4:
             start = np.full(n, -1)
             start[have] = greedy_assign(s[have], P, options.track_radius_px)
-            v = _verify(geo, start, Q)
-            if v is not None and geo.redundant(np.flatnonzero(v.assign >= 0)):
-                return accepted(v, True)
+            if np.count_nonzero(start >= 0) >= 4:
+                v = _verify(geo, start, Q, seed_pose if camera is not None else None)
+                if v is not None and geo.redundant(np.flatnonzero(v.assign >= 0)):
+                    return accepted(v, True)
 
     layout = target_layout(target)
     if layout.line.size >= 4 and layout.off.size >= 2 and target.is_planar:

@@ -82,6 +82,7 @@ def detect_frame(
     camera: Camera | None = None,
     options: DetectOptions | None = None,
     seed: np.ndarray | None = None,
+    seed_pose=None,
 ) -> FrameResult:
     """Find, centre and identify the target's LEDs in one grey image.
 
@@ -92,7 +93,9 @@ def detect_frame(
     camera : Camera, optional
     options : DetectOptions, optional
     seed : ndarray of shape (N, 2), optional
-        A previous frame's LED points, px.
+        A previous frame's LED points (or their prediction for this frame), px.
+    seed_pose : lightpen.pose.Pose, optional
+        That frame's pose (see :func:`lightpen.detect.identify`).
     """
     options = options or DetectOptions()
     bad = _check_image(image, camera)
@@ -102,7 +105,7 @@ def detect_frame(
         spots = find_spots(image, options)
     except FrameRejected as exc:
         return _rejected(target.n_leds, exc.reason)
-    ident = identify(spots.xy, target, camera, options, seed)
+    ident = identify(spots.xy, target, camera, options, seed, seed_pose)
     return FrameResult(_corrected(ident, target, camera, options), spots)
 
 
@@ -116,7 +119,13 @@ def _corrected(ident: Identification, target, camera, options: DetectOptions) ->
 
 
 class FrameDetector:
-    """Detection for a sequence of frames; remembers the last identified frame.
+    """Detection for a sequence of frames; remembers the last identified frames.
+
+    Each frame's identification is seeded with the LEDs predicted from the last two identified
+    frames (constant velocity; the last frame's points if there is one) and the last pose. In
+    tracking mode (``DetectOptions(track=True)``) only windows of ``track_radius_px`` (plus the
+    spot size) around the predicted LEDs are searched, with the last full frame's background
+    statistics; if that fails, the whole frame is searched and identified afresh.
 
     Parameters
     ----------
@@ -131,44 +140,58 @@ class FrameDetector:
         self.target = target
         self.camera = camera
         self.options = options or DetectOptions()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last frames (the next frame is searched whole and identified afresh)."""
         self._last: np.ndarray | None = None
+        self._prev: np.ndarray | None = None
+        self._pose = None
         self._stats: BackgroundStats | None = None
         self._radius = 0.0
 
-    def reset(self) -> None:
-        """Forget the last frame (the next frame is searched whole and identified afresh)."""
-        self._last, self._stats = None, None
+    def _predicted(self) -> np.ndarray | None:
+        """This frame's LEDs from the last two identified frames (NaN where unknown)."""
+        if self._last is None or self._prev is None:
+            return self._last
+        pred = 2.0 * self._last - self._prev
+        return np.where(np.isfinite(pred), pred, self._last)
 
     def __call__(self, image: np.ndarray) -> FrameResult:
         """Detect one frame of the sequence."""
         opt = self.options
         result = None
+        seed = self._predicted() if opt.seed else None
         if opt.track and self._last is not None and self._stats is not None:
             bad = _check_image(image, self.camera)
             if bad:
                 return _rejected(self.target.n_leds, bad)
-            result = self._tracked(image)
+            result = self._tracked(image, self._predicted())
+            if result is None:
+                seed = None  # the tracked seed failed: search the frame afresh
         if result is None or not result.ok:
-            seed = self._last if opt.seed else None
-            result = detect_frame(image, self.target, self.camera, opt, seed)
+            result = detect_frame(image, self.target, self.camera, opt, seed, self._pose)
         if result.ok:
+            self._prev = self._last if result.identification.seeded else None
             self._last = result.points
-            self._stats = result.spots.stats
+            self._pose = result.identification.pose
+            if not result.tracked:
+                self._stats = result.spots.stats
             idx = result.identification.index
             areas = result.spots.area[idx[idx >= 0]]
             self._radius = float(np.sqrt(areas.max() / np.pi)) if len(areas) else 0.0
         return result
 
-    def _tracked(self, image: np.ndarray) -> FrameResult | None:
+    def _tracked(self, image: np.ndarray, predicted: np.ndarray) -> FrameResult | None:
         opt = self.options
         half = opt.track_radius_px + 2.0 * self._radius + opt.margin_px + 2.0
-        prev = self._last[np.all(np.isfinite(self._last), axis=1)]
-        windows = [(x - half, y - half, x + half + 1, y + half + 1) for x, y in prev]
+        centres = predicted[np.all(np.isfinite(predicted), axis=1)]
+        windows = [(x - half, y - half, x + half + 1, y + half + 1) for x, y in centres.tolist()]
         try:
             spots = find_spots(image, opt, search=windows, stats=self._stats)
         except FrameRejected:
             return None
-        ident = identify(spots.xy, self.target, self.camera, opt, seed=self._last)
+        ident = identify(spots.xy, self.target, self.camera, opt, predicted, self._pose)
         if not (ident.ok and ident.seeded):
             return None
         return FrameResult(_corrected(ident, self.target, self.camera, opt), spots, tracked=True)

@@ -19,12 +19,13 @@ Steps, each a pass over as little of the frame as it can:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from .centroid import fit_disc, fit_gauss, ring_background, second_moments, weighted_centroid
+from .centroid import fit_disc, fit_gauss, ring_background, spot_moments
 from .options import DetectOptions
 
 __all__ = [
@@ -127,9 +128,51 @@ class Spots:
 def _saturation_level(image: np.ndarray, options: DetectOptions) -> float:
     if options.saturation is not None:
         return float(options.saturation)
-    if np.issubdtype(image.dtype, np.integer):
+    if image.dtype.kind in "ui":
         return float(np.iinfo(image.dtype).max)
     return float("inf")
+
+
+@dataclass(frozen=True)
+class _SampleGrid:
+    """Where :func:`background_stats` samples a frame of one size (computed once per size)."""
+
+    step: int
+    ty: int
+    tx: int
+    by: int
+    bx: int
+    design: np.ndarray  # (ty * tx, 3): 1, x / W, y / H at the tile centres
+    xs: np.ndarray  # (nx,): x / W of the sample columns
+    ys: np.ndarray  # (ny, 1): y / H of the sample rows
+
+
+_GRIDS: dict = {}
+
+
+def _sample_grid(H: int, W: int) -> _SampleGrid:
+    if (H, W) not in _GRIDS:
+        step = max(1, int(np.sqrt(H * W / 4096.0)))  # about 4096 samples: the MAD to 2 %
+        ny, nx = len(range(step // 2, H, step)), len(range(step // 2, W, step))
+        ty, tx = max(1, min(8, ny // 8)), max(1, min(8, nx // 8))
+        by, bx = ny // ty, nx // tx
+        # Tile centres in frame pixels.
+        cy = (np.arange(ty) * by + (by - 1) / 2) * step + step // 2
+        cx = (np.arange(tx) * bx + (bx - 1) / 2) * step + step // 2
+        gy, gx = np.meshgrid(cy, cx, indexing="ij")
+        design = np.column_stack([np.ones(ty * tx), gx.ravel() / W, gy.ravel() / H])
+        ys = (np.arange(ny) * step + step // 2)[:, None] / H
+        xs = (np.arange(nx) * step + step // 2) / W
+        _GRIDS[(H, W)] = _SampleGrid(step, ty, tx, by, bx, design, xs, ys)
+    return _GRIDS[(H, W)]
+
+
+def _median(values: np.ndarray, axis: int = -1):
+    """Median along ``axis``, as np.median (by a partial sort: faster on small arrays)."""
+    n = values.shape[axis]
+    lo, hi = (n - 1) // 2, n // 2
+    part = np.partition(values, (lo, hi) if hi != lo else lo, axis=axis)
+    return 0.5 * (np.take(part, lo, axis=axis) + np.take(part, hi, axis=axis))
 
 
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
@@ -145,32 +188,30 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
         If most of the frame is saturated, or the threshold reaches the saturation level.
     """
     H, W = image.shape
-    step = max(1, int(np.sqrt(H * W / 4096.0)))  # about 4096 samples: the MAD to 2 %
-    s = image[step // 2 :: step, step // 2 :: step].astype(np.float32)
-    ny, nx = s.shape
+    g = _sample_grid(H, W)
+    step = g.step
+    s = image[step // 2 :: step, step // 2 :: step].astype(np.float64)
     sat = _saturation_level(image, options)
-    if np.mean(s >= sat) > 0.5:
+    if np.count_nonzero(s >= sat) > 0.5 * s.size:
         raise FrameRejected("over-exposed: most of the frame is saturated")
-    ty, tx = max(1, min(8, ny // 8)), max(1, min(8, nx // 8))
-    by, bx = ny // ty, nx // tx
+    ty, tx, by, bx = g.ty, g.tx, g.by, g.bx
     tiles = s[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3)
-    med = np.median(tiles.reshape(ty * tx, by * bx), axis=1)
-    # Tile centres in frame pixels, a plane through the medians (robust refit without outliers).
-    cy = (np.arange(ty) * by + (by - 1) / 2) * step + step // 2
-    cx = (np.arange(tx) * bx + (bx - 1) / 2) * step + step // 2
-    gy, gx = np.meshgrid(cy, cx, indexing="ij")
-    A = np.column_stack([np.ones(ty * tx), gx.ravel() / W, gy.ravel() / H])
-    coef = np.array([np.median(med), 0.0, 0.0])  # start flat, at the median tile
+    med = _median(tiles.reshape(ty * tx, by * bx), axis=1)
+    A = g.design
+    # A plane through the tile medians, refitted without the tiles far off it (normal
+    # equations: three unknowns of the same scale, well conditioned).
+    coef = np.array([_median(med), 0.0, 0.0])  # start flat, at the median tile
+    kept = None
     for _ in range(3):
         r = med - A @ coef
-        spread = 1.4826 * np.median(np.abs(r - np.median(r)))
+        spread = 1.4826 * _median(np.abs(r - _median(r)))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
-        if keep.sum() >= 3:
-            coef, *_ = np.linalg.lstsq(A[keep], med[keep], rcond=None)
-    ys = (np.arange(ny) * step + step // 2) / H
-    xs = (np.arange(nx) * step + step // 2) / W
-    resid = s - (coef[0] + coef[1] * xs[None, :] + coef[2] * ys[:, None])
-    noise = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
+        if np.count_nonzero(keep) < 3 or (kept is not None and np.array_equal(keep, kept)):
+            break  # too few tiles left, or the same tiles as the last fit: converged
+        kept, Ak = keep, A[keep]
+        coef = np.linalg.solve(Ak.T @ Ak, Ak.T @ med[keep])
+    resid = (s - (coef[0] + coef[1] * g.xs + coef[2] * g.ys)).ravel()
+    noise = 1.4826 * float(_median(np.abs(resid - _median(resid))))
     level = float(coef[0] + max(coef[1], 0.0) + max(coef[2], 0.0))  # highest corner
     threshold = level + max(options.threshold_sigma * noise, options.min_contrast)
     if threshold >= sat:
@@ -181,10 +222,38 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     return BackgroundStats(level, noise, threshold, sat)
 
 
+_BAND = 8  # scanned rows per band of the full-frame search
+
+
+def _band_max(view: np.ndarray) -> np.ndarray:
+    """Maximum of every ``_BAND`` consecutive rows of ``view`` (the last band may be shorter),
+    shape (ceil(rows / _BAND), W): a tree of ``cv2.max`` over row pairs, each level reading the
+    last one's output (the frame's rows are read once)."""
+    n = view.shape[0]
+    full = n // _BAND * _BAND
+    bands = []
+    if full:
+        m = cv2.max(view[0:full:2], view[1:full:2])
+        m = cv2.max(m[0::2], m[1::2])
+        bands.append(cv2.max(m[0::2], m[1::2]))
+    if full < n:
+        bands.append(cv2.reduce(view[full:], 0, cv2.REDUCE_MAX))
+    return bands[0] if len(bands) == 1 else np.vstack(bands)
+
+
 def candidate_windows(
     image: np.ndarray, threshold: float, options: DetectOptions
 ) -> list[tuple[int, int, int, int]]:
     """Windows (x0, y0, x1, y1) around groups of bright pixels (see the module notes).
+
+    The search reads every ``scan_rows``-th row; in bands of 8 such rows it keeps the maximum
+    of each column and thresholds that: bright (band, column) cells of ``cell`` columns are
+    grouped by connected components. A group with too few bright pixels for an LED (counted
+    exactly over the scanned rows, times ``scan_rows``: below ``min_area``) is skipped. Each
+    window is the bounding box of a group's bright scanned pixels grown by ``margin_px + 2`` px,
+    and by ``scan_rows - 1`` more rows up and down (rows the scan skipped); overlapping windows
+    are merged. A spot reaching further out (a shape its scanned rows do not bound) is caught
+    by :func:`find_spots`, which then grows its window.
 
     Raises
     ------
@@ -194,47 +263,67 @@ def candidate_windows(
     H, W = image.shape
     r = int(options.scan_rows)
     view = image[::r] if r > 1 else image
-    mask = cv2.compare(view, float(threshold), cv2.CMP_GT)
-    pts = cv2.findNonZero(mask)
-    if pts is None:
+    n_scan = view.shape[0]
+    T = float(threshold)
+    hits = cv2.findNonZero(cv2.compare(_band_max(view), T, cv2.CMP_GT))
+    if hits is None:
         return []
-    pts = pts.reshape(-1, 2)
-    if len(pts) > options.max_bright_fraction * view.size:
-        frac = len(pts) / view.size
-        raise FrameRejected(
-            f"over-exposed: {100 * frac:.1f} % of the frame is above the spot threshold"
-        )
-    c = int(options.cell)
-    cx, cy = pts[:, 0] // c, (pts[:, 1] * r) // c
-    grid = np.zeros(((H + c - 1) // c, (W + c - 1) // c), np.uint8)
-    grid[cy, cx] = 1
-    n, lab, st, _ = cv2.connectedComponentsWithStats(grid, connectivity=8)
-    counts = np.bincount(lab[cy, cx], minlength=n)
-    m = max(c, int(np.ceil(options.margin_px)) + 2)
-    out = []
-    for j in range(1, n):
-        if counts[j] * r < options.min_area:
-            continue  # too few bright pixels for an LED: skip the window altogether
-        gx, gy, gw, gh = st[j, :4]
-        out.append(
-            (
-                max(gx * c - m, 0),
-                max(gy * c - m, 0),
-                min((gx + gw) * c + m, W),
-                min((gy + gh) * c + m, H),
+    hits = hits.reshape(-1, 2)
+    limit = options.max_bright_fraction * view.size
+    if len(hits) * _BAND > limit:  # possibly over-exposed: count the bright pixels
+        n_bright = cv2.countNonZero(cv2.compare(view, T, cv2.CMP_GT))
+        if n_bright > limit:
+            raise FrameRejected(
+                f"over-exposed: {100 * n_bright / view.size:.1f} % of the frame is above the "
+                "spot threshold"
             )
-        )
-    return out
+    c = int(options.cell)
+    hx, hb = hits[:, 0], hits[:, 1]  # in row-major order: by band, then column
+    cx = hx // c
+    grid = np.zeros((int(hb[-1]) + 1, (W + c - 1) // c), np.uint8)
+    grid[hb, cx] = 1
+    _, lab = cv2.connectedComponentsWithAlgorithm(grid, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    group = lab[hb, cx]
+    order = np.argsort(group, kind="stable")  # each group's hits stay in row-major order
+    group, hx, hb = group[order], hx[order], hb[order]
+    first = np.flatnonzero(np.diff(group, prepend=0))
+    last = np.append(first[1:], len(group)) - 1
+    lo_x = np.minimum.reduceat(hx, first)
+    hi_x = np.maximum.reduceat(hx, first)
+    # Bright scanned pixels per group: at least one per hit, at most _BAND. Counted exactly
+    # (each hit's column over its band's rows) where it decides whether the group is skipped.
+    count = last - first + 1
+    small = np.flatnonzero(count * r < options.min_area)
+    if len(small):
+        sel = np.concatenate([np.arange(first[k], last[k] + 1) for k in small.tolist()])
+        rows = hb[sel, None] * _BAND + np.arange(_BAND)
+        vals = view[np.minimum(rows, n_scan - 1), hx[sel, None]]
+        bright = np.count_nonzero((vals > T) & (rows < n_scan), axis=1)
+        sizes = count[small]
+        count[small] = np.add.reduceat(bright, np.cumsum(sizes) - sizes)
+    m = int(np.ceil(options.margin_px)) + 2
+    my = m + r - 1
+    boxes = []
+    for k in np.flatnonzero(count * r >= options.min_area).tolist():
+        x0, x1 = int(lo_x[k]), int(hi_x[k]) + 1
+        v0, v1 = int(hb[first[k]]) * _BAND, (int(hb[last[k]]) + 1) * _BAND
+        # The group's bright scanned rows (its columns are those of its hits).
+        _, by, _, bh = cv2.boundingRect(cv2.compare(view[v0:v1, x0:x1], T, cv2.CMP_GT))
+        ylo, yhi = (v0 + by) * r, (v0 + by + bh - 1) * r
+        boxes.append((x0 - m, ylo - my, x1 + m, yhi + 1 + my))
+    return _merge_windows(boxes, W, H)
 
 
 def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
     """Clip windows to the frame and merge overlapping ones (each spot is then seen once)."""
     boxes = []
     for x0, y0, x1, y1 in search:
-        x0, y0 = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
-        x1, y1 = min(int(np.ceil(x1)), W), min(int(np.ceil(y1)), H)
+        x0, y0 = max(math.floor(x0), 0), max(math.floor(y0), 0)
+        x1, y1 = min(math.ceil(x1), W), min(math.ceil(y1), H)
         if x1 > x0 and y1 > y0:
             boxes.append([x0, y0, x1, y1])
+    if len(boxes) < 2:
+        return [tuple(b) for b in boxes]
     merged = True
     while merged:
         merged = False
@@ -252,9 +341,14 @@ def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
     return [tuple(b) for b in boxes]
 
 
+_KERNELS: dict = {}
+
+
 def _disc_kernel(radius: float) -> np.ndarray:
     r = int(np.ceil(radius))
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    if r not in _KERNELS:
+        _KERNELS[r] = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return _KERNELS[r]
 
 
 def find_spots(
@@ -282,68 +376,36 @@ def find_spots(
     options = options or DetectOptions()
     H, W = image.shape
     stats = stats or background_stats(image, options)
-    T = stats.threshold
-    if search is None:
-        windows = candidate_windows(image, T, options)
-    else:
-        windows = _merge_windows(search, W, H)
     dropped: dict[str, int] = {}
-
-    def drop(reason):
-        dropped[reason] = dropped.get(reason, 0) + 1
-
-    grow = _disc_kernel(options.margin_px) if options.margin_px > 0 else None
-    pad = int(np.ceil(options.margin_px)) + 1
-    rows = []
-    for wx0, wy0, wx1, wy1 in windows:
-        sub = image[wy0:wy1, wx0:wx1]
-        mask = cv2.compare(sub, float(T), cv2.CMP_GT)
-        # Grana's block-based labelling: 2.5x faster than the default on small windows.
-        n, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-            mask, 8, cv2.CV_32S, cv2.CCL_GRANA
-        )
-        wh, ww = sub.shape
-        for j in range(1, n):
-            bx, by, bw, bh, area = (int(v) for v in st[j])
-            if area < options.min_area:
-                drop("too small")
-                continue
-            if area > options.max_area:
-                drop("too large")
-                continue
-            if bx + wx0 == 0 or by + wy0 == 0 or bx + bw + wx0 == W or by + bh + wy0 == H:
-                drop("cut by the image border")
-                continue
-            if bx == 0 or by == 0 or bx + bw == ww or by + bh == wh:
-                # Part of a neighbouring window's spot (a group's window holds all of its own
-                # spots' pixels), or of a spot only partly inside a tracking window: skip.
-                continue
-            px0, py0 = max(bx - pad, 0), max(by - pad, 0)
-            px1, py1 = min(bx + bw + pad, ww), min(by + bh + pad, wh)
-            if (px0, py0, px1, py1) != (bx - pad, by - pad, bx + bw + pad, by + bh + pad):
-                if wx0 + px0 == 0 or wy0 + py0 == 0 or wx0 + px1 == W or wy0 + py1 == H:
-                    drop("too close to the image border")
-                    continue
-            row = _centre_one(
-                sub[py0:py1, px0:px1], lab[py0:py1, px0:px1] == j, stats, grow, options
-            )
-            if isinstance(row, str):
-                drop(row)
-                continue
-            x, y = row[0] + wx0 + px0, row[1] + wy0 + py0
-            rows.append((x, y, area) + row[2:])
-    if rows:
-        a = np.array(rows, dtype=np.float64)
-        # Overlapping tracking windows can hold the same spot twice.
-        if search is not None and len(a) > 1:
-            keep = np.ones(len(a), bool)
-            for i in range(len(a)):
-                if keep[i]:
-                    d = np.hypot(a[i + 1 :, 0] - a[i, 0], a[i + 1 :, 1] - a[i, 1])
-                    keep[i + 1 :] &= d > 1.0
-            a = a[keep]
+    # (x0, y0, w, h, area) of each component seen whole in the frame -> its row (None: dropped)
+    rows: dict = {}
+    if search is None:
+        grown: list = []
+        for box in candidate_windows(image, stats.threshold, options):
+            _window_spots(image, box, stats, options, rows, dropped, grown)
+        for _ in range(3):
+            if not grown:
+                break
+            # Spots that reached past their window: searched again in windows that hold them.
+            boxes, grown = _merge_windows(grown, W, H), []
+            for box in boxes:
+                _window_spots(image, box, stats, options, rows, dropped, grown)
     else:
-        a = np.zeros((0, 9))
+        pad = int(np.ceil(options.margin_px)) + 2
+        for x0, y0, x1, y1 in _merge_windows(search, W, H):
+            # Only the part of the window around its bright pixels is labelled.
+            sub = image[y0:y1, x0:x1]
+            bx, by, bw, bh = cv2.boundingRect(cv2.compare(sub, stats.threshold, cv2.CMP_GT))
+            if bw == 0:
+                continue
+            box = (
+                max(x0 + bx - pad, x0),
+                max(y0 + by - pad, y0),
+                min(x0 + bx + bw + pad, x1),
+                min(y0 + by + bh + pad, y1),
+            )
+            _window_spots(image, box, stats, options, rows, dropped, None)
+    a = np.array([v for v in rows.values() if v is not None], dtype=np.float64).reshape(-1, 9)
     return Spots(
         xy=a[:, 0:2].copy(),
         area=a[:, 2].astype(np.int64),
@@ -358,31 +420,92 @@ def find_spots(
     )
 
 
+def _window_spots(image, box, stats, options, rows: dict, dropped: dict, grown) -> None:
+    """Label one window at full resolution and add each kept spot's row to ``rows``.
+
+    A spot whose centring patch (its pixels above the threshold plus ``margin_px + 1``) does not
+    fit inside the window is not centred here: with ``grown`` a list (a full-frame search) a
+    window holding it is appended to ``grown``, for another pass; otherwise (tracking windows)
+    it is skipped as part of a spot outside the window. A spot already in ``rows`` (seen whole
+    in another window) is skipped.
+    """
+    H, W = image.shape
+    wx0, wy0, wx1, wy1 = box
+    sub = image[wy0:wy1, wx0:wx1]
+    mask = cv2.compare(sub, float(stats.threshold), cv2.CMP_GT)
+    # Grana's block-based labelling, without OpenCV's statistics (they cost more than the
+    # labelling itself on a small window): bounding boxes and areas below.
+    n, lab = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    if n < 2:
+        return
+    wh, ww = sub.shape
+    pad = int(np.ceil(options.margin_px)) + 1
+    grow = _disc_kernel(options.margin_px) if options.margin_px > 0 else None
+    for j in range(1, n):
+        one = mask if n == 2 else (lab == j).view(np.uint8)
+        bx, by, bw, bh = cv2.boundingRect(one)
+        area = cv2.countNonZero(one)
+        key = (bx + wx0, by + wy0, bw, bh, area)
+        if key in rows:
+            continue  # seen whole in another window (kept, or dropped: None)
+        reason = None
+        if area < options.min_area:
+            reason = "too small"
+        elif area > options.max_area:
+            reason = "too large"
+        elif bx + wx0 == 0 or by + wy0 == 0 or bx + bw + wx0 == W or by + bh + wy0 == H:
+            reason = "cut by the image border"
+        else:
+            px0, py0, px1, py1 = bx - pad, by - pad, bx + bw + pad, by + bh + pad
+            if px0 < 0 or py0 < 0 or px1 > ww or py1 > wh:
+                fx0, fy0, fx1, fy1 = px0 + wx0, py0 + wy0, px1 + wx0, py1 + wy0
+                if fx0 < 0 or fy0 < 0 or fx1 > W or fy1 > H:
+                    reason = "too close to the image border"
+                else:
+                    if grown is not None:
+                        if bx == 0 or by == 0 or bx + bw == ww or by + bh == wh:
+                            # Cut by the window: its extent is unknown, take its size again.
+                            fx0, fy0, fx1, fy1 = fx0 - bw, fy0 - bh, fx1 + bw, fy1 + bh
+                        grown.append((fx0, fy0, fx1, fy1))
+                    continue
+            else:
+                comp = one[py0:py1, px0:px1] & 1  # 0 or 1 (the mask is 0 or 255)
+                row = _centre_one(sub[py0:py1, px0:px1], comp, stats, grow, options)
+                if isinstance(row, str):
+                    reason = row
+                else:
+                    rows[key] = (row[0] + wx0 + px0, row[1] + wy0 + py0, area) + row[2:]
+                    continue
+        dropped[reason] = dropped.get(reason, 0) + 1
+        rows[key] = None
+
+
 def _centre_one(raw, comp, stats: BackgroundStats, grow, options: DetectOptions):
-    """Centre one component; a tuple (x, y, peak, flux, saturated, elongation, bg, ok) in patch
-    coordinates, or the reason (str) it is dropped."""
-    patch = raw.astype(np.float64)
-    bg = ring_background(patch)
-    if grow is not None:
-        region = cv2.dilate(comp.view(np.uint8), grow).astype(bool)
-    else:
-        region = comp
-    x, y, flux = weighted_centroid(patch, region, bg)
+    """Centre one component (``comp``: uint8 mask, 1 on its pixels, of the patch ``raw``).
+
+    Returns a tuple (x, y, peak, flux, saturated, elongation, bg, ok) in patch coordinates, or
+    the reason (str) the component is dropped.
+    """
+    bg = ring_background(raw)
+    region = cv2.dilate(comp, grow) if grow is not None else comp
+    x, y, flux, moments = spot_moments(raw, region, bg)
     if not flux > 0:
         return "no flux above the local background"
-    moments = second_moments(patch, region, bg, x, y)
     cxx, cxy, cyy = moments
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
+    disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
     l1, l2 = tr / 2 + disc, tr / 2 - disc
-    elong = float(np.sqrt(l1 / l2)) if l2 > 0 else float("inf")
+    elong = math.sqrt(l1 / l2) if l2 > 0 else float("inf")
     if elong > options.max_elongation:
         return "too elongated"
-    peak = float(patch[comp].max())
-    nsat = int(np.count_nonzero(patch[comp] >= stats.saturation))
+    peak = float(cv2.minMaxLoc(raw, mask=comp)[1])
+    nsat = 0
+    if peak >= stats.saturation:
+        nsat = int(np.count_nonzero((raw >= stats.saturation) & (comp > 0)))
     ok = True
     if options.centring != "centroid":
-        valid = region & (patch < stats.saturation)
+        patch = raw.astype(np.float64)
+        valid = (region > 0) & (patch < stats.saturation)
         if options.centring == "gauss":
             x, y, ok = fit_gauss(patch, valid, x, y, bg, moments)
         else:
