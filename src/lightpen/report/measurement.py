@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
+from scipy.stats import f as fdist
 
 from .. import __version__
 from ..camera import Camera
@@ -39,11 +40,12 @@ from .measure_figures import (
 
 __all__ = ["RunInfo", "measurement_report", "write_measurement_report", "scatter_p_value"]
 
-# A point is flagged when its frames' scatter fails the chi-square test of scatter_p_value at
-# this level. On honest simulated runs (the measure_scenes square, 0.05 px, sigma fitted per
-# frame) 0.5 % of 398 points of 5 frames and 0.8 % of 120 points of 30 frames were flagged: the
-# test's tail is heavier than chi-square (each frame's noise is fitted from 10 degrees of
-# freedom), so the nominal 1 % level would flag 2.8 % and 1.7 %.
+# A point is flagged when its frames fail the scatter test of scatter_p_value at this level:
+# one honest point in a thousand. Measured on honest simulated runs (the measure_scenes square,
+# 0.05 px, sigma fitted per frame; 398 points of 5 frames, 120 of 30, 68 of 30 from one long
+# run): p-values under 0.5 for 50 %, 48 %, 49 % of them, under 0.01 for 1.5 %, 0 %, 1.5 %,
+# under 0.001 for none. (The trace of P^-1 E, the sandwich estimate, flagged 0.5 % at 0.001:
+# with unequal frame covariances its distribution is not chi-square.)
 SCATTER_LEVEL = 0.001
 # More than this share of frames without a tip is worth a look (lighting, occlusion, focus).
 REJECTED_WARN = 0.25
@@ -81,39 +83,68 @@ class RunInfo:
     warnings: tuple = ()
 
 
-def scatter_p_value(cov_propagated, cov_empirical, n_frames: int) -> float:
-    """Chi-square test that a point's frames scatter no more than their image noise says.
+def scatter_p_value(tips, unit_covs, mean, sigma_px: float, noise_dof: float | None) -> float:
+    """Test that a point's frames scatter no more than their image noise says.
 
-    With the point's propagated covariance P and the observed one E (the frames' scatter), the
-    eigenvalues l of P^-1 E are the squared scatter ratios per direction (the point's
-    ``scatter_ratio`` is sqrt(max l)). For frames that scatter as their noise says (equal frame
-    covariances), (n - 1) sum(l) is chi-square with 3 (n - 1) degrees of freedom; the p-value
-    is its upper tail. The sum, not the largest l, is tested: its distribution is known, and
-    excess scatter in any direction raises it.
+    The point is the generalized least-squares mean of its frames, x = A^-1 sum W_k x_k with
+    W_k = U_k^-1 (U_k: frame k's tip covariance for unit pixel noise). Under that noise the
+    weighted residual sum Q = sum (x_k - x)^T W_k (x_k - x) / s^2 is chi-square with 3 (n - 1)
+    degrees of freedom for any U_k; with s the pixel noise fitted from ``noise_dof`` degrees of
+    freedom, Q / (3 (n - 1)) is F(3 (n - 1), noise_dof) instead.
 
     Parameters
     ----------
-    cov_propagated, cov_empirical : ndarray of shape (3, 3)
-        mm^2.
-    n_frames : int
+    tips : ndarray of shape (n, 3)
+        Each frame's tip, mm.
+    unit_covs : ndarray of shape (n, 3, 3)
+        Each frame's tip covariance divided by its pixel noise squared, mm^2 / px^2.
+    mean : ndarray of shape (3,)
+        The point (their GLS mean), mm.
+    sigma_px : float
+        Pixel noise s: the window's pooled one, or the known one.
+    noise_dof : float or None
+        Degrees of freedom behind ``sigma_px`` (the frames' 2 n_leds - 6, summed); None if it
+        was given (known).
 
     Returns
     -------
     float
-        NaN for a single frame or a non-finite covariance.
+        The p-value (small: the frames scatter more than their noise says); NaN for a single
+        frame or non-finite input.
     """
-    n = int(n_frames)
-    P = np.asarray(cov_propagated, dtype=np.float64)
-    E = np.asarray(cov_empirical, dtype=np.float64)
-    if n < 2 or not (np.all(np.isfinite(P)) and np.all(np.isfinite(E))):
+    x = np.asarray(tips, dtype=np.float64).reshape(-1, 3)
+    U = np.asarray(unit_covs, dtype=np.float64).reshape(-1, 3, 3)
+    n = len(x)
+    if n < 2 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(U)) and sigma_px > 0):
         return float("nan")
-    total = float(np.trace(np.linalg.solve(P, E)))  # sum of the eigenvalues l
-    return float(chi2.sf((n - 1) * total, 3 * (n - 1)))
+    r = x - np.asarray(mean, dtype=np.float64)
+    q = float(np.einsum("ki,ki->", r, np.linalg.solve(U, r[..., None])[..., 0])) / sigma_px**2
+    df = 3 * (n - 1)
+    if noise_dof is None:
+        return float(chi2.sf(q, df))
+    return float(fdist.sf(q / df, df, noise_dof))
 
 
-def _scatter_flagged(p) -> bool:
-    pv = scatter_p_value(p.cov_propagated, p.cov_empirical, p.n_frames)
-    return bool(np.isfinite(pv) and pv < SCATTER_LEVEL)
+def _point_p_value(p, by_name: dict, sigma_known: bool) -> float:
+    """:func:`scatter_p_value` of a point from its frames' measurements."""
+    ms = [by_name[n].tip for n in p.frames if n in by_name and by_name[n].ok]
+    if len(ms) != p.n_frames:
+        return float("nan")
+    tips = np.array([m.tip_in_camera for m in ms])
+    U = np.array([np.asarray(m.cov) / m.sigma_px**2 for m in ms])
+    dof = None if sigma_known else float(sum(2 * m.n_leds - 6 for m in ms))
+    return scatter_p_value(tips, U, p.point, p.sigma_px, dof)
+
+
+def _flagged(result: MeasureResult, info: RunInfo) -> dict:
+    """Point name -> p-value of the points whose frames fail the scatter test."""
+    by_name = {f.name: f for f in result.frames}
+    out = {}
+    for p in result.points:
+        pv = _point_p_value(p, by_name, info.sigma_px is not None)
+        if np.isfinite(pv) and pv < SCATTER_LEVEL:
+            out[p.name] = pv
+    return out
 
 
 def _closed_text(p, config: StillConfig) -> str:
@@ -136,7 +167,9 @@ def _distances(points) -> list[tuple]:
     return out
 
 
-def _warnings(result: MeasureResult, config: StillConfig, info: RunInfo, dists) -> list[str]:
+def _warnings(
+    result: MeasureResult, config: StillConfig, info: RunInfo, dists, flagged: dict
+) -> list[str]:
     out = list(info.warnings)
     n = len(result.frames)
     if info.interrupted:
@@ -154,14 +187,13 @@ def _warnings(result: MeasureResult, config: StillConfig, info: RunInfo, dists) 
             f"({100.0 * len(result.rejected) / n:.0f} %): see 'Rejected frames'"
         )
     for p in result.points:
-        if _scatter_flagged(p):
-            pv = scatter_p_value(p.cov_propagated, p.cov_empirical, p.n_frames)
+        if p.name in flagged:
             out.append(
                 f"{p.name}: its frames scatter more than their image noise explains, up to "
-                f"{p.scatter_ratio:.1f} times in the worst direction (chi-square test of the "
-                f"scatter: p = {pv:.1e}, below {SCATTER_LEVEL:g}): the pen slipped or shook, a "
-                "probe error turns with the pen, or the noise model is too kind; its std is the "
-                "observed scatter"
+                f"{p.scatter_ratio:.1f} times in the worst direction (test of the scatter: "
+                f"p = {flagged[p.name]:.1e}, below {SCATTER_LEVEL:g}): the pen slipped or shook, "
+                "a probe error turns with the pen, or the noise model is too kind; its std is "
+                "the observed scatter"
             )
         elif p.n_frames == 1:
             out.append(f"{p.name} is a single frame: its scatter cannot be checked")
@@ -170,13 +202,16 @@ def _warnings(result: MeasureResult, config: StillConfig, info: RunInfo, dists) 
                 f"{p.name} has {p.n_frames} frames, fewer than the window of {config.window}: "
                 "the run ended while it was open"
             )
-    for _, _, d in dists:
-        if d is not None:
-            out += [f"distance {d.names[0]}-{d.names[1]}: {w}" for w in d.warnings]
+    noted = [d for _, _, d in dists if d is None or d.distance < 3.0 * d.std]
+    if noted:
+        out.append(
+            f"{len(noted)} of the {len(dists)} distances between consecutive points are too "
+            "short to trust their std (under 3 std, or the points coincide): see their notes"
+        )
     return list(dict.fromkeys(out))  # once each, in order
 
 
-def _points_section(result: MeasureResult, config: StillConfig, tip_cov) -> H.Raw:
+def _points_section(result: MeasureResult, config: StillConfig, tip_cov, flagged) -> H.Raw:
     points = result.points
     if not points:
         return H.section("Measured points", [H.paragraph("No point was taken.")], "points")
@@ -184,7 +219,7 @@ def _points_section(result: MeasureResult, config: StillConfig, tip_cov) -> H.Ra
     for p in points:
         r = p.scatter_ratio
         ratio = "-" if not np.isfinite(r) else f"{r:.2f}"
-        if _scatter_flagged(p):
+        if p.name in flagged:
             ratio = H.Raw(f'<span class="bad">{H.esc(ratio)}</span>')
         rows.append(
             [p.name]
@@ -213,7 +248,8 @@ def _points_section(result: MeasureResult, config: StillConfig, tip_cov) -> H.Ra
             "least-squares mean of its frames; its std is the larger of the propagated image "
             "noise and the frames' observed scatter, direction by direction. The scatter ratio "
             "is observed / propagated in the worst direction; it is flagged when the frames fail "
-            f"a chi-square test of their scatter at the {SCATTER_LEVEL:g} level. "
+            f"a test of their scatter (weighted residuals against the noise) at the "
+            f"{SCATTER_LEVEL:g} level. "
             f"sigma: the window's pooled image noise per coordinate. {share}",
             cls="caption",
         )
@@ -229,9 +265,10 @@ def _distances_section(dists) -> H.Raw | None:
         if d is None:
             rows.append([a.name, b.name, fmt_num(0.0), "-", "the points coincide"])
         else:
-            rows.append(
-                [a.name, b.name, fmt_num(d.distance), fmt_num(d.std), "; ".join(d.warnings)]
-            )
+            # features.distance's own warning is a sentence; the table's note says it short.
+            short = d.distance < 3.0 * d.std
+            note = "under 3 std: biased upwards, std approximate" if short else ""
+            rows.append([a.name, b.name, fmt_num(d.distance), fmt_num(d.std), note])
     blocks = [
         H.table(["from", "to", "distance (mm)", "std (mm)", "note"], rows, num_cols=(2, 3)),
         H.paragraph(
@@ -434,13 +471,14 @@ def measurement_report(
     info = info or RunInfo()
     points = list(result.points)
     dists = _distances(points)
-    warnings = _warnings(result, config, info, dists)
+    flagged = _flagged(result, info)
+    warnings = _warnings(result, config, info, dists, flagged)
     body = []
     if warnings:
         body.append(H.notice(f"Warnings ({len(warnings)})", warnings, kind="warn"))
     else:
         body.append(H.notice("No warnings", [], kind="ok"))
-    body.append(_points_section(result, config, tip_cov))
+    body.append(_points_section(result, config, tip_cov, flagged))
     section = _distances_section(dists)
     if section is not None:
         body.append(section)
