@@ -83,7 +83,7 @@ def test_shapes_that_cannot_be_leds_are_dropped():
     cv2.line(img, (150, 40), (260, 60), 200, 3)  # a streak: too elongated
     img = _blob(img, 400, 250, 30)  # glare: too large for max_area below
     img[20, 20] = 255  # hot pixel: too small
-    img[397:400, 100:106] = 200  # a spot cut by the image border
+    img[396:400, 100:106] = 200  # a spot cut by the image border (4 rows: scan_rows)
     spots = find_spots(img, DetectOptions(max_area=2000))
     assert len(spots) == 1 and np.allclose(spots.xy[0], (60, 60), atol=0.05)
     assert spots.dropped.get("too elongated") == 1

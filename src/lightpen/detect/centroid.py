@@ -4,10 +4,10 @@ All functions work on a small patch (uint8, uint16 or float64, background not ye
 the patch's own pixel coordinates (x = column, y = row; origin at the centre of the patch's
 top-left pixel).
 
-* :func:`spot_moments`: background-subtracted intensity-weighted centroid over a region (the
+* :func:`batch_moments`: background-subtracted intensity-weighted centroid over a region (the
   spot's above-threshold pixels grown by a margin that holds the PSF tails), its flux and
-  second moments. Centroid weights are not clipped at zero, so background noise does not bias
-  it.
+  second moments, for all the spots of a frame at once. Centroid weights are not clipped at
+  zero, so background noise does not bias it.
 * :func:`fit_gauss`: least-squares fit of an elliptical Gaussian plus a constant background.
 * :func:`fit_disc`: least-squares fit of a uniform ellipse with a Gaussian-blurred edge (an LED
   disc seen at an angle, blurred by the lens) plus a constant background.
@@ -19,14 +19,13 @@ written with SciPy's ``least_squares``: no library fits these spot models.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
 __all__ = [
     "ring_background",
-    "spot_moments",
+    "batch_moments",
     "fit_gauss",
     "fit_disc",
 ]
@@ -40,49 +39,48 @@ def ring_background(patch: np.ndarray) -> float:
     return 0.5 * (float(ring[(n - 1) // 2]) + float(ring[n // 2]))
 
 
-def spot_moments(
-    patch: np.ndarray, region: np.ndarray, background: float
-) -> tuple[float, float, float, tuple[float, float, float]]:
-    """Background-subtracted centroid, flux and second moments of a spot, in one go.
-
-    Two calls of OpenCV's ``moments`` (sums in double precision) on the weights
-    ``patch - background`` over the region: as they are, then clipped at zero.
+def batch_moments(
+    patches: np.ndarray, regions: np.ndarray, background: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Background-subtracted centroid, flux and second moments of many spots at once.
 
     Parameters
     ----------
-    patch : ndarray of shape (h, w)
-        uint8, uint16 or float64.
-    region : ndarray of shape (h, w), uint8 (0 or 1) or bool
-        Pixels that take part.
-    background : float
+    patches : ndarray of shape (K, h, w)
+        float64, one spot per patch (zero-padded to a common size).
+    regions : ndarray of shape (K, h, w), uint8 (0 or 1) or bool
+        Pixels that take part (none in the padding).
+    background : ndarray of shape (K,)
 
     Returns
     -------
-    x, y : float
-        Centroid with weights ``patch - background`` (not clipped at zero, so background noise
-        does not bias it), patch pixels; NaN if the flux is not positive.
-    flux : float
-        Background-subtracted sum over the region.
-    moments : tuple of float
-        Second central moments (cxx, cxy, cyy) about (x, y) with weights clipped at zero, px^2
-        (zeros if the flux is not positive).
+    x, y : ndarray of shape (K,)
+        Centroids with weights ``patch - background`` (not clipped at zero, so background noise
+        does not bias them), patch pixels; NaN where the flux is not positive.
+    flux : ndarray of shape (K,)
+        Background-subtracted sums over the regions.
+    cxx, cxy, cyy : ndarray of shape (K,)
+        Second central moments about (x, y) with weights clipped at zero, px^2.
     """
-    w = np.subtract(patch, float(background), dtype=np.float64)
-    w *= region
-    m = cv2.moments(w)
-    flux = m["m00"]
-    if not flux > 0:
-        return float("nan"), float("nan"), flux, (0.0, 0.0, 0.0)
-    x, y = m["m10"] / flux, m["m01"] / flux
-    np.maximum(w, 0.0, out=w)
-    m = cv2.moments(w)
-    s = m["m00"]
-    # Central moments about (x, y), not about the clipped weights' own centroid.
-    mx, my = m["m10"] / s, m["m01"] / s
-    cxx = m["m20"] / s - 2.0 * x * mx + x * x
-    cyy = m["m02"] / s - 2.0 * y * my + y * y
-    cxy = m["m11"] / s - x * my - y * mx + x * y
-    return x, y, flux, (cxx, cxy, cyy)
+    K, h, w = patches.shape
+    xs, ys = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)
+    W = patches - background[:, None, None]
+    W *= regions
+    cols, rows = W.sum(axis=1), W.sum(axis=2)
+    flux = cols.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        good = flux > 0
+        x = np.where(good, cols @ xs / flux, np.nan)
+        y = np.where(good, rows @ ys / flux, np.nan)
+        np.maximum(W, 0.0, out=W)
+        cols, rows = W.sum(axis=1), W.sum(axis=2)
+        s = cols.sum(axis=1)
+        mx, my = cols @ xs / s, rows @ ys / s
+        # Central moments about (x, y), not about the clipped weights' own centroid.
+        cxx = cols @ (xs * xs) / s - 2.0 * x * mx + x * x
+        cyy = rows @ (ys * ys) / s - 2.0 * y * my + y * y
+        cxy = (W @ xs) @ ys / s - x * my - y * mx + x * y
+    return x, y, flux, cxx, cxy, cyy
 
 
 def _grid(patch):

@@ -104,7 +104,7 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> float:
 def _principal_axes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centroid, direction and normal (unit vectors) of the total least-squares line through
     points P (K, 2): the 2 x 2 scatter matrix's eigenvectors in closed form."""
-    c = P.mean(axis=0)
+    c = P.sum(axis=0) / len(P)
     d = P - c
     (sxx, sxy), (_, syy) = (d.T @ d).tolist()
     a = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
@@ -127,29 +127,23 @@ def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
     if m not in _PAIR_INDEX:
         _PAIR_INDEX[m] = np.triu_indices(m, 1)
     i, j = _PAIR_INDEX[m]
-    d = Q[j] - Q[i]
-    norm = np.hypot(d[:, 0], d[:, 1])
-    keep = norm > 0
-    i, d, norm = i[keep], d[keep], norm[keep]
-    nx, ny = -d[:, 1] / norm, d[:, 0] / norm
-    # Distance of every point from the line through each pair.
-    dist = np.abs(
-        nx[:, None] * (Q[None, :, 0] - Q[i, 0][:, None])
-        + ny[:, None] * (Q[None, :, 1] - Q[i, 1][:, None])
-    )
-    inl = dist <= tol
+    x, y = Q[:, 0], Q[:, 1]
+    dx, dy = x[j] - x[i], y[j] - y[i]
+    norm = np.sqrt(dx * dx + dy * dy)
+    # Distance of every point from the line through each pair (pairs of one point: none).
+    cross = (x - x[i, None]) * dy[:, None] - (y - y[i, None]) * dx[:, None]
+    inl = np.abs(cross) <= (tol * norm)[:, None]
+    inl &= (norm > 0)[:, None]
     counts = inl.sum(axis=1)
     order = np.argsort(-counts, kind="stable")
-    order = order[counts[order] >= min_count]
     seen, refit, out = set(), set(), []
-    for p in order:
+    for p in order[counts[order] >= min_count].tolist():
         key = inl[p].tobytes()
         if key in refit:
             continue
         refit.add(key)
-        members = np.flatnonzero(inl[p])
-        c, _, nrm = _principal_axes(Q[members])
-        members = np.flatnonzero(np.abs((Q - c) @ nrm) <= tol)
+        c, _, nrm = _principal_axes(Q[inl[p]])
+        members = (np.abs((Q - c) @ nrm) <= tol).nonzero()[0]
         key = members.tobytes()
         if len(members) >= min_count and key not in seen:
             seen.add(key)
@@ -162,11 +156,10 @@ class _QuadTable:
     """The image-independent part of :func:`line_maps` for L bar LEDs and K points on a line."""
 
     points: np.ndarray  # (A, 4) every 4 of the K points, in order along the line
-    leds: np.ndarray  # (B, 4) every 4 of the L bar LEDs, in order along the bar
-    log_cr: np.ndarray  # (B,) log cross-ratio of each LED quadruple
     points3: np.ndarray  # (A, 3) points 1, 2, 4 of each quadruple
-    kept3: np.ndarray  # (B, 3) LEDs 1, 2, 4 of each quadruple
-    reversed3: np.ndarray  # (B, 3) LEDs 4, 3, 1
+    log_cr: np.ndarray  # (B,) log cross-ratio of every 4 of the L bar LEDs, in order
+    leds3: np.ndarray  # (2, B, 3) LEDs 1, 2, 4 of each quadruple (order kept); 4, 3, 1
+    ratio: np.ndarray  # (2, B, L) cross-ratio factor of every LED for those triples
 
 
 _QUAD_TABLES: dict = {}
@@ -177,21 +170,15 @@ def _quad_table(s: np.ndarray, k: int) -> _QuadTable:
     if key not in _QUAD_TABLES:
         pts = np.array(list(combinations(range(k), 4)), dtype=np.intp).reshape(-1, 4)
         leds = np.array(list(combinations(range(len(s)), 4)), dtype=np.intp).reshape(-1, 4)
+        a, b, c, d = s[leds].T
+        leds3 = np.stack([leds[:, [0, 1, 3]], leds[:, [3, 2, 0]]])
+        s1, s2, s3 = (s[leds3[..., i]][..., None] for i in range(3))
+        with np.errstate(divide="ignore", invalid="ignore"):  # NaN at s3 (0 / 0)
+            ratio = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))
         _QUAD_TABLES[key] = _QuadTable(
-            pts,
-            leds,
-            _log_cross_ratio(*s[leds].T),
-            pts[:, [0, 1, 3]],
-            leds[:, [0, 1, 3]],
-            leds[:, [3, 2, 0]],
+            pts, pts[:, [0, 1, 3]], np.log((c - a) * (d - b) / ((c - b) * (d - a))), leds3, ratio
         )
     return _QUAD_TABLES[key]
-
-
-def _log_cross_ratio(a, b, c, d):
-    """log of the cross-ratio (c - a)(d - b) / ((c - b)(d - a)) of points a < b < c < d on a
-    line (positive; the same for d, c, b, a: a perspective view keeps it, in either order)."""
-    return np.log((c - a) * (d - b)) - np.log((c - b) * (d - a))
 
 
 def line_maps(
@@ -200,8 +187,11 @@ def line_maps(
     """1D projective maps of the bar's LED coordinates ``s`` (L,) onto an image line.
 
     Every 4 spots of the line whose cross-ratio matches that of 4 bar LEDs (within what
-    ``tol`` on each spot allows, to first order, doubled) propose the map through three of the
-    pairs, in the bar's order and reversed; each map predicts every bar LED on the line.
+    ``tol`` on each spot allows, to first order, bounded and doubled) propose the map through
+    three of the pairs, in the bar's order and reversed; each map predicts every bar LED on the
+    line, and counts the LEDs within ``tol`` of a spot. (The cross-ratio of points a < b < c < d
+    is (c - a)(d - b) / ((c - b)(d - a)), the same for d, c, b, a: a perspective view keeps it,
+    in either order.)
 
     Returns
     -------
@@ -209,61 +199,45 @@ def line_maps(
         ``assignment`` of shape (L,): the spot (index into Q) of each bar LED or -1; at least 4
         LEDs matched within ``tol``, most first, distinct.
     """
+    if len(members) < 4:
+        return []
     c, u, _ = _principal_axes(Q[members])
     t = (Q[members] - c) @ u
-    order = np.argsort(t)
+    order = t.argsort()
     members, t = members[order], t[order]
-    if len(t) < 4:
-        return []
     tab = _quad_table(s, len(t))
     a, b, cc, d = t[tab.points].T
+    ca, cb, da, db = cc - a, cc - b, d - a, d - b
     with np.errstate(divide="ignore", invalid="ignore"):  # coincident points: no match
-        # |d log cr / d t_i| summed over the 4 points: the cross-ratio's slack for tol on each.
-        slack = (
-            2.0
-            * tol
-            * (
-                np.abs(1 / (d - a) - 1 / (cc - a))
-                + np.abs(1 / (cc - b) - 1 / (d - b))
-                + np.abs(1 / (cc - a) - 1 / (cc - b))
-                + np.abs(1 / (d - b) - 1 / (d - a))
-            )
-        )
-        gap = np.abs(_log_cross_ratio(a, b, cc, d)[:, None] - tab.log_cr[None, :])
-        qi, qj = np.nonzero(gap <= slack[:, None])
+        # |d log cr / d t| of the 4 points, summed, is at most 1/ca + 2/cb + 1/db.
+        slack = (2.0 * tol) * (1.0 / ca + 2.0 / cb + 1.0 / db)
+        gap = np.abs(np.log(ca * db / (cb * da))[:, None] - tab.log_cr)
+        qi, qj = (gap <= slack[:, None]).nonzero()
     if len(qi) == 0:
         return []
     # Points 1, 2, 4 of each quadruple onto LEDs 1, 2, 4 (order kept) or 4, 3, 1 (reversed).
     ii = tab.points3[qi]
-    ii = np.concatenate([ii, ii])
-    jj = np.concatenate([tab.kept3[qj], tab.reversed3[qj]])
-    t1, t2, t3 = t[ii].T
-    s1, s2, s3 = s[jj].T
+    t1, t2, t3 = (np.concatenate([t[ii[:, i]], t[ii[:, i]]]) for i in range(3))
+    j3 = np.concatenate([tab.leds3[0, qj, 2], tab.leds3[1, qj, 2]])
     # The cross-ratio is kept: (t - t1)(t2 - t3) / ((t - t3)(t2 - t1)) equals the same of s,
-    # solved for t at every bar LED's s (closed form, vectorized over all maps).
+    # solved for t at every bar LED's s (closed form; the s factor is tabulated).
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = ((s[None, :] - s1[:, None]) * (s2 - s3)[:, None]) / (
-            (s[None, :] - s3[:, None]) * (s2 - s1)[:, None]
-        )
-        k = r * ((t2 - t1) / (t2 - t3))[:, None]
+        k = np.concatenate([tab.ratio[0, qj], tab.ratio[1, qj]]) * ((t2 - t1) / (t2 - t3))[:, None]
         pred = (t1[:, None] - k * t3[:, None]) / (1.0 - k)
-    # Exact at the 3 LEDs that define it (r is 0/0 at s3).
-    rows = np.arange(len(ii))
-    pred[rows, jj[:, 0]], pred[rows, jj[:, 1]], pred[rows, jj[:, 2]] = t1, t2, t3
+    pred[np.arange(len(j3)), j3] = t3  # 0 / 0 in the closed form
     # A view of a line in front of the camera is monotone (no vanishing point between LEDs).
-    steps = pred[:, 1:] - pred[:, :-1]
     with np.errstate(invalid="ignore"):
-        ok = np.isfinite(steps.sum(axis=1)) & ((steps > 0).all(axis=1) | (steps < 0).all(axis=1))
+        ok = np.abs(np.sign(pred[:, 1:] - pred[:, :-1]).sum(axis=1)) == len(s) - 1
     pred = pred[ok]
     if len(pred) == 0:
         return []
     # The spot nearest each predicted LED (few spots: all distances).
     dist = np.abs(pred[:, :, None] - t)
     near = dist.argmin(axis=2)
-    hit = np.take_along_axis(dist, near[..., None], axis=2)[..., 0] <= tol
+    hit = dist.min(axis=2) <= tol
     counts = hit.sum(axis=1)
     enough = counts >= 4
-    if not np.any(enough):
+    if not enough.any():
         return []
     assign = np.where(hit[enough], members[near[enough]], -1)
     counts = counts[enough]
@@ -271,11 +245,12 @@ def line_maps(
     _, first = np.unique(codes, return_index=True)
     assign, counts = assign[first], counts[first]
     # A spot may serve one LED only.
-    srt = np.sort(np.where(assign >= 0, assign, -np.arange(1, assign.shape[1] + 1)), axis=1)
-    injective = np.all(srt[:, 1:] != srt[:, :-1], axis=1)
+    srt = np.where(assign >= 0, assign, -1 - np.arange(assign.shape[1]))
+    srt.sort(axis=1)
+    injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
     assign, counts = assign[injective], counts[injective]
     order = np.argsort(-counts, kind="stable")[:keep]
-    return [(int(counts[k]), assign[k]) for k in order]
+    return [(int(counts[k]), assign[k]) for k in order.tolist()]
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -363,12 +338,13 @@ def _greedy(D2: np.ndarray, tol2: float) -> np.ndarray:
     out = np.full(D2.shape[0], -1)
     with np.errstate(invalid="ignore"):
         ii, jj = np.nonzero(D2 <= tol2)
-    if len(ii) == len(np.unique(ii)) == len(np.unique(jj)):
+    li, lj = ii.tolist(), jj.tolist()
+    if len(li) == len(set(li)) == len(set(lj)):
         out[ii] = jj  # no LED or spot with two candidates: nothing to choose
         return out
     used = set()
     for k in np.argsort(D2[ii, jj], kind="stable").tolist():
-        i, j = int(ii[k]), int(jj[k])
+        i, j = li[k], lj[k]
         if out[i] < 0 and j not in used:
             out[i] = j
             used.add(j)

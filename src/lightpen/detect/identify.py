@@ -28,6 +28,7 @@ verification and the over-determination test is accepted without the search for 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -101,11 +102,12 @@ class _Geometry:
         self.facing = options.facing
         self._key = (self.leds.tobytes(), camera is None)
         self._obj = np.ascontiguousarray(self.leds, dtype=np.float64).reshape(-1, 1, 3)
+        self._bits = np.left_shift(1, np.arange(self.n, dtype=np.int64))
+        self.layout = target_layout(target)
 
     def determined(self, idx) -> bool:
         """The LEDs ``idx`` determine the model (pose with a camera, homography without)."""
-        mask = int(np.sum(1 << np.asarray(idx, dtype=np.int64))) if len(idx) else 0
-        return self._determined(mask)
+        return self._determined(int(self._bits[idx].sum()))
 
     def _determined(self, mask: int) -> bool:
         key = self._key + (mask,)
@@ -123,7 +125,7 @@ class _Geometry:
 
     def redundant(self, idx) -> bool:
         """Every LED of ``idx`` is over-determined: ``idx`` minus any one still determines."""
-        mask = int(np.sum(1 << np.asarray(idx, dtype=np.int64))) if len(idx) else 0
+        mask = int(self._bits[idx].sum())
         key = self._key + (mask, "redundant")
         if key not in _DETERMINED:
             bits = [1 << k for k in range(self.n) if mask >> k & 1]
@@ -157,11 +159,30 @@ class _Geometry:
             poses = _ippe(self._obj[idx], pts, refine)
         for pose in poses:
             P = self.leds @ pose.R.T + pose.t
-            if np.all(P[:, 2] > 0) and facing_sign(
-                float(pose.R[:, 2] @ P.mean(axis=0)), self.facing
-            ):
+            if P[:, 2].min() > 0 and _faces(float(pose.R[:, 2] @ P.sum(axis=0)), self.facing):
                 return P[:, :2] / P[:, 2:3], pose
         return None, None
+
+
+def _faces(jac_det: float, facing: str) -> bool:
+    """:func:`~lightpen.detect.hypotheses.facing_sign` of one number."""
+    return facing == "any" or (jac_det < 0 if facing == "+z" else jac_det > 0)
+
+
+_GEOMETRIES: list = []  # the last few (target, camera, options, key, geometry), newest last
+
+
+def _geometry(target: Target, camera: Camera | None, options: DetectOptions) -> _Geometry:
+    """The verification model of ``target`` seen by ``camera``, reused for the same objects
+    (held here, so their identities stay theirs) while their arrays are unchanged."""
+    key = target.leds.tobytes() + (b"" if camera is None else camera.camera_matrix.tobytes())
+    for t, c, o, k, geo in reversed(_GEOMETRIES):
+        if t is target and c is camera and o is options and k == key:
+            return geo
+    geo = _Geometry(target, camera, options)
+    _GEOMETRIES.append((target, camera, options, key, geo))
+    del _GEOMETRIES[:-4]
+    return geo
 
 
 def _ippe(obj, xn, refine: bool = False) -> list[Pose]:
@@ -218,7 +239,7 @@ def _verify(
     assign = assign.copy()
     fit = None  # (assignment, predictions, pose) of the last fit
     for _ in range(4):
-        idx = np.flatnonzero(assign >= 0)
+        idx = (assign >= 0).nonzero()[0]
         if not geo.determined(idx):
             return None
         pred, pose = geo.predict(idx, Q[assign[idx]], refine=True, start=start)
@@ -226,11 +247,11 @@ def _verify(
             return None
         fit = (assign, pred, pose)
         new = greedy_assign(pred, Q, geo.match_tol)
-        if np.array_equal(new, assign):
+        if (new == assign).all():
             break
         assign = new
     for _ in range(geo.n):
-        idx = np.flatnonzero(assign >= 0)
+        idx = (assign >= 0).nonzero()[0]
         if fit is None or fit[0] is not assign:
             if not geo.determined(idx):
                 return None
@@ -240,13 +261,15 @@ def _verify(
         else:
             _, pred, pose = fit
         fit = None
-        r = np.hypot(*(pred[idx] - Q[assign[idx]]).T)
-        worst = int(np.argmax(r))
-        if r[worst] <= geo.max_res:
-            rms = float(np.sqrt(np.mean(r * r)))
+        d = pred[idx] - Q[assign[idx]]
+        r2 = (d * d).sum(axis=1)
+        worst = int(r2.argmax())
+        if r2[worst] <= geo.max_res * geo.max_res:
+            r = math.sqrt(r2[worst])
+            rms = math.sqrt(float(r2.sum()) / len(r2))
             if pose is not None:
                 pose = Pose(pose.R, pose.t, rms)
-            return _Verified(assign, rms * geo.scale, float(r[worst]) * geo.scale, pose)
+            return _Verified(assign, rms * geo.scale, r * geo.scale, pose)
         assign = assign.copy()
         assign[idx[worst]] = -1
     return None
@@ -315,9 +338,9 @@ def identify(
         return rejected("no LED-like spots found")
     if len(P) < 4:
         return rejected(f"only {len(P)} LED-like spots found, at least 4 needed")
-    if camera is None and not target.is_planar:
+    geo = _geometry(target, camera, options)
+    if camera is None and not geo.planar:
         return rejected("a non-planar target needs a camera file to be identified")
-    geo = _Geometry(target, camera, options)
     Q = camera.normalize(P) if camera is not None else P
 
     def accepted(v: _Verified, seeded: bool) -> Identification:
@@ -328,17 +351,14 @@ def identify(
 
     if seed is not None and options.seed:
         s = np.asarray(seed, dtype=np.float64).reshape(n, 2)
-        have = np.all(np.isfinite(s), axis=1)
-        if have.sum() >= 4:
-            start = np.full(n, -1)
-            start[have] = greedy_assign(s[have], P, options.track_radius_px)
-            if np.count_nonzero(start >= 0) >= 4:
-                v = _verify(geo, start, Q, seed_pose if camera is not None else None)
-                if v is not None and geo.redundant(np.flatnonzero(v.assign >= 0)):
-                    return accepted(v, True)
+        start = greedy_assign(s, P, options.track_radius_px)  # NaN seeds: -1
+        if (start >= 0).sum() >= 4:
+            v = _verify(geo, start, Q, seed_pose if camera is not None else None)
+            if v is not None and geo.redundant((v.assign >= 0).nonzero()[0]):
+                return accepted(v, True)
 
-    layout = target_layout(target)
-    if layout.line.size >= 4 and layout.off.size >= 2 and target.is_planar:
+    layout = geo.layout
+    if layout.line.size >= 4 and layout.off.size >= 2 and geo.planar:
         hyps, bar = bar_hypotheses(target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing)
         if bar:
             none = (
@@ -379,6 +399,6 @@ def identify(
                 f"ambiguous: two different assignments of {best.count} LEDs fit the target "
                 f"(rms {best.rms:.2f} and {other.rms:.2f} px)"
             )
-    if not geo.redundant(np.flatnonzero(best.assign >= 0)):
+    if not geo.redundant((best.assign >= 0).nonzero()[0]):
         return rejected(_not_redundant(geo, best))
     return accepted(best, False)

@@ -23,11 +23,16 @@ class DetectOptions:
     min_contrast : float
         Smallest threshold step above the background, DN (noise-free or very quiet frames).
     scan_rows : int
-        The full-frame search for bright pixels reads every ``scan_rows``-th row (a spot is
-        found if it is at least that many rows tall above the threshold); every row of a
-        candidate's window is then read.
+        The full-frame search for bright pixels reads every ``scan_rows``-th row; every row of a
+        candidate's window is then read. A spot is found if it is at least that many rows tall
+        above the threshold (and its scanned rows hold at least ``min_area / scan_rows`` bright
+        pixels). The default, 4, finds LED images of 3 px diameter and more, faint ones too
+        (all of ``benchmarks/centring.py``'s spots), and costs half a pass over the frame
+        (every second row costs 0.9 of a pass: memory is read in pages, not rows); set 1 to 3
+        for smaller spots.
     cell : int
-        Size in px of the cells that group bright pixels into candidate windows.
+        Width in px of the cells (one band of 8 scanned rows tall) that group bright pixels into
+        candidate windows.
     min_area, max_area : int
         Area above the threshold, px, of a spot that can be an LED (smaller: hot pixels and
         noise; larger: glare).
@@ -73,7 +78,7 @@ class DetectOptions:
 
     threshold_sigma: float = 8.0
     min_contrast: float = 4.0
-    scan_rows: int = 2
+    scan_rows: int = 4
     cell: int = 16
     min_area: int = 6
     max_area: int = 40000

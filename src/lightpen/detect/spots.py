@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .centroid import fit_disc, fit_gauss, ring_background, spot_moments
+from .centroid import batch_moments, fit_disc, fit_gauss, ring_background
 from .options import DetectOptions
 
 __all__ = [
@@ -167,12 +167,13 @@ def _sample_grid(H: int, W: int) -> _SampleGrid:
     return _GRIDS[(H, W)]
 
 
-def _median(values: np.ndarray, axis: int = -1):
-    """Median along ``axis``, as np.median (by a partial sort: faster on small arrays)."""
-    n = values.shape[axis]
+def _median(values: np.ndarray) -> np.ndarray | float:
+    """Median along the last axis, as np.median, by a partial sort of ``values`` in place
+    (callers pass a temporary): faster than np.median on small arrays."""
+    n = values.shape[-1]
     lo, hi = (n - 1) // 2, n // 2
-    part = np.partition(values, (lo, hi) if hi != lo else lo, axis=axis)
-    return 0.5 * (np.take(part, lo, axis=axis) + np.take(part, hi, axis=axis))
+    values.partition((lo, hi) if hi != lo else lo, axis=-1)
+    return 0.5 * (values[..., lo] + values[..., hi])
 
 
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
@@ -192,26 +193,27 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     step = g.step
     s = image[step // 2 :: step, step // 2 :: step].astype(np.float64)
     sat = _saturation_level(image, options)
-    if np.count_nonzero(s >= sat) > 0.5 * s.size:
+    if (s >= sat).sum() > 0.5 * s.size:
         raise FrameRejected("over-exposed: most of the frame is saturated")
     ty, tx, by, bx = g.ty, g.tx, g.by, g.bx
     tiles = s[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3)
-    med = _median(tiles.reshape(ty * tx, by * bx), axis=1)
+    med = _median(tiles.reshape(ty * tx, by * bx))  # reshape copies: a temporary
     A = g.design
     # A plane through the tile medians, refitted without the tiles far off it (normal
     # equations: three unknowns of the same scale, well conditioned).
-    coef = np.array([_median(med), 0.0, 0.0])  # start flat, at the median tile
+    coef = np.array([_median(med.copy()), 0.0, 0.0])  # start flat, at the median tile
     kept = None
     for _ in range(3):
         r = med - A @ coef
-        spread = 1.4826 * _median(np.abs(r - _median(r)))
+        spread = 1.4826 * _median(np.abs(r - _median(r.copy())))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
-        if np.count_nonzero(keep) < 3 or (kept is not None and np.array_equal(keep, kept)):
+        if keep.sum() < 3 or (kept is not None and (keep == kept).all()):
             break  # too few tiles left, or the same tiles as the last fit: converged
         kept, Ak = keep, A[keep]
         coef = np.linalg.solve(Ak.T @ Ak, Ak.T @ med[keep])
-    resid = (s - (coef[0] + coef[1] * g.xs + coef[2] * g.ys)).ravel()
-    noise = 1.4826 * float(_median(np.abs(resid - _median(resid))))
+    resid = s - (coef[0] + coef[1] * g.xs + coef[2] * g.ys)
+    resid = resid.reshape(-1)
+    noise = 1.4826 * float(_median(np.abs(resid - _median(resid.copy()))))
     level = float(coef[0] + max(coef[1], 0.0) + max(coef[2], 0.0))  # highest corner
     threshold = level + max(options.threshold_sigma * noise, options.min_contrast)
     if threshold >= sat:
@@ -314,16 +316,25 @@ def candidate_windows(
     return _merge_windows(boxes, W, H)
 
 
-def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
-    """Clip windows to the frame and merge overlapping ones (each spot is then seen once)."""
+def _clip_windows(search, W: int, H: int) -> list[list[int]]:
+    """Windows (x0, y0, x1, y1) rounded out to whole pixels and clipped to the frame."""
     boxes = []
     for x0, y0, x1, y1 in search:
         x0, y0 = max(math.floor(x0), 0), max(math.floor(y0), 0)
         x1, y1 = min(math.ceil(x1), W), min(math.ceil(y1), H)
         if x1 > x0 and y1 > y0:
             boxes.append([x0, y0, x1, y1])
+    return boxes
+
+
+def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
+    """Clip windows to the frame and merge overlapping ones (each pixel is then labelled once)."""
+    boxes = _clip_windows(search, W, H)
     if len(boxes) < 2:
         return [tuple(b) for b in boxes]
+    boxes.sort()
+    if all(a[2] <= b[0] for a, b in zip(boxes, boxes[1:])):
+        return [tuple(b) for b in boxes]  # disjoint in x: nothing to merge
     merged = True
     while merged:
         merged = False
@@ -376,138 +387,166 @@ def find_spots(
     options = options or DetectOptions()
     H, W = image.shape
     stats = stats or background_stats(image, options)
-    dropped: dict[str, int] = {}
-    # (x0, y0, w, h, area) of each component seen whole in the frame -> its row (None: dropped)
-    rows: dict = {}
+    T = float(stats.threshold)
     if search is None:
-        grown: list = []
-        for box in candidate_windows(image, stats.threshold, options):
-            _window_spots(image, box, stats, options, rows, dropped, grown)
-        for _ in range(3):
-            if not grown:
-                break
-            # Spots that reached past their window: searched again in windows that hold them.
-            boxes, grown = _merge_windows(grown, W, H), []
-            for box in boxes:
-                _window_spots(image, box, stats, options, rows, dropped, grown)
+        boxes = candidate_windows(image, T, options)
     else:
+        # Only the part of each window around its bright pixels is labelled. Overlapping
+        # windows need no merging: a spot is centred in a window that holds it whole, once.
         pad = int(np.ceil(options.margin_px)) + 2
-        for x0, y0, x1, y1 in _merge_windows(search, W, H):
-            # Only the part of the window around its bright pixels is labelled.
-            sub = image[y0:y1, x0:x1]
-            bx, by, bw, bh = cv2.boundingRect(cv2.compare(sub, stats.threshold, cv2.CMP_GT))
-            if bw == 0:
-                continue
-            box = (
-                max(x0 + bx - pad, x0),
-                max(y0 + by - pad, y0),
-                min(x0 + bx + bw + pad, x1),
-                min(y0 + by + bh + pad, y1),
-            )
-            _window_spots(image, box, stats, options, rows, dropped, None)
-    a = np.array([v for v in rows.values() if v is not None], dtype=np.float64).reshape(-1, 9)
+        boxes = []
+        for x0, y0, x1, y1 in _clip_windows(search, W, H):
+            bx, by, bw, bh = cv2.boundingRect(cv2.compare(image[y0:y1, x0:x1], T, cv2.CMP_GT))
+            if bw:
+                boxes.append(
+                    (
+                        max(x0 + bx - pad, x0),
+                        max(y0 + by - pad, y0),
+                        min(x0 + bx + bw + pad, x1),
+                        min(y0 + by + bh + pad, y1),
+                    )
+                )
+    seen: set = set()  # (x0, y0, w, h, area) in the frame of every component dealt with
+    dropped: dict[str, int] = {}
+    found = []
+    for _ in range(4):
+        if not boxes:
+            break
+        # A full search grows the windows of spots that reach past them (a shape its scanned
+        # rows do not bound) and looks again; tracking windows do not.
+        grown: list | None = [] if search is None else None
+        found.append(_window_spots(image, boxes, stats, options, seen, dropped, grown))
+        boxes = _merge_windows(grown, W, H) if grown else []
+    a = np.concatenate(found) if found else np.zeros((0, 9))
+    counts = a[:, [2, 5]].astype(np.int64)
     return Spots(
-        xy=a[:, 0:2].copy(),
-        area=a[:, 2].astype(np.int64),
-        peak=a[:, 3].copy(),
-        flux=a[:, 4].copy(),
-        saturated=a[:, 5].astype(np.int64),
-        elongation=a[:, 6].copy(),
-        background=a[:, 7].copy(),
-        fit_ok=a[:, 8].astype(bool),
+        xy=a[:, 0:2],
+        area=counts[:, 0],
+        peak=a[:, 3],
+        flux=a[:, 4],
+        saturated=counts[:, 1],
+        elongation=a[:, 6],
+        background=a[:, 7],
+        fit_ok=a[:, 8] > 0,
         stats=stats,
         dropped=dropped,
     )
 
 
-def _window_spots(image, box, stats, options, rows: dict, dropped: dict, grown) -> None:
-    """Label one window at full resolution and add each kept spot's row to ``rows``.
+def _mosaic(image: np.ndarray, boxes: list) -> tuple[np.ndarray, np.ndarray]:
+    """The windows ``boxes`` of ``image`` stacked in one array, each followed by a row of zeros
+    (no component joins two windows), and the first row of each."""
+    heights = [y1 - y0 for _, y0, _, y1 in boxes]
+    starts = np.cumsum([0] + [h + 1 for h in heights[:-1]])
+    out = np.zeros((int(starts[-1]) + heights[-1], max(x1 - x0 for x0, _, x1, _ in boxes)),
+                   image.dtype)  # fmt: skip
+    for (x0, y0, x1, y1), s in zip(boxes, starts.tolist()):
+        out[s : s + y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
+    return out, starts
 
-    A spot whose centring patch (its pixels above the threshold plus ``margin_px + 1``) does not
-    fit inside the window is not centred here: with ``grown`` a list (a full-frame search) a
-    window holding it is appended to ``grown``, for another pass; otherwise (tracking windows)
-    it is skipped as part of a spot outside the window. A spot already in ``rows`` (seen whole
-    in another window) is skipped.
+
+def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown) -> np.ndarray:
+    """Label the windows ``boxes`` at full resolution (all at once, in a mosaic) and centre each
+    spot; rows of (x, y, area, peak, flux, saturated, elongation, background, fit ok).
+
+    A component already in ``seen`` (dealt with in another window) is skipped. A spot whose
+    centring patch (its pixels above the threshold plus ``margin_px + 1``) does not fit inside
+    its window is not centred here: with ``grown`` a list, a window holding it is appended for
+    another pass; otherwise (tracking windows) it is skipped as part of a spot outside them.
     """
     H, W = image.shape
-    wx0, wy0, wx1, wy1 = box
-    sub = image[wy0:wy1, wx0:wx1]
-    mask = cv2.compare(sub, float(stats.threshold), cv2.CMP_GT)
-    # Grana's block-based labelling, without OpenCV's statistics (they cost more than the
-    # labelling itself on a small window): bounding boxes and areas below.
-    n, lab = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
-    if n < 2:
-        return
-    wh, ww = sub.shape
+    mosaic, starts = _mosaic(image, boxes)
+    mask = cv2.compare(mosaic, float(stats.threshold), cv2.CMP_GT)
+    # Grana's block-based labelling: 2.5x faster than the default on small windows.
+    n, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        mask, 8, cv2.CV_32S, cv2.CCL_GRANA
+    )
     pad = int(np.ceil(options.margin_px)) + 1
-    grow = _disc_kernel(options.margin_px) if options.margin_px > 0 else None
-    for j in range(1, n):
-        one = mask if n == 2 else (lab == j).view(np.uint8)
-        bx, by, bw, bh = cv2.boundingRect(one)
-        area = cv2.countNonZero(one)
-        key = (bx + wx0, by + wy0, bw, bh, area)
-        if key in rows:
-            continue  # seen whole in another window (kept, or dropped: None)
+    window = (np.searchsorted(starts, st[1:, 1], side="right") - 1).tolist()
+    keep = []  # (label, patch x0 and y0 in the mosaic and in the frame, patch h and w, area)
+    for j, (bx, by, bw, bh, area), k in zip(range(1, n), st[1:].tolist(), window):
+        x0, y0, x1, y1 = boxes[k]
+        ry = by - int(starts[k])  # component box in the window
+        fx, fy = x0 + bx, y0 + ry  # and in the frame
+        key = (fx, fy, bw, bh, area)
+        if key in seen:
+            continue
         reason = None
         if area < options.min_area:
             reason = "too small"
         elif area > options.max_area:
             reason = "too large"
-        elif bx + wx0 == 0 or by + wy0 == 0 or bx + bw + wx0 == W or by + bh + wy0 == H:
+        elif fx == 0 or fy == 0 or fx + bw == W or fy + bh == H:
             reason = "cut by the image border"
-        else:
-            px0, py0, px1, py1 = bx - pad, by - pad, bx + bw + pad, by + bh + pad
-            if px0 < 0 or py0 < 0 or px1 > ww or py1 > wh:
-                fx0, fy0, fx1, fy1 = px0 + wx0, py0 + wy0, px1 + wx0, py1 + wy0
-                if fx0 < 0 or fy0 < 0 or fx1 > W or fy1 > H:
-                    reason = "too close to the image border"
-                else:
-                    if grown is not None:
-                        if bx == 0 or by == 0 or bx + bw == ww or by + bh == wh:
-                            # Cut by the window: its extent is unknown, take its size again.
-                            fx0, fy0, fx1, fy1 = fx0 - bw, fy0 - bh, fx1 + bw, fy1 + bh
-                        grown.append((fx0, fy0, fx1, fy1))
-                    continue
+        elif bx < pad or ry < pad or bx + bw + pad > x1 - x0 or ry + bh + pad > y1 - y0:
+            if fx < pad or fy < pad or fx + bw + pad > W or fy + bh + pad > H:
+                reason = "too close to the image border"
             else:
-                comp = one[py0:py1, px0:px1] & 1  # 0 or 1 (the mask is 0 or 255)
-                row = _centre_one(sub[py0:py1, px0:px1], comp, stats, grow, options)
-                if isinstance(row, str):
-                    reason = row
-                else:
-                    rows[key] = (row[0] + wx0 + px0, row[1] + wy0 + py0, area) + row[2:]
-                    continue
-        dropped[reason] = dropped.get(reason, 0) + 1
-        rows[key] = None
-
-
-def _centre_one(raw, comp, stats: BackgroundStats, grow, options: DetectOptions):
-    """Centre one component (``comp``: uint8 mask, 1 on its pixels, of the patch ``raw``).
-
-    Returns a tuple (x, y, peak, flux, saturated, elongation, bg, ok) in patch coordinates, or
-    the reason (str) the component is dropped.
-    """
-    bg = ring_background(raw)
-    region = cv2.dilate(comp, grow) if grow is not None else comp
-    x, y, flux, moments = spot_moments(raw, region, bg)
-    if not flux > 0:
-        return "no flux above the local background"
-    cxx, cxy, cyy = moments
-    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
-    l1, l2 = tr / 2 + disc, tr / 2 - disc
-    elong = math.sqrt(l1 / l2) if l2 > 0 else float("inf")
-    if elong > options.max_elongation:
-        return "too elongated"
-    peak = float(cv2.minMaxLoc(raw, mask=comp)[1])
-    nsat = 0
-    if peak >= stats.saturation:
-        nsat = int(np.count_nonzero((raw >= stats.saturation) & (comp > 0)))
-    ok = True
-    if options.centring != "centroid":
-        patch = raw.astype(np.float64)
-        valid = (region > 0) & (patch < stats.saturation)
-        if options.centring == "gauss":
-            x, y, ok = fit_gauss(patch, valid, x, y, bg, moments)
+                if grown is not None:
+                    if bx == 0 or ry == 0 or bx + bw == x1 - x0 or ry + bh == y1 - y0:
+                        # Cut by the window: its extent is unknown, take its size again.
+                        grown.append((fx - bw - pad, fy - bh - pad, fx + 2 * bw + pad,
+                                      fy + 2 * bh + pad))  # fmt: skip
+                    else:
+                        grown.append((fx - pad, fy - pad, fx + bw + pad, fy + bh + pad))
+                continue
+        seen.add(key)
+        if reason is None:
+            keep.append((j, bx - pad, by - pad, fx - pad, fy - pad, bh + 2 * pad, bw + 2 * pad,
+                         area))  # fmt: skip
         else:
-            x, y, ok = fit_disc(patch, valid, x, y, bg, moments)
-    return (x, y, peak, flux, nsat, elong, bg, float(ok))
+            dropped[reason] = dropped.get(reason, 0) + 1
+    if not keep:
+        return np.zeros((0, 9))
+    return _centre(mosaic, lab, keep, stats, options, dropped)
+
+
+def _centre(mosaic, lab, keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
+    """Centre the components ``keep`` of the labelled mosaic (see :func:`_window_spots`), all at
+    once: their patches zero-padded to one size, each one's region its pixels dilated by a disc
+    of ``margin_px`` (inside its patch: the patch reaches one pixel further)."""
+    K = len(keep)
+    hmax = max(item[5] for item in keep)
+    wmax = max(item[6] for item in keep)
+    P = np.zeros((K, hmax, wmax))
+    C = np.zeros((K, hmax, wmax), bool)
+    bg = np.empty(K)
+    for i, (j, mx, my, _, _, h, w, _) in enumerate(keep):
+        raw = mosaic[my : my + h, mx : mx + w]
+        P[i, :h, :w] = raw
+        np.equal(lab[my : my + h, mx : mx + w], j, out=C[i, :h, :w])
+        bg[i] = ring_background(raw)
+    comp = C.view(np.uint8)
+    if options.margin_px > 0:
+        grow = _disc_kernel(options.margin_px)
+        region = cv2.dilate(comp.reshape(K * hmax, wmax), grow).reshape(K, hmax, wmax)
+    else:
+        region = comp
+    x, y, flux, cxx, cxy, cyy = batch_moments(P, region, bg)
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
+        l1, l2 = tr / 2 + disc, tr / 2 - disc
+        elong = np.where(l2 > 0, np.sqrt(l1 / l2), np.inf)
+    peak = (P * C).max(axis=(1, 2))  # pixels are not negative
+    sat = stats.saturation
+    nsat = ((P >= sat) & C).sum(axis=(1, 2)) if (peak >= sat).any() else np.zeros(K, int)
+    rows = []
+    for i, (_, _, _, fx, fy, h, w, area) in enumerate(keep):
+        if not flux[i] > 0:
+            dropped["no flux above the local background"] = (
+                dropped.get("no flux above the local background", 0) + 1
+            )
+            continue
+        if elong[i] > options.max_elongation:
+            dropped["too elongated"] = dropped.get("too elongated", 0) + 1
+            continue
+        xi, yi, ok = float(x[i]), float(y[i]), True
+        if options.centring != "centroid":
+            patch = P[i, :h, :w]
+            valid = (region[i, :h, :w] > 0) & (patch < sat)
+            moments = (float(cxx[i]), float(cxy[i]), float(cyy[i]))
+            fit = fit_gauss if options.centring == "gauss" else fit_disc
+            xi, yi, ok = fit(patch, valid, xi, yi, float(bg[i]), moments)
+        rows.append((xi + fx, yi + fy, area, peak[i], flux[i], nsat[i], elong[i], bg[i], ok))
+    return np.array(rows, dtype=np.float64).reshape(-1, 9)
