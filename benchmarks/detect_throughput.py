@@ -1,65 +1,72 @@
 """Throughput of LED detection + identification on full-size 8-bit frames, one core.
 
 Frames: the paper's camera (5.2 Mpx, 2048 x 2560 portrait as lightpen's paper scene mounts it,
-the same pixel count as 2560 x 2048), the Table 1 target at 1900 mm, rendered in memory with a
-reflection and 20 hot pixels per frame. Two sequences:
+the same pixel count as 2560 x 2048), the Table 1 target at 1900 mm (spots of about 31 px),
+rendered in memory with a reflection and 20 hot pixels per frame. Two sequences:
 
-* ``pivot``: the paper's experiment (11 + 11 frames, 6 deg apart: every frame identified afresh);
-* ``smooth``: 60 frames of a slow hand motion (0.3 deg per frame), where the previous frame's
-  identities seed the next and tracking mode searches only near the last LEDs.
+* ``pivot``: the paper's experiment (11 + 11 frames, 6 deg apart: the LEDs jump 100 px and more
+  between frames, so seeding and tracking fail and every frame is identified afresh);
+* ``smooth``: 60 frames of a slow hand motion (0.3 deg per frame), where the previous frames'
+  identities seed the next and tracking mode searches only near the predicted LEDs.
 
-Timed side by side, in one run, each best of ``--repeat`` passes over the frames:
-``cv2.minMaxLoc`` (one plain pass over the frame), ``cv2.SimpleBlobDetector`` (spots only, no
-identities) and lightpen's ``detect_frame`` (cold), ``FrameDetector`` (seeded) and
-``FrameDetector`` with ``track=True``. Every lightpen result is checked against the renderer's
-truth (identified frames, largest centre error).
+Timed side by side, in one run: ``cv2.minMaxLoc`` (one plain pass over the frame, the
+reference), ``cv2.SimpleBlobDetector`` (spots only, no identities) and lightpen's
+``detect_frame`` (cold: every frame from scratch), ``FrameDetector`` (seeded by the last frames)
+and ``FrameDetector`` with ``track=True``, with the default ``centroid`` centring and with the
+precise ``disc`` fit (what ``lightpen calibrate`` and ``lightpen detect`` use). Each method runs
+over all the frames of a sequence once per repeat, the methods interleaved, and its best
+repeat is kept; ``x minMaxLoc`` is that over minMaxLoc's best. Every lightpen result is checked
+against the renderer's truth: frames identified, wrong identities (a reported LED more than
+2 px from its true centre), largest centre error. Targets (issue 4): at least 200 frames/s and
+at most 4x minMaxLoc.
 
-Run: ``.venv/bin/python benchmarks/detect_throughput.py [--repeat 3]``.
+Run: ``.venv/bin/python benchmarks/detect_throughput.py [--repeat 5] [--seed 0]``.
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import time
+import os
 
-import cv2
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core, before NumPy loads its BLAS
 
-from lightpen.detect import DetectOptions, FrameDetector, detect_frame
-from lightpen.simulate import PoseSpec, preset, simulate_session
-from lightpen.simulate.render import RenderOptions, render_session
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import time  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lightpen.detect import DetectOptions, FrameDetector, detect_frame  # noqa: E402
+from lightpen.simulate import PoseSpec, preset, simulate_session  # noqa: E402
+from lightpen.simulate.render import RenderOptions, render_session  # noqa: E402
+
+FPS_TARGET = 200.0
+RATIO_TARGET = 4.0
+WRONG_PX = 2.0  # a reported LED this far from its true centre is another spot: a wrong identity
 
 
 def _frames(spec, rng):
     session = simulate_session(spec, rng)
     opt = RenderOptions(reflections=1, hot_pixels=20)
-    return [(img, pts) for _, img, pts in render_session(session, opt, rng)], session
+    return [(img, pts) for _, img, pts in render_session(session, opt, rng)]
 
 
-def _best(fn, frames, repeat):
-    best = np.inf
-    out = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn(frames)
-        best = min(best, time.perf_counter() - t0)
-    return best / len(frames), out
-
-
-def _check(results, frames):
-    ok = [r for r in results if r.ok]
-    err = 0.0
+def _check(results, frames) -> str:
+    n_ok, wrong, err = 0, 0, 0.0
     for r, (_, truth) in zip(results, frames):
         if r.ok:
+            n_ok += 1
             found = np.isfinite(r.points[:, 0])
-            err = max(err, float(np.max(np.hypot(*(r.points[found] - truth[found]).T))))
-    return len(ok), err
+            d = np.hypot(*(r.points[found] - truth[found]).T)
+            wrong += int(np.sum(~(d < WRONG_PX)))
+            err = max(err, float(np.max(d[d < WRONG_PX], initial=0.0)))
+    return f"{n_ok}/{len(frames)} identified, {wrong} wrong, max err {err:.3f} px"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     cv2.setNumThreads(1)
@@ -81,7 +88,6 @@ def main() -> None:
     params.filterByCircularity = params.filterByConvexity = params.filterByInertia = False
     params.minThreshold, params.maxThreshold = 20, 220
     sbd = cv2.SimpleBlobDetector_create(params)
-    opt = DetectOptions()
 
     def plain(frames):
         return [cv2.minMaxLoc(img) for img, _ in frames]
@@ -89,33 +95,54 @@ def main() -> None:
     def blobs(frames):
         return [sbd.detect(img) for img, _ in frames]
 
-    def cold(frames):
-        return [detect_frame(img, tgt, cam, opt) for img, _ in frames]
+    def cold(opt):
+        return lambda frames: [detect_frame(img, tgt, cam, opt) for img, _ in frames]
 
-    def seeded(frames):
-        det = FrameDetector(tgt, cam, opt)
-        return [det(img) for img, _ in frames]
+    def sequence(opt):
+        def run(frames):
+            det = FrameDetector(tgt, cam, opt)
+            return [det(img) for img, _ in frames]
 
-    def tracked(frames):
-        det = FrameDetector(tgt, cam, dataclasses.replace(opt, track=True))
-        return [det(img) for img, _ in frames]
+        return run
 
-    h, w = sequences["pivot"][0][0][0].shape
-    print(f"frames {w} x {h} px, 8-bit, one core (cv2.setNumThreads(1)), best of {args.repeat}")
-    print(f"{'sequence':<8} {'method':<32} {'ms/frame':>9} {'frames/s':>9} {'x minMaxLoc':>12}"
-          "  check")  # fmt: skip
-    for name, (frames, _) in sequences.items():
-        base, _ = _best(plain, frames, args.repeat)
-        rows = [("cv2.minMaxLoc (one plain pass)", plain), ("cv2.SimpleBlobDetector", blobs),
-                ("lightpen detect_frame (cold)", cold), ("lightpen FrameDetector (seeded)", seeded),
-                ("lightpen FrameDetector track=True", tracked)]  # fmt: skip
-        for label, fn in rows:
-            t, out = (base, None) if fn is plain else _best(fn, frames, args.repeat)
-            check = ""
+    fast, precise = DetectOptions(), DetectOptions(centring="disc")
+    track = dataclasses.replace(fast, track=True)
+    methods = [
+        ("cv2.minMaxLoc (one plain pass)", plain),
+        ("cv2.SimpleBlobDetector", blobs),
+        ("detect_frame centroid (cold)", cold(fast)),
+        ("FrameDetector centroid (seeded)", sequence(fast)),
+        ("FrameDetector centroid track=True", sequence(track)),
+        ("detect_frame disc (cold)", cold(precise)),
+        ("FrameDetector disc track=True", sequence(dataclasses.replace(precise, track=True))),
+    ]
+    h, w = sequences["pivot"][0][0].shape
+    print(
+        f"frames {w} x {h} px, 8-bit, one core (cv2.setNumThreads(1)), best of {args.repeat} "
+        f"interleaved repeats; lightpen defaults: scan_rows {fast.scan_rows}, centring "
+        f"{fast.centring!r}"
+    )
+    print(f"{'sequence':<8} {'method':<34} {'ms/frame':>9} {'frames/s':>9} {'x minMaxLoc':>12}"
+          "  targets   check")  # fmt: skip
+    for name, frames in sequences.items():
+        best = {label: np.inf for label, _ in methods}
+        out = {}
+        for _ in range(args.repeat):
+            for label, fn in methods:
+                t0 = time.perf_counter()
+                out[label] = fn(frames)
+                best[label] = min(best[label], (time.perf_counter() - t0) / len(frames))
+        base = best[methods[0][0]]
+        for label, fn in methods:
+            t = best[label]
+            targets = check = ""
             if fn not in (plain, blobs):
-                n_ok, err = _check(out, frames)
-                check = f"{n_ok}/{len(frames)} identified, max err {err:.3f} px"
-            print(f"{name:<8} {label:<32} {1e3 * t:>9.2f} {1 / t:>9.0f} {t / base:>12.1f}  {check}")
+                met = (1.0 / t >= FPS_TARGET, t / base <= RATIO_TARGET)
+                targets = " ".join("met" if m else "NOT" for m in met)
+                check = _check(out[label], frames)
+            print(f"{name:<8} {label:<34} {1e3 * t:>9.2f} {1 / t:>9.0f} {t / base:>12.1f}  "
+                  f"{targets:<8}  {check}")  # fmt: skip
+    print(f"targets: >= {FPS_TARGET:.0f} frames/s, <= {RATIO_TARGET:.0f}x minMaxLoc")
 
 
 if __name__ == "__main__":

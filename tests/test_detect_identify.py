@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
 from lightpen.camera import Camera
 from lightpen.detect import DetectOptions, identify
 from lightpen.detect.hypotheses import target_layout
+from lightpen.detect.posefit import refine_pose
 from lightpen.simulate import PoseSpec, preset, simulate_session
 from lightpen.target import Target, builtin_target
 
@@ -203,3 +205,49 @@ def test_non_planar_target_needs_camera():
     tgt = Target("t", np.array([[0, 0, 0], [100, 0, 0], [0, 100, 0], [0, 0, 50.0]]))
     r = identify(np.random.default_rng(0).random((4, 2)) * 100, tgt, None)
     assert not r.ok and "non-planar" in r.reason
+
+
+def test_pose_refinement_reaches_opencvs_minimum():
+    # refine_pose and OpenCV's Levenberg-Marquardt (run to convergence) minimize the same sum
+    # of squares: from IPPE's start, and from a pose 2 deg and 20 mm off (a previous frame's),
+    # they must agree to 1e-3 px RMS (refine_pose stops when a step changes the RMS by less
+    # than 5e-5 of itself: 1e-5 px here) on points with 0.02 and 0.3 px of noise.
+    rng = np.random.default_rng(10)
+    s = _scene(rng)
+    cam, X = s.spec.camera, s.spec.target.leds
+    K = np.diag([1e4, 1e4, 1.0])
+    obj = X.reshape(-1, 1, 3)
+    f = cam.pixel_scale()
+    for noise in (0.02, 0.3):
+        for pts in s.truth.points[::4]:
+            xn = cam.normalize(pts + noise * rng.standard_normal(pts.shape))
+            img = (xn * 1e4).reshape(-1, 1, 2)
+            _, rvs, tvs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 1000, 1e-15)
+            rv, tv = cv2.solvePnPRefineLM(obj, img, K, None, rvs[0].copy(), tvs[0].copy(), crit)
+            P = X @ cv2.Rodrigues(rv)[0].T + tv.ravel()
+            best = np.sqrt(np.mean(np.sum((P[:, :2] / P[:, 2:] - xn) ** 2, axis=1))) * f
+            R0 = cv2.Rodrigues(rvs[0])[0]
+            off = cv2.Rodrigues(np.deg2rad([2.0, -1.0, 1.0]))[0] @ cv2.Rodrigues(rv)[0]
+            for R, t in ((R0, tvs[0].ravel()), (off, tv.ravel() + [20.0, -10.0, 15.0])):
+                R1, t1, cost = refine_pose(X, xn, R, t)
+                assert abs(np.sqrt(cost / len(X)) * f - best) < 1e-3
+                assert np.allclose(t1, tv.ravel(), atol=0.05)  # mm, at 1900 mm
+    # A start with points behind the camera is refused.
+    assert refine_pose(X, xn, np.eye(3), np.array([0.0, 0.0, -100.0])) is None
+
+
+def test_seeding_with_the_last_pose_gives_the_cold_answer():
+    rng = np.random.default_rng(13)
+    s = _scene(rng)
+    cam, tgt = s.spec.camera, s.spec.target
+    for k in range(1, 6):
+        pts = s.truth.points[k]
+        P, _ = _spots(rng, pts, n_distractors=3, camera=cam)
+        cold = identify(P, tgt, cam)
+        prev = identify(_spots(rng, s.truth.points[k - 1])[0], tgt, cam)
+        seeded = identify(P, tgt, cam, seed=pts, seed_pose=prev.pose)
+        assert cold.ok and seeded.ok and seeded.seeded and _wrong(seeded, pts) == 0
+        assert np.array_equal(seeded.index, cold.index)
+        # The same minimum from either start: residuals agree to 1e-4 px.
+        assert seeded.rms_px == pytest.approx(cold.rms_px, abs=1e-4)

@@ -79,3 +79,20 @@ def test_bad_arrays_are_rejected_with_reasons():
     assert "camera file" in detect_frame(np.zeros((100, 100), np.uint8), tgt, cam).reason
     r = detect_frame(np.full((720, 512), 255, np.uint8), tgt, cam)
     assert not r.ok and "saturated" in r.reason and r.spots is None
+
+
+def test_tracking_follows_motion_faster_than_its_radius():
+    # 1 deg per frame about the tip moves the far LEDs about 9 px per frame in these scenes;
+    # with track_radius_px=4 only the constant-velocity prediction from the last two frames
+    # keeps them inside (its error here: about 0.2 px). The first two frames are searched
+    # whole (no velocity yet after the first), the rest tracked.
+    poses = tuple(PoseSpec(None, float(g), 10.0) for g in np.linspace(-4.0, 4.0, 9))
+    spec = dataclasses.replace(small_spec(), poses=poses, angle_noise_deg=0.0)
+    session = simulate_session(spec, 0)
+    frames = render_session(session, RenderOptions(hot_pixels=10), 1)
+    det = FrameDetector(spec.target, spec.camera, DetectOptions(track=True, track_radius_px=4))
+    for k, (_, image, pts) in enumerate(frames):
+        r = det(image)
+        assert r.ok and r.tracked == (k >= 2), (k, r.tracked)
+        found = np.isfinite(r.points[:, 0])
+        assert np.all(np.hypot(*(r.points[found] - pts[found]).T) < TOL_PX)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from scipy.optimize import least_squares
 
 from lightpen.detect import DetectOptions, FrameRejected, background_stats, find_spots
+from lightpen.detect.centroid import _levenberg_marquardt, batch_moments, disc_model
 from lightpen.simulate.render import RenderOptions, render_session
 
 from .render_scenes import clear_of_border, small_session
@@ -139,3 +141,107 @@ def test_tracking_windows_find_the_same_spots(session):
     assert len(near) == len(seen) < len(full)
     for p in seen:
         assert np.hypot(*(near.xy - p).T).min() < TOL_PX
+
+
+def _reference_moments(patch, region, bg):
+    """The centroid and clipped second moments of one spot, written out plainly."""
+    w = np.where(region, patch - bg, 0.0)
+    ys, xs = np.mgrid[0 : patch.shape[0], 0 : patch.shape[1]]
+    flux = w.sum()
+    x, y = (w * xs).sum() / flux, (w * ys).sum() / flux
+    c = np.maximum(w, 0.0)
+    s = c.sum()
+    return x, y, flux, ((c * (xs - x) ** 2).sum() / s, (c * (xs - x) * (ys - y)).sum() / s,
+                        (c * (ys - y) ** 2).sum() / s)  # fmt: skip
+
+
+def test_batched_moments_equal_the_plain_formulas():
+    # Three spots of different sizes in one zero-padded stack: each must get exactly what the
+    # formulas give on its own patch (double precision: 1e-9 px).
+    sizes = [(21, 25), (14, 12), (30, 30)]
+    P = np.zeros((3, 30, 30))
+    R = np.zeros((3, 30, 30), np.uint8)
+    bg = np.array([10.0, 9.5, 11.0])
+    ref = []
+    for i, (h, w) in enumerate(sizes):
+        img = _blob(_frame(10, (h, w)), w // 2, h // 2, min(h, w) // 4)
+        region = np.zeros((h, w), np.uint8)
+        region[2 : h - 2, 3 : w - 2] = 1
+        P[i, :h, :w], R[i, :h, :w] = img, region
+        ref.append(_reference_moments(img.astype(float), region > 0, bg[i]))
+    x, y, flux, cxx, cxy, cyy = batch_moments(P, R, bg)
+    for i, (rx, ry, rf, (rxx, rxy, ryy)) in enumerate(ref):
+        assert abs(x[i] - rx) < 1e-9 and abs(y[i] - ry) < 1e-9
+        assert flux[i] == pytest.approx(rf, rel=1e-12)
+        assert np.allclose([cxx[i], cxy[i], cyy[i]], [rxx, rxy, ryy], atol=1e-9)
+
+
+def test_disc_model_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(12)
+    gy, gx = np.mgrid[0:30, 0:32].astype(float)
+    fun, jac = disc_model(gx.ravel(), gy.ravel(), rng.normal(size=gx.size))
+    for _ in range(5):
+        p = np.array([15.3, 14.2, 100.0, 10.0, np.log(1 / 8), 0.02, np.log(1 / 7), np.log(1.1)])
+        p += rng.normal(0, 0.05, 8)
+        J, Jn = jac(p), np.empty((gx.size, 8))
+        for k in range(8):
+            e = np.zeros(8)
+            e[k] = 1e-6 * max(1.0, abs(p[k]))
+            Jn[:, k] = (fun(p + e) - fun(p - e)) / (2 * e[k])
+        # Central differences are good to ~1e-9 of the largest entry here.
+        assert np.abs(J - Jn).max() < 1e-7 * np.abs(Jn).max()
+
+
+@pytest.mark.parametrize("scan_rows", [2, 3, 4])
+def test_every_spot_at_least_scan_rows_tall_is_found(scan_rows):
+    # Flat noise-free spots 6 px wide and exactly scan_rows tall, at every row offset: each is
+    # found, and centred exactly (its centre column is 52.5 or 122.5).
+    for offset in range(scan_rows):
+        img = np.full((120, 200), 10, np.uint8)
+        y0 = 40 + offset
+        img[y0 : y0 + scan_rows, 50:56] = 200
+        img[y0 + 30 : y0 + 30 + scan_rows, 120:126] = 200
+        spots = find_spots(img, DetectOptions(scan_rows=scan_rows, min_area=4, max_elongation=50))
+        assert len(spots) == 2, (scan_rows, offset)
+        assert np.allclose(np.sort(spots.xy[:, 0]), [52.5, 122.5], atol=1e-9)
+
+
+def test_spot_reaching_past_its_scanned_rows_is_centred_whole():
+    # An LED-like spot with a wide streak in a row the scan skips (row 63, scan_rows 4: rows
+    # 60 and 64 are read). The window from the scanned rows cuts the streak: the window is
+    # grown and the spot centred whole, exactly as when every row is read.
+    img = _blob(_frame(10, (150, 300)), 100, 64, 6)
+    img[63, 60:160] = 180
+    one = find_spots(img, DetectOptions(scan_rows=1, max_elongation=100))
+    four = find_spots(img, DetectOptions(scan_rows=4, max_elongation=100))
+    assert len(one) == len(four) == 1
+    assert np.allclose(four.xy, one.xy, atol=1e-9) and four.area[0] == one.area[0]
+
+
+def test_overlapping_tracking_windows_give_each_spot_once(session):
+    _, image, pts = render_session(session, RenderOptions(), rng=4)[0]
+    full = find_spots(image)
+    seen = pts[np.isfinite(pts[:, 0])]
+    # Windows of 120 px around every LED overlap their neighbours' (LEDs 20-70 px apart).
+    windows = [(x - 60, y - 60, x + 61, y + 61) for x, y in seen]
+    near = find_spots(image, search=windows, stats=full.stats)
+    assert len(near) == len(seen)
+    for p in seen:
+        assert np.hypot(*(near.xy - p).T).min() < TOL_PX
+
+
+def test_disc_fit_reaches_scipys_minimum(session):
+    # fit_disc's own Levenberg-Marquardt and SciPy's MINPACK minimize the same sum of squares:
+    # the centres agree to 1e-6 px (both stop at relative changes of 1e-8).
+    _, image, _ = render_session(session, RenderOptions(), rng=5)[0]
+    spots = find_spots(image, DetectOptions(centring="centroid"))
+    for x, y in spots.xy[:4]:
+        i, j = int(round(y)), int(round(x))
+        patch = image[i - 9 : i + 10, j - 9 : j + 10].astype(float)
+        gy, gx = np.mgrid[0:19, 0:19].astype(float)
+        fun, jac = disc_model(gx.ravel(), gy.ravel(), patch.ravel())
+        p0 = np.array([9.0, 9.0, patch.max() - 10, 10.0, np.log(1 / 3.5), 0.0, np.log(1 / 3.5), 0])
+        ours, ok = _levenberg_marquardt(fun, jac, p0, max_nfev=400)
+        ref = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=400)
+        assert ok and ref.success
+        assert np.hypot(*(ours[:2] - ref.x[:2])) < 1e-6

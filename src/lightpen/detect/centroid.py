@@ -19,6 +19,7 @@ written with SciPy's ``least_squares``: no library fits these spot models.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
@@ -28,6 +29,7 @@ __all__ = [
     "batch_moments",
     "fit_gauss",
     "fit_disc",
+    "disc_model",
 ]
 
 
@@ -158,16 +160,76 @@ def fit_disc(
     amp = float(patch.max() - background)
     p0 = np.array([x0, y0, amp, background, np.log(M[0, 0]), M[0, 1], np.log(M[1, 1]), np.log(s0)])
 
-    def model(p):
+    fun, jac = disc_model(X, Y, Z)
+    p, ok = _levenberg_marquardt(fun, jac, p0, max_nfev=50 * len(p0))
+    return _checked(p, ok, patch.shape, x0, y0)
+
+
+def disc_model(X: np.ndarray, Y: np.ndarray, Z: np.ndarray):
+    """Residual and analytic Jacobian of :func:`fit_disc`'s model at pixels (X, Y) of values Z.
+
+    Parameters ``p`` = (cx, cy, a, b, log m11, m12, log m22, log s). With u = pixel - c,
+    w = M u, rho = |w|, v = M^T w (so that grad rho = v / rho) and G = |v| / rho, the model is
+    ``b + a Phi(z)`` with ``z = (1 - rho) / (G s)``; for each of c, m11, m12, m22 the
+    derivative of z is ``-(d rho + dist dG) / (G s)``, ``d rho = w . dw / rho``,
+    ``dG = v . dv / (|v| rho) - G d rho / rho``, ``dv = dM^T w + M^T dw`` (hand-derived; the
+    Jacobian replaces 9 model evaluations per step by one, and is checked against finite
+    differences in the tests).
+
+    Returns
+    -------
+    fun, jac : callable
+        ``fun(p)`` of shape (n,), ``jac(p)`` of shape (n, 8).
+    """
+
+    cache: dict = {}
+
+    def terms(p):
+        key = p.tobytes()
+        if key not in cache:  # the solver asks for the Jacobian where it has the residual
+            cache.clear()
+            cache[key] = _disc_terms(p)
+        return cache[key]
+
+    def _disc_terms(p):
         dx, dy = X - p[0], Y - p[1]
         m11, m12, m22 = np.exp(p[4]), p[5], np.exp(p[6])
         wx, wy = m11 * dx + m12 * dy, m22 * dy
         rho = np.sqrt(wx * wx + wy * wy) + 1e-12
-        gxr, gyr = m11 * wx / rho, (m12 * wx + m22 * wy) / rho
-        dist = (1.0 - rho) / (np.hypot(gxr, gyr) + 1e-12)
-        return p[3] + p[2] * ndtr(dist / np.exp(p[7]))
+        vx, vy = m11 * wx, m12 * wx + m22 * wy
+        nv = np.hypot(vx, vy)
+        G = nv / rho + 1e-12
+        dist = (1.0 - rho) / G
+        s = np.exp(p[7])
+        z = dist / s
+        return dx, dy, m11, m12, m22, wx, wy, rho, vx, vy, nv, G, dist, s, z, np.exp(-0.5 * z * z)
 
-    return _solve(lambda p: model(p) - Z, p0, patch.shape, x0, y0)
+    def fun(p):
+        z = terms(p)[-2]
+        return p[3] + p[2] * ndtr(z) - Z
+
+    def jac(p):
+        dx, dy, m11, m12, m22, wx, wy, rho, vx, vy, nv, G, dist, s, z, gauss = terms(p)
+        J = np.empty((len(X), 8))
+        J[:, 2] = ndtr(z)
+        J[:, 3] = 1.0
+        alpha = (-p[2] / np.sqrt(2.0 * np.pi)) * gauss / (G * s)  # d model / d z, over G s
+        J[:, 7] = alpha * (G * s) * z  # d z / d log s = -z
+        beta = alpha * (1.0 - dist * G / rho) / rho
+        # At the ellipse's very centre v = 0 (and the profile is flat there): no gradient.
+        gamma = np.divide(alpha * dist, nv * rho, out=np.zeros_like(nv), where=nv > 0)
+        # J = beta (w . dw) + gamma (v . dv); the five columns share two factors.
+        gvx, gvy = gamma * vx, gamma * vy
+        k1 = beta * wx + m11 * gvx + m12 * gvy
+        k2 = beta * wy + m22 * gvy
+        J[:, 0] = -m11 * k1
+        J[:, 1] = -m12 * k1 - m22 * k2
+        J[:, 4] = m11 * (dx * k1 + gvx * wx)
+        J[:, 5] = dy * k1 + gvy * wx
+        J[:, 6] = m22 * (dy * k2 + gvy * wy)
+        return J
+
+    return fun, jac
 
 
 def _start_cov(moments, blur: float) -> np.ndarray:
@@ -183,9 +245,64 @@ def _solve(residual, p0, shape, x0, y0):
         res = least_squares(residual, p0, method="lm", x_scale="jac", max_nfev=50 * len(p0))
     except (ValueError, np.linalg.LinAlgError):
         return x0, y0, False
-    x, y = float(res.x[0]), float(res.x[1])
+    return _checked(res.x, bool(res.success), shape, x0, y0)
+
+
+def _checked(p, ok: bool, shape, x0, y0) -> tuple[float, float, bool]:
+    """The fitted centre if the fit converged to a finite centre within the patch, else the
+    start (x0, y0) and False."""
+    x, y = float(p[0]), float(p[1])
     h, w = shape
-    ok = bool(res.success) and np.all(np.isfinite(res.x)) and 0 <= x <= w - 1 and 0 <= y <= h - 1
-    if not ok:
-        return x0, y0, False
-    return x, y, True
+    ok = ok and bool(np.all(np.isfinite(p))) and 0 <= x <= w - 1 and 0 <= y <= h - 1
+    return (x, y, True) if ok else (x0, y0, False)
+
+
+def _levenberg_marquardt(fun, jac, p0, max_nfev: int, ftol: float = 1e-8, xtol: float = 1e-8):
+    """Minimize ``|fun(p)|^2`` by Levenberg-Marquardt with the analytic Jacobian ``jac``.
+
+    Marquardt's damping of the normal equations' diagonal (the parameters scaled by the
+    Jacobian's column norms, as ``least_squares(x_scale="jac")``), and MINPACK's tests:
+    converged when a step lowers the cost by less than ``ftol`` of itself or moves the scaled
+    parameters by less than ``xtol`` of their norm. Written by hand because SciPy's
+    ``least_squares`` costs more per call (input checks, MINPACK's QR of the n x 8 Jacobian)
+    than the 4-6 steps of a spot's fit themselves.
+
+    Returns
+    -------
+    p : ndarray
+    converged : bool
+    """
+    p = np.asarray(p0, dtype=np.float64).copy()
+    r = fun(p)
+    cost = float(r @ r)
+    if not np.isfinite(cost):
+        return p, False
+    nfev, lam, n = 1, 1e-3, len(p)
+    while nfev < max_nfev:
+        J = jac(p)
+        A = J.T @ J
+        g = -(J.T @ r).reshape(n, 1)
+        scale = np.sqrt(np.maximum(A.diagonal(), 1e-300))
+        while True:
+            M = A.copy()
+            M.flat[:: n + 1] *= 1.0 + lam
+            ok, step = cv2.solve(M, g, flags=cv2.DECOMP_LU)
+            step = step.ravel()
+            p2 = p + step
+            r2 = fun(p2)
+            nfev += 1
+            cost2 = float(r2 @ r2)
+            if ok and cost2 <= cost:  # False for NaN
+                small_step = float(np.linalg.norm(scale * step)) <= xtol * float(
+                    np.linalg.norm(scale * p2)
+                )
+                small_gain = cost - cost2 <= ftol * cost
+                p, r, cost = p2, r2, cost2
+                lam = max(lam / 10.0, 1e-12)
+                if small_step or small_gain:
+                    return p, True
+                break
+            lam *= 10.0
+            if lam > 1e12 or nfev >= max_nfev:
+                return p, lam > 1e12  # no step lowers the cost: at the minimum
+    return p, False

@@ -121,8 +121,8 @@ def _corrected(ident: Identification, target, camera, options: DetectOptions) ->
 class FrameDetector:
     """Detection for a sequence of frames; remembers the last identified frames.
 
-    Each frame's identification is seeded with the LEDs predicted from the last two identified
-    frames (constant velocity; the last frame's points if there is one) and the last pose. In
+    Each frame's identification is seeded with the LEDs predicted from the last two frames if
+    both were identified (constant velocity), else the last identified frame's, and its pose. In
     tracking mode (``DetectOptions(track=True)``) only windows of ``track_radius_px`` (plus the
     spot size) around the predicted LEDs are searched, with the last full frame's background
     statistics; if that fails, the whole frame is searched and identified afresh.
@@ -146,6 +146,7 @@ class FrameDetector:
         """Forget the last frames (the next frame is searched whole and identified afresh)."""
         self._last: np.ndarray | None = None
         self._prev: np.ndarray | None = None
+        self._streak = False
         self._pose = None
         self._stats: BackgroundStats | None = None
         self._radius = 0.0
@@ -165,21 +166,26 @@ class FrameDetector:
         if opt.track and self._last is not None and self._stats is not None:
             bad = _check_image(image, self.camera)
             if bad:
+                self._streak = False
                 return _rejected(self.target.n_leds, bad)
-            result = self._tracked(image, self._predicted())
+            result = self._tracked(image, seed if seed is not None else self._predicted())
             if result is None:
                 seed = None  # the tracked seed failed: search the frame afresh
         if result is None or not result.ok:
             result = detect_frame(image, self.target, self.camera, opt, seed, self._pose)
         if result.ok:
-            self._prev = self._last if result.identification.seeded else None
+            # A velocity needs two consecutive identified frames (_streak: the last one was).
+            self._prev = self._last if self._streak else None
             self._last = result.points
+            self._streak = True
             self._pose = result.identification.pose
             if not result.tracked:
                 self._stats = result.spots.stats
             idx = result.identification.index
             areas = result.spots.area[idx[idx >= 0]]
             self._radius = float(np.sqrt(areas.max() / np.pi)) if len(areas) else 0.0
+        else:
+            self._streak = False
         return result
 
     def _tracked(self, image: np.ndarray, predicted: np.ndarray) -> FrameResult | None:

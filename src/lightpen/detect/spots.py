@@ -286,23 +286,28 @@ def candidate_windows(
     grid[hb, cx] = 1
     _, lab = cv2.connectedComponentsWithAlgorithm(grid, 8, cv2.CV_32S, cv2.CCL_GRANA)
     group = lab[hb, cx]
-    order = np.argsort(group, kind="stable")  # each group's hits stay in row-major order
+    order = group.argsort(kind="stable")  # each group's hits stay in row-major order
     group, hx, hb = group[order], hx[order], hb[order]
-    first = np.flatnonzero(np.diff(group, prepend=0))
-    last = np.append(first[1:], len(group)) - 1
+    starts = np.empty(len(group), bool)
+    starts[0] = True
+    np.not_equal(group[1:], group[:-1], out=starts[1:])
+    first = starts.nonzero()[0]
+    rank = starts.cumsum() - 1  # each hit's group
+    n_hits = np.bincount(rank)
+    last = first + n_hits - 1
     lo_x = np.minimum.reduceat(hx, first)
     hi_x = np.maximum.reduceat(hx, first)
     # Bright scanned pixels per group: at least one per hit, at most _BAND. Counted exactly
     # (each hit's column over its band's rows) where it decides whether the group is skipped.
-    count = last - first + 1
-    small = np.flatnonzero(count * r < options.min_area)
-    if len(small):
-        sel = np.concatenate([np.arange(first[k], last[k] + 1) for k in small.tolist()])
+    count = n_hits
+    small = count * r < options.min_area
+    if small.any():
+        sel = small[rank]
         rows = hb[sel, None] * _BAND + np.arange(_BAND)
         vals = view[np.minimum(rows, n_scan - 1), hx[sel, None]]
-        bright = np.count_nonzero((vals > T) & (rows < n_scan), axis=1)
-        sizes = count[small]
-        count[small] = np.add.reduceat(bright, np.cumsum(sizes) - sizes)
+        bright = ((vals > T) & (rows < n_scan)).sum(axis=1)
+        exact = np.bincount(rank[sel], weights=bright, minlength=len(first))
+        count = np.where(small, exact, count)
     m = int(np.ceil(options.margin_px)) + 2
     my = m + r - 1
     boxes = []
@@ -333,8 +338,13 @@ def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
     if len(boxes) < 2:
         return [tuple(b) for b in boxes]
     boxes.sort()
-    if all(a[2] <= b[0] for a, b in zip(boxes, boxes[1:])):
-        return [tuple(b) for b in boxes]  # disjoint in x: nothing to merge
+    if not any(
+        b[0] < a[2] and a[0] < b[2] and b[1] < a[3] and a[1] < b[3]
+        for i, a in enumerate(boxes)
+        for b in boxes[i + 1 :]
+        if b[0] < a[2]  # sorted by x0: the later ones start at or after a[0]
+    ):
+        return [tuple(b) for b in boxes]  # no two overlap: nothing to merge
     merged = True
     while merged:
         merged = False
