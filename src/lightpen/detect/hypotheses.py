@@ -3,10 +3,11 @@
 * :func:`target_layout`: the target's longest line of LEDs (the paper's bar: 6 of 8) and its
   4-LED sets in general position, best conditioned first.
 * :func:`bar_hypotheses`: for targets with a line of at least 4 LEDs. Image lines through at
-  least 4 spots; 1D projective maps from 3 spot / LED pairs (order kept or reversed, as a
-  perspective view of a line keeps it) that predict the bar's other LEDs on the line (the
-  cross-ratio test, vectorized over all triples); then homographies through the two outermost
-  bar LEDs found and two off-line LEDs, scored by how many LEDs they predict onto spots.
+  least 4 spots; every 4 spots of a line whose cross-ratio matches that of 4 bar LEDs (a table
+  per target) propose a 1D projective map (order kept or reversed, as a perspective view of a
+  line keeps it) that predicts the bar's other LEDs on the line; then homographies through the
+  two outermost bar LEDs found and two off-line LEDs, scored by how many LEDs they predict onto
+  spots.
 * :func:`basis_hypotheses`: for other planar targets, homographies from every ordered 4-tuple of
   spots onto the best-conditioned 4-LED sets.
 
@@ -308,13 +309,9 @@ def score_homographies(
     with np.errstate(divide="ignore", invalid="ignore"):  # NaN (singular) rows: not valid
         valid = np.all(w * sign[:, None] > 0, axis=1)
         if facing != "any":
-            h = H
-            det = (
-                h[:, 0, 0] * (h[:, 1, 1] * h[:, 2, 2] - h[:, 1, 2] * h[:, 2, 1])
-                - h[:, 0, 1] * (h[:, 1, 0] * h[:, 2, 2] - h[:, 1, 2] * h[:, 2, 0])
-                + h[:, 0, 2] * (h[:, 1, 0] * h[:, 2, 1] - h[:, 1, 1] * h[:, 2, 0])
+            valid &= facing_sign(
+                sign * np.linalg.det(np.where(valid[:, None, None], H, 0.0)), facing
             )
-            valid &= facing_sign(sign * det, facing)
         du = (p[:, 0] / w)[..., None] - Q[:, 0]
         dv = (p[:, 1] / w)[..., None] - Q[:, 1]
         D2 = du * du + dv * dv

@@ -8,9 +8,10 @@ Hypotheses (:mod:`lightpen.detect.hypotheses`): the previous frame's identities 
 bar target (a line of at least 4 LEDs, like the paper's Table 1) cross-ratio matches along image
 lines completed by two off-line LEDs; for other planar targets homographies from spot 4-tuples.
 
-**Verification**, the same for every hypothesis: fit the pose (IPPE, then Levenberg-Marquardt,
-on normalized points with a camera; a homography without one), keeping only views of the side
-the LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of its prediction;
+**Verification**, the same for every hypothesis: fit the pose (IPPE, or the previous frame's
+pose for a seeded assignment, refined by :func:`lightpen.detect.posefit.refine_pose`, on
+normalized points with a camera; a homography without one), keeping only views of the side the
+LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of its prediction;
 refit; drop the largest residual while it exceeds ``max_residual_px``; repeat until stable.
 
 **Acceptance**: the best verified assignment (most LEDs, then smallest RMS) is reported only if

@@ -63,9 +63,12 @@ class DetectOptions:
         Try the previous frame's identities first (always verified as strictly as a fresh
         identification; a failed seed falls back to the full search).
     track : bool
-        Tracking mode: search only windows of ``track_radius_px`` around the previous frame's
-        LEDs, falling back to the full frame when that fails.
+        Tracking mode: search only windows of ``track_radius_px`` (plus the spot size) around
+        the LEDs predicted from the last frames, with the last full frame's background
+        statistics, falling back to the full frame when that fails.
     track_radius_px : float
+        Seeding and tracking: how far, px, an LED may be from its prediction (the last frame's
+        position moved by its last velocity).
     facing : str
         The side of the target the LEDs face: ``+z`` (lightpen's convention: the target's z
         axis points from the LEDs towards the camera), ``-z``, or ``any``. Views from the other

@@ -2,8 +2,9 @@
 
 * :func:`detect_frame`: one image in memory -> :class:`FrameResult`.
 * :class:`FrameDetector`: the same for a sequence, seeding each frame's identification with the
-  last identified frame's LEDs and, in tracking mode (``DetectOptions(track=True)``), searching
-  only windows around them (falling back to the whole frame when that fails).
+  LEDs predicted from the last identified frames (and the last pose) and, in tracking mode
+  (``DetectOptions(track=True)``), searching only windows around them (falling back to the
+  whole frame when that fails).
 * :func:`detect_images`: image files, folders or globs -> observation frames and the rejected
   frames with their reasons.
 """

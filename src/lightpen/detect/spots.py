@@ -7,14 +7,20 @@ Steps, each a pass over as little of the frame as it can:
    background (and its gradient); the threshold is the plane's highest value plus
    ``threshold_sigma`` robust noise stds (1.4826 x the median absolute deviation about the
    plane).
-2. :func:`candidate_windows`: one pass of ``cv2.compare`` + ``cv2.findNonZero`` over every
-   ``scan_rows``-th row finds the bright pixels; they are grouped into windows by the connected
-   components of a coarse grid of ``cell`` x ``cell`` px cells.
-3. In each window, OpenCV's ``connectedComponentsWithStats`` at full resolution gives the spots;
-   spots too small (hot pixels, noise), too large (glare), too elongated (streaks) or cut by the
-   image border are dropped and counted by reason.
-4. Each kept spot is centred (:mod:`lightpen.detect.centroid`) in a patch around it, with the
-   local background from the patch's outer ring.
+2. :func:`candidate_windows`: every ``scan_rows``-th row is read once: the maximum of each
+   column over bands of 8 such rows (a tree of ``cv2.max``), thresholded, gives the bright
+   (band, column) cells; connected groups of them that can hold ``min_area`` bright pixels
+   give windows around their bright scanned pixels.
+3. Each window is labelled at full resolution (OpenCV's connected components); components
+   too small (hot pixels, noise), too large (glare) or cut by the image border are dropped and
+   counted by reason; one reaching past its window (a shape the scanned rows do not bound) is
+   looked for again in a grown window.
+4. The kept spots are centred together (:func:`lightpen.detect.centroid.batch_moments`): each
+   in a patch around it, with the local background from the patch's outer ring; too elongated
+   ones (streaks) are dropped; ``gauss`` and ``disc`` then fit each spot.
+
+Tracking windows (``search``) skip step 2: each is cut down to the box around its bright
+pixels, then labelled as in step 3.
 """
 
 from __future__ import annotations
@@ -443,21 +449,9 @@ def find_spots(
     )
 
 
-def _mosaic(image: np.ndarray, boxes: list) -> tuple[np.ndarray, np.ndarray]:
-    """The windows ``boxes`` of ``image`` stacked in one array, each followed by a row of zeros
-    (no component joins two windows), and the first row of each."""
-    heights = [y1 - y0 for _, y0, _, y1 in boxes]
-    starts = np.cumsum([0] + [h + 1 for h in heights[:-1]])
-    out = np.zeros((int(starts[-1]) + heights[-1], max(x1 - x0 for x0, _, x1, _ in boxes)),
-                   image.dtype)  # fmt: skip
-    for (x0, y0, x1, y1), s in zip(boxes, starts.tolist()):
-        out[s : s + y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
-    return out, starts
-
-
 def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown) -> np.ndarray:
-    """Label the windows ``boxes`` at full resolution (all at once, in a mosaic) and centre each
-    spot; rows of (x, y, area, peak, flux, saturated, elongation, background, fit ok).
+    """Label the windows ``boxes`` at full resolution and centre each spot; rows of
+    (x, y, area, peak, flux, saturated, elongation, background, fit ok).
 
     A component already in ``seen`` (dealt with in another window) is skipped. A spot whose
     centring patch (its pixels above the threshold plus ``margin_px + 1``) does not fit inside
@@ -465,66 +459,68 @@ def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown)
     another pass; otherwise (tracking windows) it is skipped as part of a spot outside them.
     """
     H, W = image.shape
-    mosaic, starts = _mosaic(image, boxes)
-    mask = cv2.compare(mosaic, float(stats.threshold), cv2.CMP_GT)
-    # Grana's block-based labelling: 2.5x faster than the default on small windows.
-    n, lab, st, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
-        mask, 8, cv2.CV_32S, cv2.CCL_GRANA
-    )
+    T = float(stats.threshold)
     pad = int(np.ceil(options.margin_px)) + 1
-    window = (np.searchsorted(starts, st[1:, 1], side="right") - 1).tolist()
-    keep = []  # (label, patch x0 and y0 in the mosaic and in the frame, patch h and w, area)
-    for j, (bx, by, bw, bh, area), k in zip(range(1, n), st[1:].tolist(), window):
-        x0, y0, x1, y1 = boxes[k]
-        ry = by - int(starts[k])  # component box in the window
-        fx, fy = x0 + bx, y0 + ry  # and in the frame
-        key = (fx, fy, bw, bh, area)
-        if key in seen:
-            continue
-        reason = None
-        if area < options.min_area:
-            reason = "too small"
-        elif area > options.max_area:
-            reason = "too large"
-        elif fx == 0 or fy == 0 or fx + bw == W or fy + bh == H:
-            reason = "cut by the image border"
-        elif bx < pad or ry < pad or bx + bw + pad > x1 - x0 or ry + bh + pad > y1 - y0:
-            if fx < pad or fy < pad or fx + bw + pad > W or fy + bh + pad > H:
-                reason = "too close to the image border"
-            else:
-                if grown is not None:
-                    if bx == 0 or ry == 0 or bx + bw == x1 - x0 or ry + bh == y1 - y0:
-                        # Cut by the window: its extent is unknown, take its size again.
-                        grown.append((fx - bw - pad, fy - bh - pad, fx + 2 * bw + pad,
-                                      fy + 2 * bh + pad))  # fmt: skip
-                    else:
-                        grown.append((fx - pad, fy - pad, fx + bw + pad, fy + bh + pad))
+    keep = []  # (window pixels, component mask, patch x0 and y0 in them and in the frame, h, w)
+    for x0, y0, x1, y1 in boxes:
+        sub = image[y0:y1, x0:x1]
+        mask = cv2.compare(sub, T, cv2.CMP_GT)
+        # Grana's block-based labelling, without OpenCV's statistics (on small windows they
+        # cost more than the labelling): the box and area of each component below.
+        n, lab = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+        ww, wh = x1 - x0, y1 - y0
+        for j in range(1, n):
+            one = mask if n == 2 else (lab == j).view(np.uint8)
+            bx, by, bw, bh = cv2.boundingRect(one)
+            area = cv2.countNonZero(one)
+            fx, fy = x0 + bx, y0 + by  # the component's box in the frame
+            key = (fx, fy, bw, bh, area)
+            if key in seen:
                 continue
-        seen.add(key)
-        if reason is None:
-            keep.append((j, bx - pad, by - pad, fx - pad, fy - pad, bh + 2 * pad, bw + 2 * pad,
-                         area))  # fmt: skip
-        else:
-            dropped[reason] = dropped.get(reason, 0) + 1
+            reason = None
+            if area < options.min_area:
+                reason = "too small"
+            elif area > options.max_area:
+                reason = "too large"
+            elif fx == 0 or fy == 0 or fx + bw == W or fy + bh == H:
+                reason = "cut by the image border"
+            elif bx < pad or by < pad or bx + bw + pad > ww or by + bh + pad > wh:
+                if fx < pad or fy < pad or fx + bw + pad > W or fy + bh + pad > H:
+                    reason = "too close to the image border"
+                else:
+                    if grown is not None:
+                        if bx == 0 or by == 0 or bx + bw == ww or by + bh == wh:
+                            # Cut by the window: its extent is unknown, take its size again.
+                            grown.append((fx - bw - pad, fy - bh - pad, fx + 2 * bw + pad,
+                                          fy + 2 * bh + pad))  # fmt: skip
+                        else:
+                            grown.append((fx - pad, fy - pad, fx + bw + pad, fy + bh + pad))
+                    continue
+            seen.add(key)
+            if reason is None:
+                keep.append((sub, one, bx - pad, by - pad, fx - pad, fy - pad, bh + 2 * pad,
+                             bw + 2 * pad, area))  # fmt: skip
+            else:
+                dropped[reason] = dropped.get(reason, 0) + 1
     if not keep:
         return np.zeros((0, 9))
-    return _centre(mosaic, lab, keep, stats, options, dropped)
+    return _centre(keep, stats, options, dropped)
 
 
-def _centre(mosaic, lab, keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
-    """Centre the components ``keep`` of the labelled mosaic (see :func:`_window_spots`), all at
-    once: their patches zero-padded to one size, each one's region its pixels dilated by a disc
-    of ``margin_px`` (inside its patch: the patch reaches one pixel further)."""
+def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
+    """Centre the components ``keep`` (see :func:`_window_spots`) all at once: their patches
+    zero-padded to one size, each one's region its pixels dilated by a disc of ``margin_px``
+    (inside its patch: the patch reaches one pixel further)."""
     K = len(keep)
-    hmax = max(item[5] for item in keep)
-    wmax = max(item[6] for item in keep)
+    hmax = max(item[6] for item in keep)
+    wmax = max(item[7] for item in keep)
     P = np.zeros((K, hmax, wmax))
     C = np.zeros((K, hmax, wmax), bool)
     bg = np.empty(K)
-    for i, (j, mx, my, _, _, h, w, _) in enumerate(keep):
-        raw = mosaic[my : my + h, mx : mx + w]
+    for i, (sub, one, px, py, _, _, h, w, _) in enumerate(keep):
+        raw = sub[py : py + h, px : px + w]
         P[i, :h, :w] = raw
-        np.equal(lab[my : my + h, mx : mx + w], j, out=C[i, :h, :w])
+        np.not_equal(one[py : py + h, px : px + w], 0, out=C[i, :h, :w])
         bg[i] = ring_background(raw)
     comp = C.view(np.uint8)
     if options.margin_px > 0:
@@ -542,7 +538,7 @@ def _centre(mosaic, lab, keep: list, stats: BackgroundStats, options, dropped) -
     sat = stats.saturation
     nsat = ((P >= sat) & C).sum(axis=(1, 2)) if (peak >= sat).any() else np.zeros(K, int)
     rows = []
-    for i, (_, _, _, fx, fy, h, w, area) in enumerate(keep):
+    for i, (_, _, _, _, fx, fy, h, w, area) in enumerate(keep):
         if not flux[i] > 0:
             dropped["no flux above the local background"] = (
                 dropped.get("no flux above the local background", 0) + 1
