@@ -5,17 +5,19 @@ the same pixel count as 2560 x 2048), the Table 1 target at 1900 mm (spots of ab
 rendered in memory with a reflection and 20 hot pixels per frame. Two sequences:
 
 * ``pivot``: the paper's experiment (11 + 11 frames, 6 deg apart: the LEDs jump 100 px and more
-  between frames, so seeding and tracking fail and every frame is identified afresh);
+  between frames; seeding and tracking work only where the jumps repeat, the last jump
+  predicting the next, and cost a failed attempt elsewhere);
 * ``smooth``: 60 frames of a slow hand motion (0.3 deg per frame), where the previous frames'
   identities seed the next and tracking mode searches only near the predicted LEDs.
 
 Timed side by side, in one run: ``cv2.minMaxLoc`` (one plain pass over the frame, the
 reference), ``cv2.SimpleBlobDetector`` (spots only, no identities) and lightpen's
-``detect_frame`` (cold: every frame from scratch), ``FrameDetector`` (seeded by the last frames)
-and ``FrameDetector`` with ``track=True``, with the default ``centroid`` centring and with the
-precise ``disc`` fit (what ``lightpen calibrate`` and ``lightpen detect`` use). Each method runs
-over all the frames of a sequence once per repeat, the methods interleaved, and its best
-repeat is kept; ``x minMaxLoc`` is that over minMaxLoc's best. Every lightpen result is checked
+``detect_frame`` (cold: every frame from scratch; also with ``scan_rows=2``, the full-frame
+search reading every second row instead of every fourth), ``FrameDetector`` (seeded by the last
+frames) and ``FrameDetector`` with ``track=True``, with the default ``centroid`` centring and
+with the precise ``disc`` fit (what ``lightpen calibrate`` and ``lightpen detect`` use). Each
+method runs over all the frames of a sequence once per repeat, the methods interleaved, and its
+best repeat is kept; ``x minMaxLoc`` is that over minMaxLoc's best. Every lightpen result is checked
 against the renderer's truth: frames identified, wrong identities (a reported LED more than
 2 px from its true centre), largest centre error. Targets (issue 4): at least 200 frames/s and
 at most 4x minMaxLoc.
@@ -61,7 +63,12 @@ def _check(results, frames) -> str:
             d = np.hypot(*(r.points[found] - truth[found]).T)
             wrong += int(np.sum(~(d < WRONG_PX)))
             err = max(err, float(np.max(d[d < WRONG_PX], initial=0.0)))
-    return f"{n_ok}/{len(frames)} identified, {wrong} wrong, max err {err:.3f} px"
+    seeded = sum(r.ok and r.identification.seeded for r in results)
+    tracked = sum(r.tracked for r in results)
+    return (
+        f"{n_ok}/{len(frames)} identified ({seeded} seeded, {tracked} tracked), {wrong} wrong, "
+        f"max err {err:.3f} px"
+    )
 
 
 def main() -> None:
@@ -111,6 +118,7 @@ def main() -> None:
         ("cv2.minMaxLoc (one plain pass)", plain),
         ("cv2.SimpleBlobDetector", blobs),
         ("detect_frame centroid (cold)", cold(fast)),
+        ("  the same, scan_rows=2", cold(dataclasses.replace(fast, scan_rows=2))),
         ("FrameDetector centroid (seeded)", sequence(fast)),
         ("FrameDetector centroid track=True", sequence(track)),
         ("detect_frame disc (cold)", cold(precise)),
