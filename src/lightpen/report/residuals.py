@@ -4,12 +4,11 @@ Two poses per frame, both compared with the raw detected LED centres in pixels (
 camera's distortion):
 
 * ``free``: the frame's own pose of the LEDs (6 parameters): IPPE's candidates
-  (:func:`lightpen.pose.pnp_candidates` on ``camera.normalize(points)``), each refined here by
-  SciPy's Levenberg-Marquardt on the raw-pixel residuals, the best kept. It does not depend on
-  the calibrated tip at all, so its residuals measure only the detection noise and the
-  camera/target models. The refinement is repeated here because OpenCV's ``solvePnPRefineLM``
-  can stop short of the minimum on the nearly collinear paper target (paper-experiment preset,
-  seed 1/2, frame g1-01: 0.531 px after OpenCV, 0.061 px at the minimum, 0.05 px image noise).
+  (:func:`lightpen.pose.pnp_candidates` on ``camera.normalize(points)``), each refined on the
+  raw-pixel residuals by the pivot bundle's per-frame solver
+  (:func:`lightpen.calibrate.bundle.refine_frames`, tip at the origin, free pivot), the best
+  kept. It does not depend on the calibrated tip at all, so its residuals measure only the
+  detection noise and the camera/target models.
 * ``pivot``: the pose implied by the result: the rotation R_k is fitted per frame with the
   translation held to t_k = pivot - R_k tip (the tip sits on the calibrated pivot point), so the
   3 rotation parameters are all that is free. Its residuals grow when the calibrated tip and
@@ -25,11 +24,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
+from ..calibrate.bundle import refine_frames
 from ..calibrate.result import CalibrationResult
 from ..camera import Camera
-from ..geometry import rotvec_to_matrix
 from ..observations import Frame
 from ..pose import MIN_LEDS, pnp_candidates
 from ..target import Target
@@ -128,33 +126,29 @@ def _rms(r: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) if r.size else float("nan")
 
 
-def _lm(fun, n: int):
-    # 3 or 6 parameters and 8-16 residuals: SciPy's finite-difference Jacobian costs no more
-    # than an analytic one here (measured), and keeps this short.
-    return least_squares(fun, np.zeros(n), method="lm", x_scale="jac", xtol=1e-12, ftol=1e-12)
+def _refine(camera, leds, uv, R0, tip, pivot, free: bool):
+    """One frame's pose by :func:`lightpen.calibrate.bundle.refine_frames` (the shared solver).
+
+    free: the 6-parameter pose (R, t) with t = q, tip at the origin; else the rotation alone with
+    t = pivot - R tip. Returns the rotation, the translation and the residuals (M, 2), px.
+    """
+    m = len(leds)
+    R, q, _, lin = refine_frames(
+        camera, leds, tip, pivot[None], R0[None], uv[None], np.ones((1, m)), free_pivot=free,
+        max_iterations=100, tolerance=1e-14,
+    )  # fmt: skip
+    return R[0], q[0] - R[0] @ tip, lin.residuals[0]
 
 
 def _free_pose(camera, leds, uv, R0, t0):
     """(R, t) minimising |project(R X + t) - uv|^2, from the start (R0, t0)."""
-
-    def fun(x):
-        R = rotvec_to_matrix(x[:3]) @ R0
-        return (camera.project(leds @ R.T + (t0 + x[3:])) - uv).ravel()
-
-    sol = _lm(fun, 6)
-    return rotvec_to_matrix(sol.x[:3]) @ R0, t0 + sol.x[3:], sol.fun.reshape(-1, 2)
+    return _refine(camera, leds, uv, R0, np.zeros(3), np.asarray(t0, dtype=np.float64), True)
 
 
 def _pivot_rotation(camera, leds, uv, tip, pivot, R0):
     """Rotation R minimising |project(R (X - tip) + pivot) - uv|^2, from the start R0."""
-    rel = leds - tip
-
-    def fun(w):
-        R = rotvec_to_matrix(w) @ R0
-        return (camera.project(rel @ R.T + pivot) - uv).ravel()
-
-    sol = _lm(fun, 3)
-    return rotvec_to_matrix(sol.x) @ R0, sol.fun.reshape(-1, 2)
+    R, _, res = _refine(camera, leds, uv, R0, tip, pivot, False)
+    return R, res
 
 
 def frame_residuals(
