@@ -8,10 +8,12 @@ interest just around the run (about 650 x 880 px) so that rendering stays fast.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import numpy as np
 
+from lightpen.cli import measure_command
 from lightpen.measuring.simulated import (
     TouchSpec,
     camera_around,
@@ -55,3 +57,12 @@ def rendered_run(seed: int, still: int = 5, transit: int = 2):
     """(camera, target, session, [(name, image)]) with the renderer's default options."""
     camera, target, session = touch_run(seed, still, transit)
     return camera, target, session, render_touches(session, RenderOptions(), seed + 100)
+
+
+def run_measure(*argv):
+    """Run ``lightpen measure`` through its own parser; InputError propagates (main makes it 2)."""
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    measure_command.add_parser(sub)
+    args = p.parse_args(["measure", *map(str, argv)])
+    return args.func(args)

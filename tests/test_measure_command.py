@@ -3,7 +3,6 @@ overwritten, interruptions, video, live and bad input."""
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import os
@@ -22,15 +21,9 @@ from lightpen.observations import save_observations
 from lightpen.points_io import read_points_csv
 from lightpen.target import save_target
 
-from .measure_scenes import PAIRS, rendered_run, true_distance
+from .measure_scenes import PAIRS, rendered_run, run_measure, true_distance
 
-
-def _run(*argv):
-    p = argparse.ArgumentParser()
-    sub = p.add_subparsers()
-    measure_command.add_parser(sub)
-    args = p.parse_args(["measure", *map(str, argv)])
-    return args.func(args)
+_run = run_measure
 
 
 @pytest.fixture(scope="module")

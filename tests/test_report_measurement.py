@@ -8,7 +8,6 @@ needed: the page is checked by parsing it.
 
 from __future__ import annotations
 
-import argparse
 import base64
 import html
 import json
@@ -39,7 +38,7 @@ from lightpen.report.measure_figures import (
 from lightpen.report.measurement import SCATTER_LEVEL, scatter_p_value
 from lightpen.target import save_target
 
-from .measure_scenes import CORNERS, touch_run
+from .measure_scenes import CORNERS, run_measure, touch_run
 
 IMG_RE = re.compile(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"')
 ODD_NAME = 'f<010>&"p2"'
@@ -368,12 +367,7 @@ def test_write_measurement_report(tmp_path, run, page):
 # ---- lightpen measure --report
 
 
-def _measure(*argv):
-    p = argparse.ArgumentParser()
-    sub = p.add_subparsers()
-    measure_command.add_parser(sub)
-    args = p.parse_args(["measure", *map(str, argv)])
-    return args.func(args)
+_measure = run_measure
 
 
 @pytest.fixture(scope="module")
