@@ -159,25 +159,33 @@ class _QuadTable:
     points: np.ndarray  # (A, 4) every 4 of the K points, in order along the line
     points3: np.ndarray  # (A, 3) points 1, 2, 4 of each quadruple
     log_cr: np.ndarray  # (B,) log cross-ratio of every 4 of the L bar LEDs, in order
-    leds3: np.ndarray  # (2, B, 3) LEDs 1, 2, 4 of each quadruple (order kept); 4, 3, 1
-    ratio: np.ndarray  # (2, B, L) cross-ratio factor of every LED for those triples
+    led3: np.ndarray  # (B, 2) LED 4 of each quadruple (order kept), LED 1 (reversed)
+    ratio: np.ndarray  # (L, B, 2) cross-ratio factor of every LED for LEDs 1, 2, 4 / 4, 3, 1
+    weights: np.ndarray  # (L,) int64 radix weights that code an assignment as one integer
+    slots: np.ndarray  # (L,) -1 - arange(L): distinct fillers for LEDs without a spot
 
 
 _QUAD_TABLES: dict = {}
 
 
-def _quad_table(s: np.ndarray, k: int) -> _QuadTable:
-    key = (s.tobytes(), k)
+def _quad_table(s: np.ndarray, k: int, m: int) -> _QuadTable:
+    key = (s.tobytes(), k, m)
     if key not in _QUAD_TABLES:
         pts = np.array(list(combinations(range(k), 4)), dtype=np.intp).reshape(-1, 4)
         leds = np.array(list(combinations(range(len(s)), 4)), dtype=np.intp).reshape(-1, 4)
         a, b, c, d = s[leds].T
-        leds3 = np.stack([leds[:, [0, 1, 3]], leds[:, [3, 2, 0]]])
+        leds3 = np.stack([leds[:, [0, 1, 3]], leds[:, [3, 2, 0]]], axis=1)  # (B, 2, 3)
         s1, s2, s3 = (s[leds3[..., i]][..., None] for i in range(3))
         with np.errstate(divide="ignore", invalid="ignore"):  # NaN at s3 (0 / 0)
-            ratio = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))
+            ratio = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))  # (B, 2, L)
         _QUAD_TABLES[key] = _QuadTable(
-            pts, pts[:, [0, 1, 3]], np.log((c - a) * (d - b) / ((c - b) * (d - a))), leds3, ratio
+            pts,
+            pts[:, [0, 1, 3]],
+            np.log((c - a) * (d - b) / ((c - b) * (d - a))),
+            leds3[..., 2],
+            np.ascontiguousarray(ratio.transpose(2, 0, 1)),
+            (m + 1) ** np.arange(len(s), dtype=np.int64),
+            -1 - np.arange(len(s)),
         )
     return _QUAD_TABLES[key]
 
@@ -198,7 +206,7 @@ def line_maps(
     -------
     list of (count, assignment)
         ``assignment`` of shape (L,): the spot (index into Q) of each bar LED or -1; at least 4
-        LEDs matched within ``tol``, most first, distinct.
+        LEDs matched within ``tol``, most first (ties in a fixed order), distinct.
     """
     if len(members) < 4:
         return []
@@ -206,52 +214,59 @@ def line_maps(
     t = (Q[members] - c) @ u
     order = t.argsort()
     members, t = members[order], t[order]
-    tab = _quad_table(s, len(t))
-    a, b, cc, d = t[tab.points].T
-    ca, cb, da, db = cc - a, cc - b, d - a, d - b
-    with np.errstate(divide="ignore", invalid="ignore"):  # coincident points: no match
+    tab = _quad_table(s, len(t), len(Q))
+    L = len(s)
+    # Small arrays, many steps: one error state for all (coincident points, 0 / 0 at s3 and
+    # NaN comparisons give no match, by construction).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b, cc, d = t[tab.points].T
+        ca, cb, db = cc - a, cc - b, d - b
         # |d log cr / d t| of the 4 points, summed, is at most 1/ca + 2/cb + 1/db.
         slack = (2.0 * tol) * (1.0 / ca + 2.0 / cb + 1.0 / db)
-        gap = np.abs(np.log(ca * db / (cb * da))[:, None] - tab.log_cr)
+        gap = np.abs(np.log(ca * db / (cb * (d - a)))[:, None] - tab.log_cr)
         qi, qj = (gap <= slack[:, None]).nonzero()
-    if len(qi) == 0:
-        return []
-    # Points 1, 2, 4 of each quadruple onto LEDs 1, 2, 4 (order kept) or 4, 3, 1 (reversed).
-    ii = tab.points3[qi]
-    t1, t2, t3 = (np.concatenate([t[ii[:, i]], t[ii[:, i]]]) for i in range(3))
-    j3 = np.concatenate([tab.leds3[0, qj, 2], tab.leds3[1, qj, 2]])
-    # The cross-ratio is kept: (t - t1)(t2 - t3) / ((t - t3)(t2 - t1)) equals the same of s,
-    # solved for t at every bar LED's s (closed form; the s factor is tabulated).
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.concatenate([tab.ratio[0, qj], tab.ratio[1, qj]]) * ((t2 - t1) / (t2 - t3))[:, None]
-        pred = (t1[:, None] - k * t3[:, None]) / (1.0 - k)
-    pred[np.arange(len(j3)), j3] = t3  # 0 / 0 in the closed form
-    # A view of a line in front of the camera is monotone (no vanishing point between LEDs).
-    with np.errstate(invalid="ignore"):
-        ok = np.abs(np.sign(pred[:, 1:] - pred[:, :-1]).sum(axis=1)) == len(s) - 1
-    pred = pred[ok]
-    if len(pred) == 0:
-        return []
-    # The spot nearest each predicted LED (few spots: all distances).
-    dist = np.abs(pred[:, :, None] - t)
-    near = dist.argmin(axis=2)
-    hit = dist.min(axis=2) <= tol
-    counts = hit.sum(axis=1)
+        if len(qi) == 0:
+            return []
+        # Points 1, 2, 4 of each quadruple onto LEDs 1, 2, 4 (order kept) or 4, 3, 1
+        # (reversed): columns alternate kept, reversed. LED-major arrays (L, maps): NumPy
+        # reduces over a short last axis slowly, over the first fast.
+        t1, t2, t3 = t[tab.points3[qi]].T[..., None]  # (n, 1) each, for both orders
+        j3 = tab.led3[qj].reshape(-1)
+        # The cross-ratio is kept: (t - t1)(t2 - t3) / ((t - t3)(t2 - t1)) equals the same of
+        # s, solved for t at every bar LED's s (closed form; the s factor is tabulated).
+        k = tab.ratio[:, qj] * ((t2 - t1) / (t2 - t3))  # (L, n, 2)
+        pred = ((t1 - k * t3) / (1.0 - k)).reshape(L, -1)
+        pred[j3, np.arange(len(j3))] = np.repeat(t3, 2)  # 0 / 0 in the closed form
+        # A view of a line in front of the camera is monotone (no vanishing point between
+        # LEDs).
+        step = pred[1:] - pred[:-1]
+        pred = pred[:, (step > 0).all(axis=0) | (step < 0).all(axis=0)]
+        if pred.shape[1] == 0:
+            return []
+        # The spot nearest each predicted LED: t is sorted, so it is one of the two around
+        # the prediction (the lower one on a tie, as argmin).
+        i = np.searchsorted(t[1:-1], pred) + 1  # in 1 .. K - 1
+        dl, dr = np.abs(pred - t[i - 1]), np.abs(t[i] - pred)
+        near = i - (dr >= dl)
+        hit = np.minimum(dl, dr) <= tol
+    counts = hit.sum(axis=0)
     enough = counts >= 4
     if not enough.any():
         return []
-    assign = np.where(hit[enough], members[near[enough]], -1)
+    assign = np.where(hit[:, enough], members[near[:, enough]], -1).T
     counts = counts[enough]
-    codes = (assign + 1) @ (len(Q) + 1) ** np.arange(assign.shape[1], dtype=np.int64)
-    _, first = np.unique(codes, return_index=True)
+    # Distinct assignments, most LEDs first, ties by their code (equal codes, equal counts).
+    codes = (assign + 1) @ tab.weights
+    order = np.lexsort((codes, -counts))
+    codes = codes[order]
+    first = order[np.concatenate(([True], codes[1:] != codes[:-1]))]
     assign, counts = assign[first], counts[first]
     # A spot may serve one LED only.
-    srt = np.where(assign >= 0, assign, -1 - np.arange(assign.shape[1]))
+    srt = np.where(assign >= 0, assign, tab.slots)
     srt.sort(axis=1)
     injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
-    assign, counts = assign[injective], counts[injective]
-    order = np.argsort(-counts, kind="stable")[:keep]
-    return [(int(counts[k]), assign[k]) for k in order.tolist()]
+    assign, counts = assign[injective][:keep], counts[injective][:keep].tolist()
+    return list(zip(counts, assign))
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -289,34 +304,43 @@ def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 
 def score_homographies(
-    H: np.ndarray, xy: np.ndarray, Q: np.ndarray, tol: float, facing: str
+    H: np.ndarray,
+    xy: np.ndarray,
+    Q: np.ndarray,
+    tol: float,
+    facing: str,
+    det: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How many LEDs ``xy`` (N, 2) each homography (K, 3, 3) predicts within ``tol`` of a spot.
 
     A homography that puts the line at infinity between LEDs, or shows the target from the side
     its LEDs do not face (see :func:`facing_sign`), counts 0.
 
+    Parameters
+    ----------
+    det : ndarray of shape (K,), optional
+        det(H), if known.
+
     Returns
     -------
     counts : ndarray of shape (K,)
-    dist2 : ndarray of shape (K, N, M)
-        Squared distance of each predicted LED from each spot (inf where the prediction is not
-        finite).
+    dist2 : ndarray of shape (M, K, N)
+        Squared distance of each spot from each predicted LED (inf where the prediction is not
+        finite). Spot-major: NumPy reduces over a short last axis slowly, over the first fast.
     """
     p = H @ np.vstack([xy.T, np.ones(len(xy))])  # (K, 3, N)
     w = p[:, 2]
-    sign = np.sign(w[:, 0])
     with np.errstate(divide="ignore", invalid="ignore"):  # NaN (singular) rows: not valid
-        valid = np.all(w * sign[:, None] > 0, axis=1)
+        valid = (w.min(axis=1) > 0) | (w.max(axis=1) < 0)  # every LED on one side of the horizon
         if facing != "any":
-            valid &= facing_sign(
-                sign * np.linalg.det(np.where(valid[:, None, None], H, 0.0)), facing
-            )
-        du = (p[:, 0] / w)[..., None] - Q[:, 0]
-        dv = (p[:, 1] / w)[..., None] - Q[:, 1]
+            if det is None:
+                det = np.linalg.det(np.where(valid[:, None, None], H, 0.0))
+            valid &= facing_sign(np.sign(w[:, 0]) * det, facing)
+        du = p[:, 0] / w - Q[:, 0, None, None]
+        dv = p[:, 1] / w - Q[:, 1, None, None]
         D2 = du * du + dv * dv
         D2[np.isnan(D2)] = np.inf
-    hit = D2.min(axis=2) <= tol * tol
+    hit = D2.min(axis=0) <= tol * tol
     return np.where(valid, hit.sum(axis=1), 0), D2
 
 
@@ -397,78 +421,154 @@ def bar_hypotheses(
     counts = np.array([c for c, _ in line_hyps])
     best_line = int(counts.max())
     on_line = np.array([a for c, a in line_hyps])[counts >= best_line - 1]  # (h, L) spots
-    # The first and last bar LEDs found, and every ordered pair of spots free in each.
+    # The first and last bar LEDs found (their spots e1, e2), and the spots free in each.
     found = on_line >= 0
     first = np.argmax(found, axis=1)
     last = found.shape[1] - 1 - np.argmax(found[:, ::-1], axis=1)
     rows = np.arange(len(on_line))
-    used = np.zeros((len(on_line), m + 1), bool)
-    used[rows[:, None], on_line] = True  # -1 marks column m
-    pairs = _PAIRS(m)
-    hyp, pair = np.nonzero(~used[:, pairs[:, 0]] & ~used[:, pairs[:, 1]])
-    if len(hyp) == 0:
-        return [], best_line
+    e1, e2 = on_line[rows, first], on_line[rows, last]
+    free = np.ones((len(on_line), m + 1), bool)
+    free[rows[:, None], on_line] = False  # -1 marks column m
+    free = free[:, :m]
+    # Side of the image line e1 -> e2 each spot is on (sign of the triangle's orientation).
+    d = Q[e2] - Q[e1]
+    r = Q[None, :, :] - Q[e1][:, None, :]
+    side = d[:, None, 0] * r[..., 1] - d[:, None, 1] * r[..., 0]  # (h, M)
     ends = np.column_stack([layout.line[first], layout.line[last]])  # (h, 2) LEDs
     xy_key = xy.tobytes()
-    src, dst = [], []
+    not_self = ~np.eye(m, dtype=bool)
+    hyp, spots4, bases, dets = [], [], [], []
     for o1, o2 in combinations(layout.off.tolist(), 2):
-        ok = np.array([_general(xy_key, xy, (i, j, o1, o2)) for i, j in ends.tolist()])
-        general = ok[hyp]
-        if not np.any(general):
+        inv = [_basis_inverse(xy_key, xy, (i, j, o1, o2)) for i, j in ends.tolist()]
+        general = np.array([b is not None for b in inv])
+        inv = [(_NAN33, np.nan) if b is None else b for b in inv]
+        if not general.any():
             continue
-        h = hyp[general]
-        leds4 = np.column_stack([ends[h], np.full((len(h), 2), (o1, o2))])
-        spots4 = np.column_stack([on_line[h, first[h]], on_line[h, last[h]], pairs[pair[general]]])
-        src.append(xy[leds4])
-        dst.append(Q[spots4])
-    if not src:
+        # The homography through e1, e2, p, q is valid (every LED in front, the side the
+        # LEDs face) only if it keeps or flips the orientation of every triangle as the facing
+        # requires (a projective map with all w > 0 multiplies it by sign(det H)): off-line
+        # spots on the wrong side of the bar's line would score 0. The same hypotheses in the
+        # same order as all ordered pairs (p, q) of free spots, less those.
+        ok1 = free & general[:, None]
+        ok2 = free.copy()
+        if facing != "any":
+            want = -1.0 if facing == "+z" else 1.0
+            X1, X2 = xy[ends[:, 0]], xy[ends[:, 1]]
+            for ok, o in ((ok1, o1), (ok2, o2)):
+                u, v = X2 - X1, xy[o] - X1
+                ok &= side * (want * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]))[:, None] > 0
+        h, p, q = np.nonzero(ok1[:, :, None] & ok2[:, None, :] & not_self)
+        if len(h) == 0:
+            continue
+        hyp.append(h)
+        spots4.append(np.column_stack([e1[h], e2[h], p, q]))
+        bases.append(np.stack([b for b, _ in inv])[h])
+        dets.append(np.array([d for _, d in inv])[h])
+    if not hyp:
         return [], best_line
-    H = homographies(np.concatenate(src), np.concatenate(dst))
-    counts, D2 = score_homographies(H, xy, Q, match_tol, facing)
+    H, det = homographies_from_basis(
+        np.concatenate(bases), np.concatenate(dets), Q[np.concatenate(spots4)]
+    )
+    counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det)
     return _best(counts, D2, match_tol, 5, 24), best_line
 
 
-_PAIR_CACHE: dict = {}
+_NAN33 = np.full((3, 3), np.nan)
+_TRIANGLES = np.array([[3, 1, 2], [0, 3, 2], [0, 1, 3], [0, 1, 2]])
 
 
-def _PAIRS(m: int) -> np.ndarray:
-    """Ordered pairs of distinct indices below m, shape (m (m - 1), 2)."""
-    if m not in _PAIR_CACHE:
-        _PAIR_CACHE[m] = np.array(list(permutations(range(m), 2)), dtype=int).reshape(-1, 2)
-    return _PAIR_CACHE[m]
+def _basis(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projective basis of 4 points P (..., 4, 2), batched over the leading axes.
+
+    The 3 x 3 matrix B with columns lambda_i (x_i, y_i, 1) for points 1 to 3 maps the canonical
+    frame (e1, e2, e3, e1 + e2 + e3) onto the 4 points if B lambda = point 4: by Cramer's rule
+    lambda_i is the signed area of the triangle of points 1 to 3 with point 4 in place of point
+    i, over that of points 1 to 3. The common divisor is dropped (a homography does not see a
+    scale), so no division: B is 0 nowhere, and its determinant, the product of the 4 triangles'
+    areas, is 0 exactly when 3 of the points are collinear (no homography through them).
+
+    Returns
+    -------
+    B : ndarray of shape (..., 3, 3)
+    det : ndarray of shape (...)
+        det(B).
+    """
+    x, y = P[..., 0], P[..., 1]
+    X, Y = x[..., _TRIANGLES], y[..., _TRIANGLES]  # (..., 4, 3)
+    area = (X[..., 1] - X[..., 0]) * (Y[..., 2] - Y[..., 0]) - (X[..., 2] - X[..., 0]) * (
+        Y[..., 1] - Y[..., 0]
+    )
+    lam = area[..., :3]
+    B = np.stack([x[..., :3] * lam, y[..., :3] * lam, lam], axis=-2)
+    return B, lam.prod(axis=-1) * area[..., 3]
 
 
-_GENERAL_CACHE: dict = {}
+_BASIS_CACHE: dict = {}
 
 
-def _general(xy_key: bytes, xy: np.ndarray, leds4: tuple) -> bool:
-    """The 4 LEDs ``leds4`` of the layout ``xy`` (its bytes: ``xy_key``) determine a homography."""
+def _basis_inverse(xy_key: bytes, xy: np.ndarray, leds4: tuple) -> tuple | None:
+    """(inverse, determinant of the inverse) of the projective basis of the LEDs ``leds4`` of
+    the layout ``xy`` (its bytes: ``xy_key``), or None if they are not in general position."""
     key = (xy_key, leds4)
-    if key not in _GENERAL_CACHE:
-        _GENERAL_CACHE[key] = in_general_position(xy[list(leds4)])
-    return _GENERAL_CACHE[key]
+    if key not in _BASIS_CACHE:
+        out = None
+        if in_general_position(xy[list(leds4)]):
+            B, det = _basis(xy[list(leds4)])
+            out = (np.linalg.inv(B), 1.0 / float(det))
+        _BASIS_CACHE[key] = out
+    return _BASIS_CACHE[key]
+
+
+def homographies_from_basis(
+    src_inv: np.ndarray, src_det: np.ndarray, dst: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched homographies from 4 correspondences, the source side precomputed.
+
+    A homography through 4 points in general position is B_dst B_src^-1, B the projective
+    basis of each side (:func:`_basis`): closed-form, about 12 NumPy steps for the whole batch
+    instead of an 8 x 8 solve per homography, with the source side (the target's LEDs) cached
+    per LED set.
+
+    Parameters
+    ----------
+    src_inv : ndarray of shape (K, 3, 3)
+        Inverses of the source points' projective bases.
+    src_det : ndarray of shape (K,)
+        Their determinants.
+    dst : ndarray of shape (K, 4, 2)
+
+    Returns
+    -------
+    H : ndarray of shape (K, 3, 3)
+        Up to scale; singular where 3 destination points are collinear.
+    det : ndarray of shape (K,)
+        det(H).
+    """
+    B, det = _basis(dst)
+    return B @ src_inv, det * src_det
 
 
 def _best(counts, D2, tol, min_count: int, limit: int):
     """The top hypotheses as full assignments (every LED its homography put on a spot).
 
-    ``D2`` (K, N, M): each hypothesis' squared LED-to-spot distances. Where every LED has at
-    most one spot within ``tol`` and no spot is within ``tol`` of two LEDs, the greedy
+    ``D2`` (M, K, N): each spot's squared distances from each hypothesis' LEDs. Where every LED
+    has at most one spot within ``tol`` and no spot is within ``tol`` of two LEDs, the greedy
     assignment is that one-to-one match (taken for all such hypotheses at once); otherwise
     :func:`greedy_assign`'s.
     """
-    top = np.argsort(-counts, kind="stable")[:limit]
+    top = (-counts).argsort(kind="stable")[:limit]
     top = top[counts[top] >= min_count]
     if len(top) == 0:
         return []
-    Dk = D2[top]
+    Dk = D2[:, top]  # (M, T, N)
     near = Dk <= tol * tol
-    simple = (near.sum(axis=2) <= 1).all(axis=1) & (near.sum(axis=1) <= 1).all(axis=1)
-    direct = np.where(near.any(axis=2), near.argmax(axis=2), -1)
+    per_led = near.sum(axis=0)  # (T, N)
+    simple = (per_led <= 1).all(axis=1) & (near.sum(axis=2) <= 1).all(axis=0)
+    direct = np.where(per_led > 0, near.argmax(axis=0), -1)
     out, seen = [], set()
-    for k, d, easy, a in zip(top.tolist(), Dk, simple.tolist(), direct):
+    for j, (k, easy, a) in enumerate(zip(top.tolist(), simple.tolist(), direct)):
         if not easy:
-            a = _greedy(d, tol * tol)
+            a = _greedy(Dk[:, j].T, tol * tol)
         key = a.tobytes()
         if key not in seen:
             seen.add(key)
