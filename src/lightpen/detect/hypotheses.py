@@ -310,6 +310,7 @@ def score_homographies(
     tol: float,
     facing: str,
     det: np.ndarray | None = None,
+    xy_h: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How many LEDs ``xy`` (N, 2) each homography (K, 3, 3) predicts within ``tol`` of a spot.
 
@@ -320,6 +321,8 @@ def score_homographies(
     ----------
     det : ndarray of shape (K,), optional
         det(H), if known.
+    xy_h : ndarray of shape (3, N), optional
+        The LEDs' (x, y, 1), if known.
 
     Returns
     -------
@@ -328,7 +331,7 @@ def score_homographies(
         Squared distance of each spot from each predicted LED (inf where the prediction is not
         finite). Spot-major: NumPy reduces over a short last axis slowly, over the first fast.
     """
-    p = H @ np.vstack([xy.T, np.ones(len(xy))])  # (K, 3, N)
+    p = H @ (_homogeneous(xy) if xy_h is None else xy_h)  # (K, 3, N)
     w = p[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):  # NaN (singular) rows: not valid
         valid = (w.min(axis=1) > 0) | (w.max(axis=1) < 0)  # every LED on one side of the horizon
@@ -418,13 +421,12 @@ def bar_hypotheses(
         line_hyps += line_maps(Q, members, layout.s, match_tol, keep=12)
     if not line_hyps or len(layout.off) < 2:
         return [], 0
-    counts = np.array([c for c, _ in line_hyps])
-    best_line = int(counts.max())
-    on_line = np.array([a for c, a in line_hyps])[counts >= best_line - 1]  # (h, L) spots
+    best_line = max(c for c, _ in line_hyps)
+    on_line = np.array([a for c, a in line_hyps if c >= best_line - 1])  # (h, L) spots
     # The first and last bar LEDs found (their spots e1, e2), and the spots free in each.
     found = on_line >= 0
-    first = np.argmax(found, axis=1)
-    last = found.shape[1] - 1 - np.argmax(found[:, ::-1], axis=1)
+    first = found.argmax(axis=1)
+    last = found.shape[1] - 1 - found[:, ::-1].argmax(axis=1)
     rows = np.arange(len(on_line))
     e1, e2 = on_line[rows, first], on_line[rows, last]
     free = np.ones((len(on_line), m + 1), bool)
@@ -432,48 +434,103 @@ def bar_hypotheses(
     free = free[:, :m]
     # Side of the image line e1 -> e2 each spot is on (sign of the triangle's orientation).
     d = Q[e2] - Q[e1]
-    r = Q[None, :, :] - Q[e1][:, None, :]
+    r = Q - Q[e1][:, None, :]
     side = d[:, None, 0] * r[..., 1] - d[:, None, 1] * r[..., 0]  # (h, M)
-    ends = np.column_stack([layout.line[first], layout.line[last]])  # (h, 2) LEDs
-    xy_key = xy.tobytes()
-    not_self = ~np.eye(m, dtype=bool)
-    hyp, spots4, bases, dets = [], [], [], []
-    for o1, o2 in combinations(layout.off.tolist(), 2):
-        inv = [_basis_inverse(xy_key, xy, (i, j, o1, o2)) for i, j in ends.tolist()]
-        general = np.array([b is not None for b in inv])
-        inv = [(_NAN33, np.nan) if b is None else b for b in inv]
-        if not general.any():
-            continue
-        # The homography through e1, e2, p, q is valid (every LED in front, the side the
-        # LEDs face) only if it keeps or flips the orientation of every triangle as the facing
-        # requires (a projective map with all w > 0 multiplies it by sign(det H)): off-line
-        # spots on the wrong side of the bar's line would score 0. The same hypotheses in the
-        # same order as all ordered pairs (p, q) of free spots, less those.
-        ok1 = free & general[:, None]
-        ok2 = free.copy()
-        if facing != "any":
-            want = -1.0 if facing == "+z" else 1.0
-            X1, X2 = xy[ends[:, 0]], xy[ends[:, 1]]
-            for ok, o in ((ok1, o1), (ok2, o2)):
-                u, v = X2 - X1, xy[o] - X1
-                ok &= side * (want * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]))[:, None] > 0
-        h, p, q = np.nonzero(ok1[:, :, None] & ok2[:, None, :] & not_self)
-        if len(h) == 0:
-            continue
-        hyp.append(h)
-        spots4.append(np.column_stack([e1[h], e2[h], p, q]))
-        bases.append(np.stack([b for b, _ in inv])[h])
-        dets.append(np.array([d for _, d in inv])[h])
-    if not hyp:
+    # Per pair of LEDs off the bar (P pairs) and row: the LED side of the homography through
+    # the bar's end LEDs and the pair, and the side of the bar line each of the pair is on.
+    tab = _bar_table(xy, layout, facing)
+    general = tab.general[:, first, last]  # (P, h)
+    # The homography through e1, e2, p, q is valid (every LED in front, the side the LEDs
+    # face) only if it keeps or flips the orientation of every triangle as the facing requires
+    # (a projective map with all w > 0 multiplies it by sign(det H)): off-line spots on the
+    # wrong side of the bar's line would score 0. The same hypotheses in the same order as all
+    # ordered pairs (p, q) of free spots, less those.
+    ok1 = free & general[..., None]  # (P, h, M)
+    ok2 = free[None]
+    if facing != "any":
+        ok1 = ok1 & (side * tab.side1[:, first, last, None] > 0)
+        ok2 = ok2 & (side * tab.side2[:, first, last, None] > 0)
+    k, h, p, q = np.nonzero(ok1[..., None] & ok2[..., None, :] & _off_diagonal(m))
+    if len(h) == 0:
         return [], best_line
-    H, det = homographies_from_basis(
-        np.concatenate(bases), np.concatenate(dets), Q[np.concatenate(spots4)]
-    )
-    counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det)
+    row = (k, first[h], last[h])
+    spots4 = np.empty((len(h), 4), np.intp)
+    spots4[:, 0], spots4[:, 1], spots4[:, 2], spots4[:, 3] = e1[h], e2[h], p, q
+    H, det = homographies_from_basis(tab.inverse[row], tab.det[row], Q[spots4])
+    counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det, tab.homogeneous)
     return _best(counts, D2, match_tol, 5, 24), best_line
 
 
-_NAN33 = np.full((3, 3), np.nan)
+@dataclass(frozen=True)
+class _BarTable:
+    """The target side of :func:`bar_hypotheses`' homographies, for every pair (first, last)
+    of bar LEDs (by their place on the line, L x L) and every pair of LEDs off it (P)."""
+
+    homogeneous: np.ndarray  # (3, N) the LEDs' (x, y, 1)
+    general: np.ndarray  # (P, L, L) the 4 LEDs determine a homography
+    inverse: np.ndarray  # (P, L, L, 3, 3) inverse of their projective basis (NaN: none)
+    det: np.ndarray  # (P, L, L) its determinant
+    side1: np.ndarray  # (P, L, L) sign an image triangle (first, last, off LED 1) must have
+    side2: np.ndarray  # (P, L, L) the same for off LED 2
+
+
+_BAR_TABLES: dict = {}
+
+
+def _bar_table(xy: np.ndarray, layout: TargetLayout, facing: str) -> _BarTable:
+    # Looked up per frame: by the layout object (cached per target, so never collected while
+    # its table is here) and the LED positions it belongs to.
+    key = (id(layout), facing)
+    entry = _BAR_TABLES.get(key)
+    if entry is None or entry[0] is not layout or entry[1] != xy.tobytes():
+        entry = (layout, xy.tobytes(), _make_bar_table(xy, layout, facing))
+        _BAR_TABLES[key] = entry
+    return entry[2]
+
+
+def _make_bar_table(xy: np.ndarray, layout: TargetLayout, facing: str) -> _BarTable:
+    pairs = list(combinations(layout.off.tolist(), 2))
+    n_line = len(layout.line)
+    shape = (len(pairs), n_line, n_line)
+    general = np.zeros(shape, bool)
+    inverse = np.full(shape + (3, 3), np.nan)
+    det = np.full(shape, np.nan)
+    side1, side2 = np.zeros(shape), np.zeros(shape)
+    # An image triangle's orientation is the target's times sign(det) of the map: with
+    # image v down, -1 when the LEDs' +z side faces the camera (see facing_sign).
+    want = -1.0 if facing == "+z" else 1.0
+    for k, (o1, o2) in enumerate(pairs):
+        for a, i in enumerate(layout.line.tolist()):
+            for b, j in enumerate(layout.line.tolist()):
+                leds4 = [i, j, o1, o2]
+                if i == j or not in_general_position(xy[leds4]):
+                    continue
+                B, d = _basis(xy[leds4])
+                general[k, a, b] = True
+                inverse[k, a, b] = np.linalg.inv(B)
+                det[k, a, b] = 1.0 / float(d)
+                u = xy[j] - xy[i]
+                for out, o in ((side1, o1), (side2, o2)):
+                    v = xy[o] - xy[i]
+                    out[k, a, b] = want * np.sign(u[0] * v[1] - u[1] * v[0])
+    return _BarTable(_homogeneous(xy), general, inverse, det, side1, side2)
+
+
+_OFF_DIAGONAL: dict = {}
+
+
+def _off_diagonal(m: int) -> np.ndarray:
+    """(M, M) bool, True off the diagonal (pairs of distinct spots)."""
+    if m not in _OFF_DIAGONAL:
+        _OFF_DIAGONAL[m] = ~np.eye(m, dtype=bool)
+    return _OFF_DIAGONAL[m]
+
+
+def _homogeneous(xy: np.ndarray) -> np.ndarray:
+    """(3, N) rows x, y, 1 of the points ``xy`` (N, 2)."""
+    return np.vstack([xy.T, np.ones(len(xy))])
+
+
 _TRIANGLES = np.array([[3, 1, 2], [0, 3, 2], [0, 1, 3], [0, 1, 2]])
 
 
@@ -499,24 +556,11 @@ def _basis(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Y[..., 1] - Y[..., 0]
     )
     lam = area[..., :3]
-    B = np.stack([x[..., :3] * lam, y[..., :3] * lam, lam], axis=-2)
+    B = np.empty(lam.shape[:-1] + (3, 3))
+    np.multiply(x[..., :3], lam, out=B[..., 0, :])
+    np.multiply(y[..., :3], lam, out=B[..., 1, :])
+    B[..., 2, :] = lam
     return B, lam.prod(axis=-1) * area[..., 3]
-
-
-_BASIS_CACHE: dict = {}
-
-
-def _basis_inverse(xy_key: bytes, xy: np.ndarray, leds4: tuple) -> tuple | None:
-    """(inverse, determinant of the inverse) of the projective basis of the LEDs ``leds4`` of
-    the layout ``xy`` (its bytes: ``xy_key``), or None if they are not in general position."""
-    key = (xy_key, leds4)
-    if key not in _BASIS_CACHE:
-        out = None
-        if in_general_position(xy[list(leds4)]):
-            B, det = _basis(xy[list(leds4)])
-            out = (np.linalg.inv(B), 1.0 / float(det))
-        _BASIS_CACHE[key] = out
-    return _BASIS_CACHE[key]
 
 
 def homographies_from_basis(

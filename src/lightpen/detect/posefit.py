@@ -75,8 +75,11 @@ def refine_pose(
             JTJ = Jp.T @ Jp
             g = -(Jp.T @ r).reshape(6, 1)
             fresh = False
-        M = JTJ.copy()
-        M.flat[::7] *= 1.0 + lam
+        if lam == 0.0:
+            M = JTJ
+        else:
+            M = JTJ.copy()
+            M.flat[::7] *= 1.0 + lam
         ok, step = cv2.solve(M, g, flags=cv2.DECOMP_LU)
         if ok and lam == 0.0 and float(np.abs(Jp @ step).max()) <= tol:
             break  # the Gauss-Newton step would move no point by more than tol: converged
