@@ -41,6 +41,17 @@ def ring_background(patch: np.ndarray) -> float:
     return 0.5 * (float(ring[(n - 1) // 2]) + float(ring[n // 2]))
 
 
+_POWERS: dict = {}
+
+
+def _powers(n: int) -> np.ndarray:
+    """Pixel coordinates 0 .. n - 1 and their powers, shape (n, 3): columns 1, i, i^2."""
+    if n not in _POWERS:
+        i = np.arange(n, dtype=np.float64)
+        _POWERS[n] = np.stack([np.ones(n), i, i * i], axis=1)
+    return _POWERS[n]
+
+
 def batch_moments(
     patches: np.ndarray, regions: np.ndarray, background: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -49,7 +60,8 @@ def batch_moments(
     Parameters
     ----------
     patches : ndarray of shape (K, h, w)
-        float64, one spot per patch (zero-padded to a common size).
+        float64 or integer pixel values, one spot per patch (zero-padded to a common size);
+        any strides (a transposed view of patches laid side by side will do).
     regions : ndarray of shape (K, h, w), uint8 (0 or 1) or bool
         Pixels that take part (none in the padding).
     background : ndarray of shape (K,)
@@ -62,26 +74,35 @@ def batch_moments(
     flux : ndarray of shape (K,)
         Background-subtracted sums over the regions.
     cxx, cxy, cyy : ndarray of shape (K,)
-        Second central moments about (x, y) with weights clipped at zero, px^2.
+        Second central moments about (x, y) with weights clipped at zero, px^2; NaN where the
+        flux is not positive.
+
+    Notes
+    -----
+    Each set of weights is read once, by a matrix product with the columns 1, x (and x^2): it
+    gives the row sums of ``w x^a``; a second, small product with 1, y (and y^2) gives every
+    sum ``w x^a y^b`` of a spot. Integer pixels less a half-integer background (a median) are
+    exact in float64, and so are these sums in any order of summation: the centres do not
+    depend on how the sums are grouped.
     """
     K, h, w = patches.shape
-    xs, ys = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)
-    W = patches - background[:, None, None]
+    X, Y = _powers(w), _powers(h)
+    W = patches - background[:, None, None]  # float64
     W *= regions
-    cols, rows = W.sum(axis=1), W.sum(axis=2)
-    flux = cols.sum(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        good = flux > 0
-        x = np.where(good, cols @ xs / flux, np.nan)
-        y = np.where(good, rows @ ys / flux, np.nan)
-        np.maximum(W, 0.0, out=W)
-        cols, rows = W.sum(axis=1), W.sum(axis=2)
-        s = cols.sum(axis=1)
-        mx, my = cols @ xs / s, rows @ ys / s
-        # Central moments about (x, y), not about the clipped weights' own centroid.
-        cxx = cols @ (xs * xs) / s - 2.0 * x * mx + x * x
-        cyy = rows @ (ys * ys) / s - 2.0 * y * my + y * y
-        cxy = (W @ xs) @ ys / s - x * my - y * mx + x * y
+    M = np.swapaxes(W @ X[:, :2], 1, 2) @ Y[:, :2]  # (K, 2, 2): [a, b] = sum W x^a y^b
+    flux = M[:, 0, 0]
+    # NaN instead of a non-positive flux: NaN centres without a division warning (cheaper
+    # than silencing it with np.errstate on these few values).
+    f = np.where(flux > 0, flux, np.nan)
+    x, y = M[:, 1, 0] / f, M[:, 0, 1] / f
+    np.maximum(W, 0.0, out=W)
+    M = np.swapaxes(W @ X, 1, 2) @ Y  # (K, 3, 3), clipped weights
+    s = np.where(flux > 0, M[:, 0, 0], np.nan)  # clipped sum >= flux: positive where it is
+    mx, my = M[:, 1, 0] / s, M[:, 0, 1] / s
+    # Central moments about (x, y), not about the clipped weights' own centroid.
+    cxx = M[:, 2, 0] / s - 2.0 * x * mx + x * x
+    cyy = M[:, 0, 2] / s - 2.0 * y * my + y * y
+    cxy = M[:, 1, 1] / s - x * my - y * mx + x * y
     return x, y, flux, cxx, cxy, cyy
 
 

@@ -512,47 +512,66 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
     zero-padded to one size, each one's region its pixels dilated by a disc of ``margin_px``
     (inside its patch: the patch reaches one pixel further)."""
     K = len(keep)
-    hmax = max(item[6] for item in keep)
-    wmax = max(item[7] for item in keep)
-    P = np.zeros((K, hmax, wmax))
-    C = np.zeros((K, hmax, wmax), bool)
+    meta = np.array([item[4:] for item in keep])  # fx, fy, h, w, area
+    hmax, wmax = int(meta[:, 2].max()), int(meta[:, 3].max())
+    # The patches side by side, (hmax, K, wmax): OpenCV dilates row by row, and rows of K
+    # patches cost a third of what the same pixels cost stacked one patch below the other
+    # (rows of wmax px are too short for its vector loops). Pixels keep the image's type.
+    P = np.zeros((hmax, K, wmax), keep[0][0].dtype)
+    C = np.zeros((hmax, K, wmax), bool)
     bg = np.empty(K)
     for i, (sub, one, px, py, _, _, h, w, _) in enumerate(keep):
         raw = sub[py : py + h, px : px + w]
-        P[i, :h, :w] = raw
-        np.not_equal(one[py : py + h, px : px + w], 0, out=C[i, :h, :w])
+        P[:h, i, :w] = raw
+        np.not_equal(one[py : py + h, px : px + w], 0, out=C[:h, i, :w])
         bg[i] = ring_background(raw)
     comp = C.view(np.uint8)
     if options.margin_px > 0:
         grow = _disc_kernel(options.margin_px)
-        region = cv2.dilate(comp.reshape(K * hmax, wmax), grow).reshape(K, hmax, wmax)
+        region = cv2.dilate(comp.reshape(hmax, K * wmax), grow).reshape(hmax, K, wmax)
     else:
         region = comp
-    x, y, flux, cxx, cxy, cyy = batch_moments(P, region, bg)
+    x, y, flux, cxx, cxy, cyy = batch_moments(
+        P.transpose(1, 0, 2), region.transpose(1, 0, 2), bg
+    )  # (K, hmax, wmax) views
+    good = flux > 0
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    with np.errstate(invalid="ignore", divide="ignore"):
-        disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
-        l1, l2 = tr / 2 + disc, tr / 2 - disc
-        elong = np.where(l2 > 0, np.sqrt(l1 / l2), np.inf)
-    peak = (P * C).max(axis=(1, 2))  # pixels are not negative
+    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))  # NaN (no warning) where not good
+    l1, l2 = tr / 2 + disc, tr / 2 - disc
+    elong = np.where(l2 > 0, np.sqrt(l1 / np.where(l2 > 0, l2, np.nan)), np.inf)
+    peak = (P * C).max(axis=(0, 2)).astype(np.float64)  # pixels are not negative
     sat = stats.saturation
-    nsat = ((P >= sat) & C).sum(axis=(1, 2)) if (peak >= sat).any() else np.zeros(K, int)
-    rows = []
-    for i, (_, _, _, _, fx, fy, h, w, area) in enumerate(keep):
-        if not flux[i] > 0:
-            dropped["no flux above the local background"] = (
-                dropped.get("no flux above the local background", 0) + 1
-            )
-            continue
-        if elong[i] > options.max_elongation:
-            dropped["too elongated"] = dropped.get("too elongated", 0) + 1
-            continue
-        xi, yi, ok = float(x[i]), float(y[i]), True
-        if options.centring != "centroid":
-            patch = P[i, :h, :w]
-            valid = (region[i, :h, :w] > 0) & (patch < sat)
+    if (peak >= sat).any():
+        nsat = ((P >= sat) & C).sum(axis=(0, 2))
+    else:
+        nsat = np.zeros(K, int)
+    # Drop spots without flux, then too elongated ones; the reasons are counted in the order
+    # a spot-by-spot pass would first meet them.
+    no_flux = ~good
+    streak = good & (elong > options.max_elongation)
+    reasons = [
+        (int(bad.argmax()), reason, int(bad.sum()))
+        for bad, reason in (
+            (no_flux, "no flux above the local background"),
+            (streak, "too elongated"),
+        )
+        if bad.any()
+    ]
+    for _, reason, n in sorted(reasons):
+        dropped[reason] = dropped.get(reason, 0) + n
+    idx = np.flatnonzero(good & ~streak)
+    xs, ys, ok = x[idx], y[idx], np.ones(len(idx))
+    if options.centring != "centroid":
+        fit = fit_gauss if options.centring == "gauss" else fit_disc
+        for j, i in enumerate(idx.tolist()):
+            h, w = int(meta[i, 2]), int(meta[i, 3])
+            patch = P[:h, i, :w].astype(np.float64)
+            valid = (region[:h, i, :w] > 0) & (patch < sat)
             moments = (float(cxx[i]), float(cxy[i]), float(cyy[i]))
-            fit = fit_gauss if options.centring == "gauss" else fit_disc
-            xi, yi, ok = fit(patch, valid, xi, yi, float(bg[i]), moments)
-        rows.append((xi + fx, yi + fy, area, peak[i], flux[i], nsat[i], elong[i], bg[i], ok))
-    return np.array(rows, dtype=np.float64).reshape(-1, 9)
+            xs[j], ys[j], ok[j] = fit(patch, valid, float(xs[j]), float(ys[j]), float(bg[i]),
+                                      moments)  # fmt: skip
+    m = meta[idx]
+    return np.column_stack(
+        [xs + m[:, 0], ys + m[:, 1], m[:, 4], peak[idx], flux[idx], nsat[idx], elong[idx],
+         bg[idx], ok]
+    )  # fmt: skip
