@@ -192,7 +192,7 @@ def _quad_table(s: np.ndarray, k: int, m: int) -> _QuadTable:
 
 def line_maps(
     Q: np.ndarray, members: np.ndarray, s: np.ndarray, tol: float, keep: int
-) -> list[tuple[int, np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray]:
     """1D projective maps of the bar's LED coordinates ``s`` (L,) onto an image line.
 
     Every 4 spots of the line whose cross-ratio matches that of 4 bar LEDs (within what
@@ -204,12 +204,14 @@ def line_maps(
 
     Returns
     -------
-    list of (count, assignment)
-        ``assignment`` of shape (L,): the spot (index into Q) of each bar LED or -1; at least 4
-        LEDs matched within ``tol``, most first (ties in a fixed order), distinct.
+    counts : ndarray of shape (n,)
+        LEDs matched within ``tol`` (at least 4), most first (ties in a fixed order).
+    assignments : ndarray of shape (n, L)
+        The spot (index into Q) of each bar LED or -1, distinct; at most ``keep``.
     """
+    none = np.zeros(0, int), np.zeros((0, len(s)), int)
     if len(members) < 4:
-        return []
+        return none
     c, u, _ = _principal_axes(Q[members])
     t = (Q[members] - c) @ u
     order = t.argsort()
@@ -226,7 +228,7 @@ def line_maps(
         gap = np.abs(np.log(ca * db / (cb * (d - a)))[:, None] - tab.log_cr)
         qi, qj = (gap <= slack[:, None]).nonzero()
         if len(qi) == 0:
-            return []
+            return none
         # Points 1, 2, 4 of each quadruple onto LEDs 1, 2, 4 (order kept) or 4, 3, 1
         # (reversed): columns alternate kept, reversed. LED-major arrays (L, maps): NumPy
         # reduces over a short last axis slowly, over the first fast.
@@ -242,7 +244,7 @@ def line_maps(
         step = pred[1:] - pred[:-1]
         pred = pred[:, (step > 0).all(axis=0) | (step < 0).all(axis=0)]
         if pred.shape[1] == 0:
-            return []
+            return none
         # The spot nearest each predicted LED: t is sorted, so it is one of the two around
         # the prediction (the lower one on a tie, as argmin).
         i = np.searchsorted(t[1:-1], pred) + 1  # in 1 .. K - 1
@@ -252,7 +254,7 @@ def line_maps(
     counts = hit.sum(axis=0)
     enough = counts >= 4
     if not enough.any():
-        return []
+        return none
     assign = np.where(hit[:, enough], members[near[:, enough]], -1).T
     counts = counts[enough]
     # Distinct assignments, most LEDs first, ties by their code (equal codes, equal counts).
@@ -265,8 +267,7 @@ def line_maps(
     srt = np.where(assign >= 0, assign, tab.slots)
     srt.sort(axis=1)
     injective = (srt[:, 1:] != srt[:, :-1]).all(axis=1)
-    assign, counts = assign[injective][:keep], counts[injective][:keep].tolist()
-    return list(zip(counts, assign))
+    return counts[injective][:keep], assign[injective][:keep]
 
 
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -416,13 +417,18 @@ def bar_hypotheses(
     """
     m = len(Q)
     xy = leds[:, :2]
-    line_hyps = []
-    for members in line_sets(Q, line_tol, 4)[:6]:
-        line_hyps += line_maps(Q, members, layout.s, match_tol, keep=12)
-    if not line_hyps or len(layout.off) < 2:
+    maps = [
+        line_maps(Q, members, layout.s, match_tol, keep=12)
+        for members in line_sets(Q, line_tol, 4)[:6]
+    ]
+    if len(maps) > 1:
+        counts, on_line = np.concatenate([c for c, _ in maps]), np.vstack([a for _, a in maps])
+    elif maps:
+        counts, on_line = maps[0]
+    if not maps or len(counts) == 0 or len(layout.off) < 2:
         return [], 0
-    best_line = max(c for c, _ in line_hyps)
-    on_line = np.array([a for c, a in line_hyps if c >= best_line - 1])  # (h, L) spots
+    best_line = int(counts.max())
+    on_line = on_line[counts >= best_line - 1]  # (h, L) spots
     # The first and last bar LEDs found (their spots e1, e2), and the spots free in each.
     found = on_line >= 0
     first = found.argmax(axis=1)
