@@ -175,11 +175,15 @@ def _sample_grid(H: int, W: int) -> _SampleGrid:
 
 def _median(values: np.ndarray) -> np.ndarray | float:
     """Median along the last axis, as np.median, by a partial sort of ``values`` in place
-    (callers pass a temporary): faster than np.median on small arrays."""
+    (callers pass a temporary): faster than np.median on small arrays. The mean of the two
+    middle values is taken in float64 whatever the type of ``values``."""
     n = values.shape[-1]
     lo, hi = (n - 1) // 2, n // 2
     values.partition((lo, hi) if hi != lo else lo, axis=-1)
-    return 0.5 * (values[..., lo] + values[..., hi])
+    a, b = values[..., lo], values[..., hi]
+    if values.dtype != np.float64:
+        a = a.astype(np.float64)  # pixel values (partitioned in their own type: faster)
+    return 0.5 * (a + b)
 
 
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
@@ -197,13 +201,18 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     H, W = image.shape
     g = _sample_grid(H, W)
     step = g.step
-    s = image[step // 2 :: step, step // 2 :: step].astype(np.float64)
+    sample = image[step // 2 :: step, step // 2 :: step]
+    s = sample.astype(np.float64)
     sat = _saturation_level(image, options)
-    if (s >= sat).sum() > 0.5 * s.size:
+    if np.count_nonzero(s >= sat) > 0.5 * s.size:
         raise FrameRejected("over-exposed: most of the frame is saturated")
     ty, tx, by, bx = g.ty, g.tx, g.by, g.bx
-    tiles = s[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3)
-    med = _median(tiles.reshape(ty * tx, by * bx))  # reshape copies: a temporary
+    # The tiles' medians from the pixels in the image's type (an eighth of the bytes of
+    # float64 to partition for 8-bit frames): the same values. Partitioned in a copy, never
+    # in the frame itself.
+    tiles = np.empty((ty, tx, by, bx), image.dtype)
+    np.copyto(tiles, sample[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3))
+    med = _median(tiles.reshape(ty * tx, by * bx))
     A = g.design
     # A plane through the tile medians, refitted without the tiles far off it (normal
     # equations: three unknowns of the same scale, well conditioned).
@@ -213,7 +222,7 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
         r = med - A @ coef
         spread = 1.4826 * _median(np.abs(r - _median(r.copy())))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
-        if keep.sum() < 3 or (kept is not None and (keep == kept).all()):
+        if np.count_nonzero(keep) < 3 or (kept is not None and (keep == kept).all()):
             break  # too few tiles left, or the same tiles as the last fit: converged
         kept, Ak = keep, A[keep]
         coef = np.linalg.solve(Ak.T @ Ak, Ak.T @ med[keep])
@@ -317,9 +326,15 @@ def candidate_windows(
     m = int(np.ceil(options.margin_px)) + 2
     my = m + r - 1
     boxes = []
-    for k in np.flatnonzero(count * r >= options.min_area).tolist():
-        x0, x1 = int(lo_x[k]), int(hi_x[k]) + 1
-        v0, v1 = int(hb[first[k]]) * _BAND, (int(hb[last[k]]) + 1) * _BAND
+    big = count * r >= options.min_area
+    # Python ints for the loop (indexing NumPy arrays element by element costs more).
+    for x0, x1, b0, b1 in zip(
+        lo_x[big].tolist(),
+        (hi_x[big] + 1).tolist(),
+        hb[first[big]].tolist(),
+        hb[last[big]].tolist(),
+    ):
+        v0, v1 = b0 * _BAND, (b1 + 1) * _BAND
         # The group's bright scanned rows (its columns are those of its hits).
         _, by, _, bh = cv2.boundingRect(cv2.compare(view[v0:v1, x0:x1], T, cv2.CMP_GT))
         ylo, yhi = (v0 + by) * r, (v0 + by + bh - 1) * r
@@ -539,10 +554,12 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
     disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))  # NaN (no warning) where not good
     l1, l2 = tr / 2 + disc, tr / 2 - disc
     elong = np.where(l2 > 0, np.sqrt(l1 / np.where(l2 > 0, l2, np.nan)), np.inf)
-    peak = (P * C).max(axis=(0, 2)).astype(np.float64)  # pixels are not negative
+    # Reduced over the rows first (whole rows of K patches at a time), then per patch: a third
+    # of the cost of reducing both axes of each patch at once.
+    peak = (P * C).max(axis=0).max(axis=1).astype(np.float64)  # pixels are not negative
     sat = stats.saturation
     if (peak >= sat).any():
-        nsat = ((P >= sat) & C).sum(axis=(0, 2))
+        nsat = ((P >= sat) & C).sum(axis=0).sum(axis=1)
     else:
         nsat = np.zeros(K, int)
     # Drop spots without flux, then too elongated ones; the reasons are counted in the order
