@@ -286,3 +286,38 @@ def test_console_script_has_no_traceback(tmp_path):
     )  # fmt: skip
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
     assert "none.yaml: no such file" in p.stderr
+
+
+def test_simulated_images_carry_the_led_diameter_to_calibrate(tmp_path, capsys):
+    # simulate --images writes the rendered LED size into target.yaml; calibrate on the image
+    # folder then corrects the perspective offsets without being told (as with --led-diameter 5)
+    d = tmp_path / "s"
+    assert main(["simulate", "--preset", "paper-experiment", "--seed", "6", "--images",
+                 "--out", str(d)]) == 0  # fmt: skip
+    assert load_target(d / "target.yaml").led_diameter_mm == 5.0  # RenderOptions' default
+    capsys.readouterr()
+
+    def calibrate(name, *extra):
+        args = ["calibrate", "--camera", str(d / "camera.yaml"), "--target", str(d / "target.yaml"),
+                "--observations", str(d), "--out", str(d / name), *extra]  # fmt: skip
+        assert main(args) == 0
+        out = capsys.readouterr().out
+        return json.loads((d / name).read_text()), next(
+            ln for ln in out.splitlines() if "perspective" in ln
+        )
+
+    default, line = calibrate("r.json", "--write-target", str(d / "calibrated.yaml"))
+    assert line == "detection  perspective correction: LED diameter 5 mm (target file)"
+    flag, line = calibrate("r5.json", "--led-diameter", "5")
+    assert "(--led-diameter)" in line
+    off, line = calibrate("r0.json", "--no-perspective-correction")
+    assert "off" in line
+    assert default["tip"] == flag["tip"] and default["tip_std"] == flag["tip_std"]
+    truth = np.array(json.loads((d / "truth.json").read_text())["tip"])
+    std = np.array(default["tip_std"])  # about 0.001 mm
+    assert np.all(np.abs(np.array(default["tip"]) - truth) < 4 * std), (default["tip"], std)
+    # the uncorrected centres (0.004-0.008 px off on the tilted frames) move the tip's z by
+    # about 3 of its std (0.003 mm with seed 4 and 6): the correction is not applied there
+    assert abs(off["tip"][2] - default["tip"][2]) > 1.5 * std[2], (off["tip"], default["tip"])
+    # the calibrated target keeps the LED size for measure and detect
+    assert load_target(d / "calibrated.yaml").led_diameter_mm == 5.0

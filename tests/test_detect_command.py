@@ -11,6 +11,7 @@ import pytest
 from lightpen import cli
 from lightpen.camera import save_camera
 from lightpen.cli import detect_command
+from lightpen.detect.perspective import perspective_offsets
 from lightpen.errors import InputError
 from lightpen.observations import load_observations
 from lightpen.simulate.render import RenderOptions, write_session_images
@@ -104,3 +105,54 @@ def test_registered_in_main(scene, tmp_path):
     argv = ["detect", str(d / "group1"), "--target", str(d / "target.yaml"), "--camera",
             str(d / "camera.yaml"), "--out", str(tmp_path / "o.json")]  # fmt: skip
     assert cli.main(argv) == 0
+
+
+def test_led_diameter_from_the_target_file(scene, tmp_path, capsys):
+    """The target file's led_diameter corrects by default; --led-diameter overrides it."""
+    d, truth = scene
+    session = small_session(seed=21)  # the scene fixture's session (same seed), for its poses
+    with_size = tmp_path / "t5.yaml"
+    save_target(session.spec.target.with_led_diameter(5.0), str(with_size))  # as rendered
+
+    def detect(target, *extra):
+        out = tmp_path / "o.json"
+        argv = [str(d / "group1"), str(d / "group2"), "--target", str(target), "--camera",
+                str(d / "camera.yaml"), "--out", str(out), "--force", *extra]  # fmt: skip
+        assert run(argv) == 0
+        line = next(ln for ln in capsys.readouterr().out.splitlines() if "perspective" in ln)
+        return {f.name: f.points for f in load_observations(str(out), n_leds=8)}, line
+
+    from_file, line = detect(with_size)
+    assert line.strip() == "perspective correction: LED diameter 5 mm (target file)"
+    by_flag, line = detect(d / "target.yaml", "--led-diameter", "5")
+    assert line.strip() == "perspective correction: LED diameter 5 mm (--led-diameter)"
+    overridden, line = detect(with_size, "--led-diameter", "50")
+    assert "50 mm (--led-diameter)" in line
+    off, line = detect(with_size, "--no-perspective-correction")
+    assert line.strip() == "perspective correction: off (--no-perspective-correction)"
+    _, line = detect(d / "target.yaml")
+    assert line.strip() == "perspective correction: none (the target file has no led_diameter)"
+
+    assert len(from_file) == 8 and set(by_flag) == set(from_file)
+    worst_overridden = 0.0
+    for k, name in enumerate(session.truth.names):
+        pts = from_file[name]
+        seen = np.isfinite(pts[:, 0])
+        # the same frames, the same detection: the file's diameter is exactly the flag's
+        assert np.array_equal(pts, by_flag[name], equal_nan=True)
+        want = np.array([[np.nan, np.nan] if p is None else p for p in truth[name]])
+        # disc-fit centring of these ~7.5 px spots is good to ~0.02 px (measured <= 0.018 px)
+        assert np.all(np.hypot(*(pts[seen] - want[seen]).T) < 0.05)
+        worst_overridden = max(worst_overridden, np.abs(overridden[name] - want)[seen].max())
+        # each run subtracts the offsets of its own diameter at its fitted pose: compared with
+        # the offsets at the renderer's true pose. Offsets go as f r^2 sin(2 tilt) / (2 Z^2):
+        # 0.78 px/rad of tilt for a 50 mm disc here, so the fitted pose's tilt error (< 0.7 deg)
+        # allows 0.01 px; for 5 mm discs 100x less, 1e-4 px.
+        R, t = session.truth.rotations[k], session.truth.translations[k]
+        leds = session.spec.target.leds
+        off5 = perspective_offsets(session.spec.camera, R, t, leds, 5.0)
+        off50 = perspective_offsets(session.spec.camera, R, t, leds, 50.0)
+        assert np.all(np.abs((overridden[name] - pts) - (off5 - off50))[seen] < 0.01)
+        assert np.all(np.abs((off[name] - pts) - off5)[seen] < 1e-4)
+    # 50 mm discs tilted by 30 deg would be offset by 0.33 px: the override is applied
+    assert worst_overridden > 0.2

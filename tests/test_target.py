@@ -47,3 +47,40 @@ def test_bad_target_files(tmp_path, text, message):
     with pytest.raises(InputError) as info:
         load_target(p)
     assert message in str(info.value) and str(p) in str(info.value)
+
+
+def test_led_diameter_roundtrip_and_copies(tmp_path):
+    t = Target("probe B", builtin_target().leds, np.array([1.0, 2.0, 3.0]), led_diameter_mm=4.75)
+    save_target(t, tmp_path / "t.yaml")
+    assert "led_diameter: 4.75" in (tmp_path / "t.yaml").read_text()
+    back = load_target(tmp_path / "t.yaml")
+    assert back.led_diameter_mm == 4.75 and np.array_equal(back.leds, t.leds)
+    # the calibrated copy keeps the LED size; with_led_diameter changes only it
+    calibrated = back.with_tip([-19.0, -0.2, -1.0])
+    assert calibrated.led_diameter_mm == 4.75 and calibrated.tip.tolist() == [-19.0, -0.2, -1.0]
+    assert back.with_led_diameter(None).led_diameter_mm is None
+    assert np.array_equal(back.with_led_diameter(3).tip, t.tip)
+    assert isinstance(back.with_led_diameter(3).led_diameter_mm, float)
+
+
+def test_led_diameter_is_optional(tmp_path):
+    # absent (every older file) or null: unknown; a target without it is written without the key
+    assert builtin_target("paper-table1").led_diameter_mm is None  # the paper gives no LED size
+    p = tmp_path / "t.yaml"
+    p.write_text("name: x\nleds: [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\nled_diameter: null\n")
+    assert load_target(p).led_diameter_mm is None
+    save_target(builtin_target(), tmp_path / "u.yaml")
+    assert "led_diameter" not in (tmp_path / "u.yaml").read_text()
+    assert load_target(tmp_path / "u.yaml").led_diameter_mm is None
+
+
+@pytest.mark.parametrize("value", ["0", "-5", ".inf", ".nan", "'5 mm'", "true", "[5]"])
+def test_bad_led_diameter(tmp_path, value):
+    p = tmp_path / "t.yaml"
+    p.write_text(f"name: x\nleds: [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\nled_diameter: {value}\n")
+    with pytest.raises(InputError) as info:
+        load_target(p)
+    msg = str(info.value)
+    assert "led_diameter" in msg and str(p) in msg and "\n" not in msg
+    with pytest.raises(InputError):
+        Target("x", builtin_target().leds, led_diameter_mm=-1.0)

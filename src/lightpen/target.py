@@ -7,10 +7,14 @@ File format (YAML)::
       - [85.0, 0.0, 0.0]
       ...
     tip: [0.0, 0.0, 0.0]   # optional, default the origin
+    led_diameter: 5.0      # optional: diameter of the LEDs' emitting discs, mm; absent: unknown
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import numbers
 import os
 from dataclasses import dataclass, field
 from importlib import resources
@@ -37,11 +41,15 @@ class Target:
         LED centres in the target frame, mm, LED 1 first. N >= 4.
     tip : ndarray of shape (3,)
         Probe-tip centre in the target frame, mm.
+    led_diameter_mm : float or None
+        Diameter of the LEDs' emitting discs, mm (the file's ``led_diameter``); detection uses
+        it to correct the perspective offset of a tilted disc's image. None: unknown.
     """
 
     name: str
     leds: np.ndarray
     tip: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    led_diameter_mm: float | None = None
 
     def __post_init__(self):
         leds = check_array(self.leds, "leds", (None, 3))
@@ -54,6 +62,7 @@ class Target:
         object.__setattr__(self, "tip", check_array(self.tip, "tip", (3,)))
         if not isinstance(self.name, str):
             raise InputError(f"name must be a string, got {self.name!r}")
+        object.__setattr__(self, "led_diameter_mm", _check_diameter(self.led_diameter_mm))
 
     @property
     def n_leds(self) -> int:
@@ -65,7 +74,23 @@ class Target:
         return bool(np.all(np.abs(self.leds[:, 2]) < 1e-9))
 
     def with_tip(self, tip: np.ndarray) -> Target:
-        return Target(self.name, self.leds, np.asarray(tip, dtype=np.float64))
+        """The same target (LEDs, name, LED diameter) with another tip."""
+        return dataclasses.replace(self, tip=np.asarray(tip, dtype=np.float64))
+
+    def with_led_diameter(self, led_diameter_mm: float | None) -> Target:
+        """The same target with another LED diameter (mm; None: unknown)."""
+        return dataclasses.replace(self, led_diameter_mm=led_diameter_mm)
+
+
+def _check_diameter(value) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputError(f"led_diameter must be a number of mm, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"led_diameter must be a positive number of mm, got {value:g}")
+    return value
 
 
 def load_target(path: str | os.PathLike) -> Target:
@@ -100,6 +125,7 @@ def _parse(text: str, source: str) -> Target:
             name=str(doc.get("name", os.path.splitext(os.path.basename(source))[0])),
             leds=doc["leds"],
             tip=doc.get("tip", [0.0, 0.0, 0.0]),
+            led_diameter_mm=doc.get("led_diameter"),
         )
     except InputError as exc:
         raise InputError(exc.message, source) from None
@@ -115,4 +141,6 @@ def save_target(target: Target, path: str | os.PathLike, comment: str | None = N
     lines += [f"  - [{x!r}, {y!r}, {z!r}]" for x, y, z in target.leds.tolist()]
     x, y, z = target.tip.tolist()
     lines.append(f"tip: [{x!r}, {y!r}, {z!r}]")
+    if target.led_diameter_mm is not None:
+        lines.append(f"led_diameter: {target.led_diameter_mm!r}  # mm")
     atomic_write_text(path, "\n".join(lines) + "\n")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 
@@ -13,6 +14,7 @@ from ..fileio import write_json
 from ..sessions import load_frames
 from ..target import load_target, save_target
 from ._common import check_outputs, fmt_vec
+from .detect_command import add_led_diameter_arguments, led_diameter
 
 
 def add_parser(sub) -> None:
@@ -49,11 +51,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="RESULT.json", help="result JSON")
     p.add_argument("--write-target", metavar="CALIBRATED.yaml", help="target with calibrated tip")
     p.add_argument("--report", metavar="FILE.html", help="self-contained HTML report with figures")
-    p.add_argument(
-        "--led-diameter",
-        type=float,
-        metavar="MM",
-        help="image folders: LED diameter, to correct the perspective offset of tilted LEDs",
+    add_led_diameter_arguments(
+        p,
+        "image folders: LED diameter, to correct the perspective offset of tilted LEDs "
+        "(default: the target file's led_diameter)",
     )
     p.set_defaults(func=run)
 
@@ -61,12 +62,11 @@ def add_parser(sub) -> None:
 def load_session(args, target, camera):
     """The frames named on the command line (files or image folders) and the images rejected."""
     opts = None
-    if args.led_diameter is not None:
+    diameter, _ = led_diameter(args, target)
+    if diameter is not None:
         from ..detect import DetectOptions
 
-        if not args.led_diameter > 0:
-            raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
-        opts = DetectOptions(centring="disc", led_diameter_mm=args.led_diameter)
+        opts = DetectOptions(centring="disc", led_diameter_mm=diameter)
     if args.observations:
         if args.group2:
             raise InputError("use --group2 with --group1, not with --observations", "--group2")
@@ -108,7 +108,8 @@ def run(args) -> int:
         from ..report import write_calibration_report  # matplotlib only when asked
 
         write_calibration_report(args.report, result, camera, target, frames)
-    print(summary(result, args))
+    images = any(p and os.path.isdir(p) for p in (args.observations, args.group1, args.group2))
+    print(summary(result, args, led_diameter(args, target)[1] if images else None))
     missing = [a for a, ok in zip("xyz", result.observable) if not ok]
     if missing:
         hint = next(
@@ -128,7 +129,8 @@ def run(args) -> int:
     return 0
 
 
-def summary(result, args) -> str:
+def summary(result, args, perspective: str | None = None) -> str:
+    """The printed summary; ``perspective``: how detected LED centres were corrected, if any."""
     lines = [
         f"method     {result.method}",
         f"tip        {fmt_vec(np.where(result.observable, result.tip, np.nan))} mm  (target frame)",
@@ -143,6 +145,8 @@ def summary(result, args) -> str:
     for why, names in by_reason.items():
         shown = ", ".join(names) if len(names) <= 3 else f"{names[0]} ... {names[-1]}"
         lines.append(f"  rejected {shown}: {why}")
+    if perspective is not None:
+        lines.append(f"detection  perspective correction: {perspective}")
     d = result.details
     if result.method == "two-step":
         lines.append(

@@ -37,17 +37,26 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _from_pixels(session, seed: int):
-    """Render the session, detect every frame; frames, rejections and centring error (px)."""
+def _render_options():
+    from ..simulate.render import RenderOptions
+
+    return RenderOptions(reflections=1, hot_pixels=20)
+
+
+def _from_pixels(session, target, options, seed: int):
+    """Render the session, detect every frame; frames, rejections and centring error (px).
+
+    ``target`` is the session's target carrying the rendered LED diameter: detection takes it
+    from there to correct the perspective offset of the tilted LEDs' images, as ``calibrate``
+    does from a target file.
+    """
     from ..detect import DetectOptions, FrameDetector
-    from ..simulate.render import RenderOptions, render_session
+    from ..simulate.render import render_session
 
     spec = session.spec
-    options = RenderOptions(reflections=1, hot_pixels=20)
     rendered = render_session(session, options, np.random.default_rng([seed, 1]))
-    # the LEDs are 5 mm discs: correct the perspective offset of their tilted images
-    detect = DetectOptions(centring="disc", led_diameter_mm=options.led_diameter_mm)
-    detector = FrameDetector(spec.target, spec.camera, detect)
+    detect = DetectOptions(centring="disc", led_diameter_mm=target.led_diameter_mm)
+    detector = FrameDetector(target, spec.camera, detect)
     groups = {f.name: f.group for f in session.frames}
     frames, rejected, errors = [], {}, []
     for name, image, truth in rendered:
@@ -67,8 +76,13 @@ def run(args) -> int:
     t0 = time.perf_counter()
     session = build_session("paper-experiment", args.seed)
     spec, truth = session.spec, session.truth
+    options = None if args.points else _render_options()
+    # the rendered LEDs' size goes into the target, as `simulate --images` writes it
+    target = (
+        spec.target if options is None else spec.target.with_led_diameter(options.led_diameter_mm)
+    )
     if args.out:
-        write_session(session, args.out)
+        write_session(session, args.out, target.led_diameter_mm)
     distance = np.linalg.norm(truth.pivot)
     if args.points:
         frames, rejected = session.frames, {}
@@ -77,7 +91,7 @@ def run(args) -> int:
             f"{spec.pixel_noise} px image-point noise (seed {args.seed})"
         )
     else:
-        frames, rejected, rms, shape = _from_pixels(session, args.seed)
+        frames, rejected, rms, shape = _from_pixels(session, target, options, args.seed)
         print(
             f"rendered the paper's experiment: {len(session.frames)} frames of {shape[1]} x "
             f"{shape[0]} px at {distance:.0f} mm, with a reflection and hot pixels (seed "
@@ -93,7 +107,7 @@ def run(args) -> int:
     order = [DEFAULT_METHOD] + [m for m in METHODS if m != DEFAULT_METHOD]
     for m in order:
         try:
-            r = calibrate(m, spec.camera, spec.target, frames)
+            r = calibrate(m, spec.camera, target, frames)
         except DegenerateError as exc:
             print(f"{m:<20} failed: {exc.message}")
             continue

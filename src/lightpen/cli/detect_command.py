@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 
@@ -38,12 +39,11 @@ def add_parser(sub) -> None:
         help="sub-pixel centre: blurred-disc fit (default; within 1.2x of the Cramer-Rao bound), "
         "weighted centroid (fastest) or Gaussian fit",
     )
-    p.add_argument(
-        "--led-diameter",
-        type=float,
-        metavar="MM",
-        help="LED disc diameter: with --camera, correct each centre for the perspective offset "
-        "of a tilted disc's image (a few thousandths of a px)",
+    add_led_diameter_arguments(
+        p,
+        "LED disc diameter (default: the target file's led_diameter): with --camera, correct "
+        "each centre for the perspective offset of a tilted disc's image (a few thousandths of "
+        "a px)",
     )
     p.add_argument(
         "--threshold-sigma",
@@ -61,6 +61,41 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=run)
+
+
+def add_led_diameter_arguments(p, help_text: str) -> None:
+    """``--led-diameter MM`` and ``--no-perspective-correction`` (one or the other)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--led-diameter", type=float, metavar="MM", help=help_text)
+    g.add_argument(
+        "--no-perspective-correction",
+        action="store_true",
+        help="do not correct the LED centres for perspective, whatever the target file says",
+    )
+
+
+def check_led_diameter(args) -> float | None:
+    """``--led-diameter`` checked: a positive finite number of mm, or None when not given."""
+    given = getattr(args, "led_diameter", None)
+    if given is not None and not (math.isfinite(given) and given > 0):
+        raise InputError(f"must be a positive number of mm, got {given:g}", "--led-diameter")
+    return given
+
+
+def led_diameter(args, target) -> tuple[float | None, str]:
+    """The LED diameter that corrects the perspective offsets, mm (None: no correction).
+
+    ``--led-diameter`` if given, else the target file's ``led_diameter``; also where it came
+    from, for the printed summary.
+    """
+    if getattr(args, "no_perspective_correction", False):
+        return None, "off (--no-perspective-correction)"
+    given = check_led_diameter(args)
+    if given is not None:
+        return given, f"LED diameter {given:g} mm (--led-diameter)"
+    if target.led_diameter_mm is not None:
+        return target.led_diameter_mm, f"LED diameter {target.led_diameter_mm:g} mm (target file)"
+    return None, "none (the target file has no led_diameter)"
 
 
 def _progress(stream):
@@ -82,16 +117,18 @@ def run(args) -> int:
         raise InputError("already exists; use --force to replace it", args.out)
     if not args.threshold_sigma > 0:
         raise InputError(f"must be positive, got {args.threshold_sigma:g}", "--threshold-sigma")
-    if args.led_diameter is not None and not args.led_diameter > 0:
-        raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
+    check_led_diameter(args)
     target = load_target(args.target)
     camera = load_camera(args.camera) if args.camera else None
+    diameter, diameter_note = led_diameter(args, target)
+    if camera is None and diameter is not None:
+        diameter_note = "none (needs --camera)"
     options = DetectOptions(
         centring=args.centring,
         threshold_sigma=args.threshold_sigma,
         track=args.track,
         colour=args.colour,
-        led_diameter_mm=args.led_diameter,
+        led_diameter_mm=diameter,
     )
     progress = _progress(sys.stderr) if len(files) >= PROGRESS_MIN_FILES else None
     frames, rejected = detect_images(args.images, target, camera, options, args.group, progress)
@@ -105,6 +142,7 @@ def run(args) -> int:
     doc["rejected"] = dict(rejected)
     write_json(args.out, doc)
     print(f"lightpen detect: {len(frames)} frames identified, {len(rejected)} rejected")
+    print(f"  perspective correction: {diameter_note}")
     for name, reason in rejected.items():
         print(f"  rejected {name}: {reason}")
     if camera is None:

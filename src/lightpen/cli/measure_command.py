@@ -33,6 +33,7 @@ from ..observations import load_observations
 from ..points_io import PointsCsvWriter, read_points_csv
 from ..target import load_target
 from ._common import check_outputs, fmt_vec
+from .detect_command import add_led_diameter_arguments, check_led_diameter, led_diameter
 
 __all__ = ["add_parser", "run"]
 
@@ -126,11 +127,10 @@ def add_parser(sub) -> None:
         metavar="RESULT.json",
         help="calibration result (lightpen calibrate --out): its tip covariance is added",
     )
-    meas.add_argument(
-        "--led-diameter",
-        type=float,
-        metavar="MM",
-        help="LED disc diameter: corrects each spot centre for perspective",
+    add_led_diameter_arguments(
+        meas,
+        "LED disc diameter: corrects each spot centre for perspective (default: the target "
+        "file's led_diameter)",
     )
     p.set_defaults(func=run)
 
@@ -181,8 +181,7 @@ def _config(args) -> StillConfig:
 def _check_numbers(args) -> None:
     if args.sigma_px is not None and not (np.isfinite(args.sigma_px) and args.sigma_px > 0):
         raise InputError(f"must be a positive number of px, got {args.sigma_px:g}", "--sigma-px")
-    if args.led_diameter is not None and not args.led_diameter > 0:
-        raise InputError(f"must be positive, got {args.led_diameter:g}", "--led-diameter")
+    check_led_diameter(args)
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"must be >= 1, got {args.max_frames}", "--max-frames")
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.-]*", args.prefix):
@@ -436,7 +435,7 @@ def run(args) -> int:
             options = DetectOptions(
                 track=live,
                 colour="convert" if live else "reject",
-                led_diameter_mm=args.led_diameter,
+                led_diameter_mm=led_diameter(args, target)[0],
             )
             outcomes = measure_images(source, camera, target, options, args.sigma_px)
         try:
@@ -488,7 +487,7 @@ def _write_report(args, kind, camera, target, config, tip_cov, rec, averager, in
         target_file=args.target,
         calibration_file=args.calibration,
         sigma_px=args.sigma_px,
-        led_diameter_mm=args.led_diameter,
+        led_diameter_mm=None if kind == "--observations" else led_diameter(args, target)[0],
         interrupted=interrupted,
         warnings=tuple(warnings),
     )

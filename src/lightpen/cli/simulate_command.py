@@ -59,12 +59,16 @@ def run(args) -> int:
     session = build_session(
         args.preset, args.seed, args.pixel_noise, args.angle_noise, args.drop_prob
     )
-    write_session(session, args.out)
     if args.images:
         from ..simulate.render import RenderOptions, write_session_images
 
+        options = RenderOptions()
+        # target.yaml carries the rendered LED size: detection corrects perspective by default
+        write_session(session, args.out, led_diameter_mm=options.led_diameter_mm)
         rng = np.random.default_rng([args.seed, 1])
-        write_session_images(session, args.out, RenderOptions(), rng=rng, fmt="png")
+        write_session_images(session, args.out, options, rng=rng, fmt="png")
+    else:
+        write_session(session, args.out)
     n1 = sum(f.group == 1 for f in session.frames)
     n2 = sum(f.group == 2 for f in session.frames)
     print(
@@ -91,11 +95,20 @@ def build_session(name, seed, pixel_noise=None, angle_noise=None, drop_prob=None
     return simulate_session(spec, rng)
 
 
-def write_session(session, folder: str) -> None:
+def write_session(session, folder: str, led_diameter_mm: float | None = None) -> None:
+    """Write camera.yaml, target.yaml, observations.json and truth.json into ``folder``.
+
+    ``led_diameter_mm``: the LED size of rendered frames, written into target.yaml (None: the
+    scene target's own, unknown for the built-in target).
+    """
     os.makedirs(folder, exist_ok=True)
     spec = session.spec
     save_camera(spec.camera, os.path.join(folder, "camera.yaml"))
-    save_target(spec.target, os.path.join(folder, "target.yaml"), comment="nominal target")
+    target, comment = spec.target, "nominal target"
+    if led_diameter_mm is not None:
+        target = target.with_led_diameter(led_diameter_mm)
+        comment += f"; LEDs of {led_diameter_mm:g} mm as rendered"
+    save_target(target, os.path.join(folder, "target.yaml"), comment=comment)
     save_observations(session.frames, os.path.join(folder, "observations.json"))
     truth = session.truth.to_json()
     truth["format"] = "lightpen-truth"
