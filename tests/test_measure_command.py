@@ -19,7 +19,7 @@ from lightpen.fileio import write_json
 from lightpen.measuring import ImageFiles
 from lightpen.observations import save_observations
 from lightpen.points_io import read_points_csv
-from lightpen.target import save_target
+from lightpen.target import load_target, save_target
 
 from .measure_scenes import PAIRS, rendered_run, run_measure, true_distance
 
@@ -290,3 +290,27 @@ def test_genicam_without_harvesters(run_files, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "harvesters.core", None)
     with pytest.raises(InputError, match="pip install harvesters"):
         _run("--genicam", tmp_path / "p.cti", *_base(run_files))
+
+
+def test_led_diameter_from_the_target_file(run_files, tmp_path):
+    # the calibrated target carrying led_diameter corrects as --led-diameter does
+    folder = run_files[0]
+    with_size = tmp_path / "calibrated5.yaml"
+    target = load_target(folder / "calibrated.yaml")
+    save_target(target.with_led_diameter(5.0), with_size)  # RenderOptions' default LEDs
+
+    def tips(target_file, *extra):
+        out = tmp_path / "frames.csv"
+        argv = [folder / "frames", "--camera", folder / "camera.yaml", "--target", target_file,
+                "--out", out, "--force", *extra]  # fmt: skip
+        assert _run(*argv) == 0
+        return read_points_csv(out).points
+
+    from_file = tips(with_size)
+    by_flag = tips(folder / "calibrated.yaml", "--led-diameter", "5")
+    uncorrected = tips(with_size, "--no-perspective-correction")
+    assert np.array_equal(from_file, by_flag)
+    # the offsets are <= 0.005 px (12 px spots of 5 mm LEDs at 1700 mm, f = 4000 px): 0.002 mm
+    # at the LEDs, a few times that at the tip (measured 0.0013 mm); above the 1e-5 mm of a CSV cell
+    shift = np.abs(uncorrected - from_file).max()
+    assert 1e-5 < shift < 0.05, shift
