@@ -22,6 +22,9 @@ against the renderer's truth: frames identified, wrong identities (a reported LE
 2 px from its true centre), largest centre error. Targets (issue 4): at least 200 frames/s and
 at most 4x minMaxLoc.
 
+Last, a frame from scratch stage by stage: background statistics, the scan for candidate
+windows, labelling and centring, identification, each timed alone beside minMaxLoc.
+
 Run: ``.venv/bin/python benchmarks/detect_throughput.py [--repeat 5] [--seed 0]``.
 """
 
@@ -39,7 +42,8 @@ import time  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from lightpen.detect import DetectOptions, FrameDetector, detect_frame  # noqa: E402
+from lightpen.detect import DetectOptions, FrameDetector, detect_frame, identify  # noqa: E402
+from lightpen.detect.spots import background_stats, candidate_windows, find_spots  # noqa: E402
 from lightpen.simulate import PoseSpec, preset, simulate_session  # noqa: E402
 from lightpen.simulate.render import RenderOptions, render_session  # noqa: E402
 
@@ -151,6 +155,35 @@ def main() -> None:
             print(f"{name:<8} {label:<34} {1e3 * t:>9.2f} {1 / t:>9.0f} {t / base:>12.1f}  "
                   f"{targets:<8}  {check}")  # fmt: skip
     print(f"targets: >= {FPS_TARGET:.0f} frames/s, <= {RATIO_TARGET:.0f}x minMaxLoc")
+    _breakdown(sequences["pivot"], tgt, cam, fast, args.repeat)
+
+
+def _breakdown(frames, tgt, cam, opt, repeat: int) -> None:
+    """Where a frame from scratch spends its time: each stage timed alone over the same frames
+    (best of ``repeat``), side by side with minMaxLoc; run alone, each stage finds the caches
+    warmer than inside detect_frame, so the stages add up to less than the whole."""
+    images = [img for img, _ in frames]
+    spots = [find_spots(img, opt) for img in images]
+    stats = [s.stats for s in spots]
+    stages = [
+        ("cv2.minMaxLoc", lambda: [cv2.minMaxLoc(img) for img in images]),
+        ("background statistics", lambda: [background_stats(img, opt) for img in images]),
+        ("scan for candidate windows", lambda: [
+            candidate_windows(img, st.threshold, opt) for img, st in zip(images, stats)]),
+        ("scan + labelling + centring", lambda: [
+            find_spots(img, opt, stats=st) for img, st in zip(images, stats)]),
+        ("identification", lambda: [identify(sp.xy, tgt, cam, opt) for sp in spots]),
+        ("detect_frame (all of it)", lambda: [detect_frame(img, tgt, cam, opt) for img in images]),
+    ]  # fmt: skip
+    best = [np.inf] * len(stages)
+    for _ in range(repeat):
+        for k, (_, fn) in enumerate(stages):
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], (time.perf_counter() - t0) / len(images))
+    print("a frame from scratch, stage by stage (pivot sequence, each stage alone):")
+    for (label, _), t in zip(stages, best):
+        print(f"  {label:<30} {1e3 * t:6.3f} ms  {t / best[0]:5.2f}x minMaxLoc")
 
 
 if __name__ == "__main__":
