@@ -270,6 +270,48 @@ def line_maps(
     return counts[injective][:keep], assign[injective][:keep]
 
 
+_WHOLE_RATIOS: dict = {}
+
+
+def whole_line(
+    Q: np.ndarray, members: np.ndarray, s: np.ndarray, tol: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bar's L LEDs on a line of exactly L spots, in order or reversed, if that fits.
+
+    The shortcut of :func:`line_maps` for the common case (every bar LED seen, no extra spot on
+    its line): a view of the bar keeps or reverses its order, so the only assignments that use
+    every spot are those two. Each is kept if the 1D projective map through its first, middle
+    and last pairs predicts every LED within ``tol`` of its spot.
+
+    Returns
+    -------
+    (counts, assignments) as :func:`line_maps`, or None if neither order fits.
+    """
+    L = len(s)
+    mid = L // 2
+    key = s.tobytes()
+    if key not in _WHOLE_RATIOS:
+        s1, s2, s3 = s[0], s[mid], s[-1]
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0 / 0 at s3
+            _WHOLE_RATIOS[key] = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))
+    ratio = _WHOLE_RATIOS[key]
+    c, u, _ = _principal_axes(Q[members])
+    t = (Q[members] - c) @ u
+    members = members[t.argsort()]
+    t = np.sort(t)
+    T = np.stack([t, t[::-1]])  # (2, L): the spots of LEDs 1..L, in order and reversed
+    t1, t2, t3 = T[:, :1], T[:, mid : mid + 1], T[:, -1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = ratio * ((t2 - t1) / (t2 - t3))
+        pred = (t1 - k * t3) / (1.0 - k)
+    pred[:, -1] = T[:, -1]  # 0 / 0 in the closed form
+    fits = (np.abs(pred - T) <= tol).all(axis=1)
+    if not fits.any():
+        return None
+    assign = np.stack([members, members[::-1]])[fits]
+    return np.full(len(assign), L), assign
+
+
 def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Batched homographies from 4 correspondences.
 
@@ -395,7 +437,8 @@ def bar_hypotheses(
     line_tol: float,
     match_tol: float,
     facing: str,
-) -> list[tuple[int, np.ndarray]]:
+    whole_lines: bool = False,
+) -> tuple[list[tuple[int, np.ndarray]], int, bool]:
     """Starting assignments for a bar target (see the module notes), best first.
 
     Parameters
@@ -408,25 +451,35 @@ def bar_hypotheses(
     line_tol, match_tol : float
         In the units of Q.
     facing : str
+    whole_lines : bool
+        A line of exactly as many spots as the bar has LEDs, fitted by them all in order or
+        reversed (:func:`whole_line`), proposes only those: the hypotheses that assign every
+        LED, the others left out. The caller must search again without it unless it verifies
+        an assignment of every LED.
 
     Returns
     -------
     hypotheses : list of (count, assignment of shape (N,))
     bar_count : int
         Most bar LEDs matched on one image line (0 if no line of 4 spots matches the bar).
+    shortcut : bool
+        A whole line was taken.
     """
     m = len(Q)
     xy = leds[:, :2]
-    maps = [
-        line_maps(Q, members, layout.s, match_tol, keep=12)
-        for members in line_sets(Q, line_tol, 4)[:6]
-    ]
+    maps, shortcut = [], False
+    for members in line_sets(Q, line_tol, 4)[:6]:
+        whole = None
+        if whole_lines and len(members) == len(layout.s):
+            whole = whole_line(Q, members, layout.s, match_tol)
+        shortcut |= whole is not None
+        maps.append(whole if whole is not None else line_maps(Q, members, layout.s, match_tol, 12))
     if len(maps) > 1:
         counts, on_line = np.concatenate([c for c, _ in maps]), np.vstack([a for _, a in maps])
     elif maps:
         counts, on_line = maps[0]
     if not maps or len(counts) == 0 or len(layout.off) < 2:
-        return [], 0
+        return [], 0, shortcut
     best_line = int(counts.max())
     on_line = on_line[counts >= best_line - 1]  # (h, L) spots
     # The first and last bar LEDs found (their spots e1, e2), and the spots free in each.
@@ -458,13 +511,13 @@ def bar_hypotheses(
         ok2 = ok2 & (side * tab.side2[:, first, last, None] > 0)
     k, h, p, q = np.nonzero(ok1[..., None] & ok2[..., None, :] & _off_diagonal(m))
     if len(h) == 0:
-        return [], best_line
+        return [], best_line, shortcut
     row = (k, first[h], last[h])
     spots4 = np.empty((len(h), 4), np.intp)
     spots4[:, 0], spots4[:, 1], spots4[:, 2], spots4[:, 3] = e1[h], e2[h], p, q
     H, det = homographies_from_basis(tab.inverse[row], tab.det[row], Q[spots4])
     counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det, tab.homogeneous)
-    return _best(counts, D2, match_tol, 5, 24), best_line
+    return _best(counts, D2, match_tol, 5, 24), best_line, shortcut
 
 
 @dataclass(frozen=True)

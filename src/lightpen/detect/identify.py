@@ -297,6 +297,28 @@ def _not_redundant(geo: _Geometry, v: _Verified) -> str:
     )
 
 
+def _search(geo: _Geometry, hyps, Q: np.ndarray) -> dict[bytes, _Verified]:
+    """Verify the hypotheses (count, assignment), most LEDs first; those that agree with an
+    assignment already verified are skipped (they would verify to the same), and the search
+    stops once a hypothesis' count is below what re-assignment can lift to the best verified
+    count."""
+    verified: dict[bytes, _Verified] = {}
+    tried = set()
+    best_count = 0
+    for count, start in hyps:
+        if count + 1 < best_count:
+            break
+        key = start.tobytes()
+        if key in tried or any(not _conflict(start, w.assign) for w in verified.values()):
+            continue
+        tried.add(key)
+        v = _verify(geo, start, Q)
+        if v is not None:
+            verified.setdefault(v.assign.tobytes(), v)
+            best_count = max(best_count, v.count)
+    return verified
+
+
 def identify(
     spots_xy: np.ndarray,
     target: Target,
@@ -359,8 +381,20 @@ def identify(
                 return accepted(v, True)
 
     layout = geo.layout
-    if layout.line.size >= 4 and layout.off.size >= 2 and geo.planar:
-        hyps, bar = bar_hypotheses(target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing)
+    bar_target = layout.line.size >= 4 and layout.off.size >= 2 and geo.planar
+    if bar_target:
+        # First with the shortcut for whole lines (every LED seen: the common case); searched
+        # again in full unless that verifies an assignment of every LED (any rival of one
+        # assigns the whole bar too, so the shortcut proposes it as well).
+        hyps, bar, shortcut = bar_hypotheses(
+            target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing, whole_lines=True
+        )
+        verified = _search(geo, hyps, Q)
+        if shortcut and not any(v.count == n for v in verified.values()):
+            hyps, bar, _ = bar_hypotheses(
+                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing
+            )
+            verified = _search(geo, hyps, Q)
         if bar:
             none = (
                 f"found {bar} of the bar's {layout.line.size} LEDs on a line, but not two "
@@ -371,25 +405,9 @@ def identify(
     else:
         hyps = basis_hypotheses(target.leds, layout, Q, geo.match_tol, geo.facing)
         none = "no arrangement of the spots fits the target's geometry"
+        verified = _search(geo, hyps, Q)
     if not hyps:
         return rejected(none)
-
-    verified: dict[bytes, _Verified] = {}
-    tried = set()
-    best_count = 0
-    for count, start in hyps:
-        # Sorted by the homography's count: stop once it is below what re-assignment can lift
-        # to the best verified count.
-        if count + 1 < best_count:
-            break
-        key = start.tobytes()
-        if key in tried or any(not _conflict(start, w.assign) for w in verified.values()):
-            continue  # agrees with a verified assignment: it would verify to the same
-        tried.add(key)
-        v = _verify(geo, start, Q)
-        if v is not None:
-            verified.setdefault(v.assign.tobytes(), v)
-            best_count = max(best_count, v.count)
     if not verified:
         return rejected(none + " (no assignment passes the reprojection check)")
     ranked = sorted(verified.values(), key=lambda v: (-v.count, v.rms))
