@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 import cv2
 import numpy as np
@@ -251,3 +252,36 @@ def test_seeding_with_the_last_pose_gives_the_cold_answer():
         assert np.array_equal(seeded.index, cold.index)
         # The same minimum from either start: residuals agree to 1e-4 px.
         assert seeded.rms_px == pytest.approx(cold.rms_px, abs=1e-4)
+
+
+def test_whole_line_shortcut_gives_the_full_search_answer(monkeypatch):
+    # Identification first proposes only the two whole assignments of a line holding exactly
+    # the bar's 6 LEDs, and searches in full unless that verifies every LED. Over frames with
+    # occlusions (an LED off the bar hidden: the shortcut applies, then falls back), distractors
+    # near the bar and, without a camera, facing "any" (the bar's skew mirror symmetry makes a
+    # rival of every assignment: ambiguous), both give the same answer: the same spot for every
+    # LED, or the same reason.
+    # (the package exports a function of the same name)
+    ident_module = importlib.import_module("lightpen.detect.identify")
+    full = ident_module.bar_hypotheses
+    rng = np.random.default_rng(21)
+    cases = []
+    for occlude, n_distractors, facing, with_camera in (
+        (0.0, 0, "+z", True), (0.2, 0, "+z", True), (0.1, 6, "+z", True), (0.0, 2, "any", False)
+    ):  # fmt: skip
+        s = _scene(rng)
+        opt = DetectOptions(facing=facing)
+        cam = s.spec.camera if with_camera else None
+        for pts in s.truth.points:
+            P, _ = _spots(rng, pts, occlude=occlude, n_distractors=n_distractors,
+                          camera=s.spec.camera)  # fmt: skip
+            cases.append((P, s.spec.target, cam, opt))
+    quick = [identify(P, tgt, cam, opt) for P, tgt, cam, opt in cases]
+    monkeypatch.setattr(
+        ident_module, "bar_hypotheses", lambda *a, whole_lines=False: full(*a, whole_lines=False)
+    )
+    slow = [identify(P, tgt, cam, opt) for P, tgt, cam, opt in cases]
+    assert sum(r.ok for r in quick) > len(cases) // 2
+    assert any(r.reason and r.reason.startswith("ambiguous") for r in quick)
+    for a, b in zip(quick, slow):
+        assert np.array_equal(a.index, b.index) and a.reason == b.reason
