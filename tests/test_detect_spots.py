@@ -8,7 +8,13 @@ import pytest
 from scipy.optimize import least_squares
 
 from lightpen.detect import DetectOptions, FrameRejected, background_stats, find_spots
-from lightpen.detect.centroid import _levenberg_marquardt, batch_moments, disc_model
+from lightpen.detect.centroid import (
+    _disc_levenberg_marquardt,
+    batch_moments,
+    disc_model,
+    fit_disc,
+    fit_discs,
+)
 from lightpen.simulate.render import RenderOptions, render_session
 
 from .render_scenes import clear_of_border, small_session
@@ -241,7 +247,38 @@ def test_disc_fit_reaches_scipys_minimum(session):
         gy, gx = np.mgrid[0:19, 0:19].astype(float)
         fun, jac = disc_model(gx.ravel(), gy.ravel(), patch.ravel())
         p0 = np.array([9.0, 9.0, patch.max() - 10, 10.0, np.log(1 / 3.5), 0.0, np.log(1 / 3.5), 0])
-        ours, ok = _levenberg_marquardt(fun, jac, p0, max_nfev=400)
+        XY1 = np.stack([gx.ravel(), gy.ravel(), np.ones(gx.size)])[None]
+        Z = patch.reshape(1, -1)
+        ours, ok = _disc_levenberg_marquardt(XY1, Z, np.ones_like(Z), p0[None], max_nfev=400)
         ref = least_squares(fun, p0, jac=jac, method="lm", x_scale="jac", max_nfev=400)
-        assert ok and ref.success
-        assert np.hypot(*(ours[:2] - ref.x[:2])) < 1e-6
+        assert ok[0] and ref.success
+        assert np.hypot(*(ours[0, :2] - ref.x[:2])) < 1e-6
+
+
+def test_batched_disc_fits_match_one_spot_at_a_time(session):
+    # fit_discs fits spots of different sizes (zero-padded patches, padded pixel lists) in one
+    # batch; each spot takes the steps it takes alone: only the grouping of its sums differs
+    # (relative 1e-16), so the centres agree to 1e-9 px (the fits stop at relative changes of
+    # 1e-8, far above that). A spot without valid pixels (all saturated) does in the batch what
+    # it does alone.
+    _, image, _ = render_session(session, RenderOptions(), rng=6)[0]
+    spots = find_spots(image, DetectOptions(centring="centroid"))
+    sizes = [17, 21, 25, 19, 23]
+    K, hmax = len(sizes), max(sizes)
+    P = np.zeros((K, hmax, hmax))
+    V = np.zeros((K, hmax, hmax), bool)
+    x0, y0, bg, mom = np.empty(K), np.empty(K), np.empty(K), np.empty((K, 3))
+    alone = []
+    for k, ((x, y), m) in enumerate(zip(spots.xy, sizes)):
+        i, j = int(round(y)) - m // 2, int(round(x)) - m // 2
+        patch = image[i : i + m, j : j + m].astype(float)
+        valid = np.ones((m, m), bool) if k != 3 else np.zeros((m, m), bool)
+        x0[k], y0[k] = x - j + 0.3, y - i - 0.2
+        bg[k], mom[k] = float(np.median(patch[0])), (12.0, 0.5, 11.0)
+        P[k, :m, :m], V[k, :m, :m] = patch, valid
+        alone.append(fit_disc(patch, valid, x0[k], y0[k], bg[k], tuple(mom[k])))
+    bx, by, bok = fit_discs(P, V, x0, y0, bg, mom, sizes=np.array([sizes, sizes]).T)
+    for k, (ax, ay, aok) in enumerate(alone):
+        assert bok[k] == aok
+        assert np.hypot(bx[k] - ax, by[k] - ay) < 1e-9
+    assert bok.sum() >= K - 1

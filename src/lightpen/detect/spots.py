@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .centroid import batch_moments, fit_disc, fit_gauss, ring_background
+from .centroid import batch_moments, fit_discs, fit_gauss, ring_background
 from .options import DetectOptions
 
 __all__ = [
@@ -578,15 +578,22 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
         dropped[reason] = dropped.get(reason, 0) + n
     idx = np.flatnonzero(good & ~streak)
     xs, ys, ok = x[idx], y[idx], np.ones(len(idx))
-    if options.centring != "centroid":
-        fit = fit_gauss if options.centring == "gauss" else fit_disc
+    if options.centring == "disc" and len(idx):
+        # All the spots in one batched fit (a patch's region and padding outside its own h x w
+        # are empty: the region reaches margin_px, less than the patch's border, past the spot).
+        Pi = P[:, idx]
+        valid = (region[:, idx] > 0) & (Pi < sat)
+        moments = np.column_stack([cxx[idx], cxy[idx], cyy[idx]])
+        xs, ys, ok = fit_discs(Pi.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg[idx],
+                               moments, sizes=meta[idx, 2:4])  # fmt: skip
+    elif options.centring == "gauss":
         for j, i in enumerate(idx.tolist()):
             h, w = int(meta[i, 2]), int(meta[i, 3])
             patch = P[:h, i, :w].astype(np.float64)
             valid = (region[:h, i, :w] > 0) & (patch < sat)
             moments = (float(cxx[i]), float(cxy[i]), float(cyy[i]))
-            xs[j], ys[j], ok[j] = fit(patch, valid, float(xs[j]), float(ys[j]), float(bg[i]),
-                                      moments)  # fmt: skip
+            xs[j], ys[j], ok[j] = fit_gauss(patch, valid, float(xs[j]), float(ys[j]),
+                                            float(bg[i]), moments)  # fmt: skip
     m = meta[idx]
     return np.column_stack(
         [xs + m[:, 0], ys + m[:, 1], m[:, 4], peak[idx], flux[idx], nsat[idx], elong[idx],
