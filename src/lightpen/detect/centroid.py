@@ -231,39 +231,45 @@ def fit_discs(
         return x0.copy(), y0.copy(), np.zeros(0, bool)
     bg = np.asarray(background, dtype=np.float64)
     s0 = max(float(sigma0), 0.3)
-    # Starting ellipse from the second moments less the blur's (as fit_gauss, spot by spot).
+    # Starting ellipse: the second moments less the blur's, eigenvalues raised to 0.25 px^2
+    # (as fit_gauss), in closed form for 2 x 2 matrices (eigh only for the spots it changes).
     mom = np.asarray(moments, dtype=np.float64)
-    C = np.stack([mom[:, 0], mom[:, 1], mom[:, 1], mom[:, 2]], axis=1).reshape(K, 2, 2)
-    C = C - s0 * s0 * np.eye(2)
-    evals, evecs = np.linalg.eigh(C)
-    C = (evecs * np.maximum(evals, 0.25)[:, None, :]) @ evecs.transpose(0, 2, 1)
-    # A uniform ellipse {A w : |w| <= 1} has second moments A A^T / 4.
-    L = np.linalg.cholesky(np.linalg.inv(4.0 * C))  # M = L^T upper triangular, M^T M = Q
+    a, b, d = mom[:, 0] - s0 * s0, mom[:, 1].copy(), mom[:, 2] - s0 * s0
+    low = 0.5 * (a + d) - np.hypot(0.5 * (a - d), b)  # smaller eigenvalue
+    clip = ~(low >= 0.25)
+    if clip.any():
+        C = np.stack([a, b, b, d], axis=1).reshape(K, 2, 2)[clip]
+        evals, evecs = np.linalg.eigh(C)
+        C = (evecs * np.maximum(evals, 0.25)[:, None, :]) @ evecs.transpose(0, 2, 1)
+        a[clip], b[clip], d[clip] = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
+    # A uniform ellipse {A w : |w| <= 1} has second moments A A^T / 4: M^T M = (4 C)^-1, M
+    # upper triangular (the transposed Cholesky factor).
+    det = 4.0 * (a * d - b * b)
+    m11 = np.sqrt(d / det)
+    m12 = -b / det / m11
+    m22 = np.sqrt(a / det - m12 * m12)
     amp = patches.max(axis=(1, 2)).astype(np.float64) - bg
-    p0 = np.column_stack(
-        [x0, y0, amp, bg, np.log(L[:, 0, 0]), L[:, 1, 0], np.log(L[:, 1, 1]),
-         np.full(K, np.log(s0))]
-    )  # fmt: skip
-    # The valid pixels of each spot in row-major order, padded to a common count (the padding
-    # repeats the spot's first pixel, with weight 0).
-    k, py, px = np.nonzero(valid)
-    counts = np.bincount(k, minlength=K)
+    p0 = np.column_stack([x0, y0, amp, bg, np.log(m11), m12, np.log(m22), np.full(K, np.log(s0))])
+    # The valid pixels of each spot in row-major order, padded to a common count n: the
+    # padding repeats the spot's first pixel, with weight 0.
+    counts = np.count_nonzero(valid, axis=(1, 2))
     n = max(int(counts.max()), 1)
-    starts = np.cumsum(counts) - counts
-    rank = np.arange(len(k)) - np.repeat(starts, counts)
-    first = np.minimum(starts, max(len(k) - 1, 0))
-    XY1 = np.ones((K, 3, n))
-    Z = np.zeros((K, n))
-    W = np.zeros((K, n))
-    if len(k):
-        has, f = counts > 0, first[counts > 0]
-        XY1[has, 0] = px[f][:, None]
-        XY1[has, 1] = py[f][:, None]
-        Z[has] = patches[k[f], py[f], px[f]][:, None]
-        XY1[k, 0, rank] = px
-        XY1[k, 1, rank] = py
-        Z[k, rank] = patches[k, py, px]
-        W[k, rank] = 1.0
+    slot = np.arange(n) < counts[:, None]  # (K, n)
+    XY1 = np.empty((K, 3, n))
+    gx, gy = _grid_xy(h, w)
+    XY1[:, 0][slot] = np.broadcast_to(gx, (K, h, w))[valid]
+    XY1[:, 1][slot] = np.broadcast_to(gy, (K, h, w))[valid]
+    XY1[:, 2] = 1.0
+    Z = np.empty((K, n))
+    Z[slot] = patches[valid]
+    if not slot.all():
+        pad = ~slot
+        pad[counts == 0] = False  # no pixel at all: the fit fails on its singular equations
+        XY1[:, 0:2][:, :, 0][counts == 0] = 0.0
+        Z[counts == 0] = 0.0
+        for a in (XY1[:, 0], XY1[:, 1], Z):
+            np.copyto(a, a[:, :1], where=pad)
+    W = slot.astype(np.float64)
     p, converged = _disc_levenberg_marquardt(XY1, Z, W, p0, max_nfev=50 * 8)
     if sizes is None:
         sizes = np.tile([h, w], (K, 1))
@@ -274,6 +280,17 @@ def fit_discs(
         & (x >= 0) & (x <= sizes[:, 1] - 1) & (y >= 0) & (y <= sizes[:, 0] - 1)
     )  # fmt: skip
     return np.where(ok, x, x0), np.where(ok, y, y0), ok
+
+
+_GRIDS: dict = {}
+
+
+def _grid_xy(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel columns and rows of an (h, w) patch, float64 (computed once per size)."""
+    if (h, w) not in _GRIDS:
+        gy, gx = np.mgrid[0:h, 0:w].astype(np.float64)
+        _GRIDS[(h, w)] = gx, gy
+    return _GRIDS[(h, w)]
 
 
 def disc_model(X: np.ndarray, Y: np.ndarray, Z: np.ndarray):
@@ -296,15 +313,18 @@ def disc_model(X: np.ndarray, Y: np.ndarray, Z: np.ndarray):
     Zb = np.asarray(Z, dtype=np.float64)[None]
     W = np.ones_like(Zb)
 
+    work = _DiscWork(1, len(X))
+    work.J[3] = W
+
     def fun(p):
-        return _disc_residual(np.asarray(p, dtype=np.float64)[None], XY1, Zb, W)[0][0]
+        r, _ = _disc_residual(np.asarray(p, dtype=np.float64)[None], XY1, Zb, W, work)
+        return r[0].copy()
 
     def jac(p):
-        p = np.asarray(p, dtype=np.float64)[None]
-        _, terms = _disc_residual(p, XY1, Zb, W)
-        with np.errstate(divide="ignore", invalid="ignore"):  # |v| = 0: set to 0 below
-            J = _disc_jacobian(terms, W)[:, 0]
-        return (J * _disc_scale(p)[0][:, None]).T
+        _, terms = _disc_residual(np.asarray(p, dtype=np.float64)[None], XY1, Zb, W, work)
+        with np.errstate(divide="ignore", invalid="ignore"):  # |v| = 0: set to 0 in there
+            J = _disc_jacobian(terms, W, work)[:, 0]
+        return (J * terms[-1][0][:, None]).T
 
     return fun, jac
 
@@ -312,127 +332,127 @@ def disc_model(X: np.ndarray, Y: np.ndarray, Z: np.ndarray):
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
-def _disc_residual(
-    p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray, T: np.ndarray | None = None
-):
+class _DiscWork:
+    """Buffers of one batched disc fit of up to K spots of n pixels, reused by every
+    evaluation: a fresh (K, n) array costs NumPy about as much again as the operation that
+    fills it. Each (K, n) term is a contiguous block (NumPy is twice as fast on those as on
+    rows of a (K, m, n) array); a fit with fewer spots left uses the first rows of each."""
+
+    def __init__(self, K: int, n: int):
+        self.T = np.empty((6, K, n))  # ux, uy, wx, wy, vx, vy
+        self.S = np.empty((7, K, n))  # rho, |v|, G, dist, z, Phi(z), residual
+        self.Q = np.empty((4, K, n))  # Jacobian scratch
+        self.R = np.empty((4, K, n))  # beta w, gamma v
+        self.k = np.empty((2, K, n))
+        self.J = np.empty((8, K, n))  # row 3 (d/db): the weights, set by the caller
+        self.E = np.tile(np.eye(2, 3), (K, 1, 1))  # [I, -c]
+        self.L = np.tile(np.eye(6, 2), (K, 1, 1))  # [I; M; M^T M]
+        self.Ek = np.tile(np.eye(2, 4), (K, 1, 1))  # [I, M]
+        self.Mt = np.zeros((K, 2, 2))  # -M^T
+        self.D = np.ones((K, 8))
+
+
+def _disc_residual(p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray, work):
     """Residuals of K spots' disc models, shape (K, n) (zero where ``W`` is), and the terms
-    their Jacobian reuses.
+    their Jacobian reuses, in the first K rows of ``work``'s buffers (:class:`_DiscWork`).
 
     ``p`` (K, 8) as :func:`disc_model`; ``XY1`` (K, 3, n): each spot's pixel columns, rows and
-    ones; ``Z``, ``W`` (K, n): pixel values and weights (1, or 0 in the padding); ``T`` (6, K,
-    n): room for the six terms linear in the pixel position (u, w = M u and v = M^T w), all
-    from one matrix product with ``XY1``. Each term is a contiguous (K, n) block (NumPy is
-    twice as fast on those as on rows of a (K, 6, n) array). The normal CDF is computed once,
-    for the residual and the Jacobian.
+    ones; ``Z``, ``W`` (K, n): pixel values and weights (1, or 0 in the padding). The six
+    terms linear in the pixel position (u, w = M u and v = M^T w) come from one matrix
+    product with ``XY1``; the normal CDF is computed once, for the residual and the Jacobian.
+    The terms end with the factors, shape (K, 8), turning :func:`_disc_jacobian`'s rows into
+    the Jacobian's.
     """
-    K, n = Z.shape
-    cx, cy = p[:, 0], p[:, 1]
-    m11, m12, m22 = np.exp(p[:, 4]), p[:, 5], np.exp(p[:, 6])
-    one, zero = np.ones(K), np.zeros(K)
-    ox, oy = m11 * cx + m12 * cy, m22 * cy  # w = M (pixel) - (ox, oy)
-    q12, q22 = m11 * m12, m12 * m12 + m22 * m22  # M^T M = [[m11^2, q12], [q12, q22]]
-    B = np.stack(
-        [one, zero, -cx,
-         zero, one, -cy,
-         m11, m12, -ox,
-         zero, m22, -oy,
-         m11 * m11, q12, -m11 * ox,
-         q12, q22, -(m12 * ox + m22 * oy)],
-        axis=1,
-    ).reshape(K, 6, 3)  # fmt: skip
-    if T is None:
-        T = np.empty((6, K, n))
-    np.matmul(B, XY1, out=T.transpose(1, 0, 2))  # ux, uy, wx, wy, vx, vy
-    rho = np.multiply(T[2], T[2])
-    rho += np.square(T[3])
+    K = len(p)
+    T, S = work.T[:, :K], work.S[:, :K]
+    rho, nv, G, dist, z, phi, r = S
+    e = np.exp(p[:, 4:8])  # m11, (exp m12: unused), m22, s
+    m11, m12, m22, s = e[:, 0], p[:, 5], e[:, 2], e[:, 3]
+    # [u; w; v] = [I; M; M^T M] [I, -c] [x; y; 1].
+    E, L = work.E[:K], work.L[:K]
+    np.negative(p[:, :2], out=E[:, :, 2])
+    L[:, 2, 0], L[:, 2, 1], L[:, 3, 1] = m11, m12, m22
+    np.matmul(L[:, 2:4].transpose(0, 2, 1), L[:, 2:4], out=L[:, 4:6])
+    np.matmul(L @ E, XY1, out=T.transpose(1, 0, 2))
+    np.multiply(T[2], T[2], out=rho)
+    rho += np.multiply(T[3], T[3], out=G)
     np.sqrt(rho, out=rho)
     rho += 1e-12
-    nv = np.multiply(T[4], T[4])
-    nv += np.square(T[5])
+    np.multiply(T[4], T[4], out=nv)
+    nv += np.multiply(T[5], T[5], out=G)
     np.sqrt(nv, out=nv)  # |v|
-    G = np.divide(nv, rho)
+    np.divide(nv, rho, out=G)
     G += 1e-12
-    dist = np.subtract(1.0, rho)
+    np.subtract(1.0, rho, out=dist)
     dist /= G
-    z = dist / np.exp(p[:, 7:8])
-    phi = ndtr(z)
-    r = phi * p[:, 2:3]
+    np.divide(dist, s[:, None], out=z)
+    ndtr(z, out=phi)
+    np.multiply(phi, p[:, 2:3], out=r)
     r += p[:, 3:4]
     r -= Z
     r *= W
-    return r, (T, rho, nv, G, dist, z, phi, m11, m12, m22)
+    # Spot-wide factors of the Jacobian's rows (see _disc_jacobian); columns 2, 3 stay 1.
+    D = work.D[:K]
+    c = p[:, 2] * -_INV_SQRT_2PI  # d model / d z = c gauss
+    cs = np.divide(c, s, out=D[:, 0])
+    D[:, 1], D[:, 5], D[:, 7] = cs, cs, c
+    np.multiply(cs, m11, out=D[:, 4])
+    np.multiply(cs, m22, out=D[:, 6])
+    return r, (T, S, m11, m12, m22, D)
 
 
-def _disc_scale(p: np.ndarray) -> np.ndarray:
-    """Factors, shape (K, 8), turning :func:`_disc_jacobian`'s rows into the Jacobian's."""
-    c = -p[:, 2] * _INV_SQRT_2PI  # d model / d z = c gauss
-    m11, m22, s = np.exp(p[:, 4]), np.exp(p[:, 6]), np.exp(p[:, 7])
-    cs, one = c / s, np.ones(len(p))
-    return np.stack([cs, cs, one, one, cs * m11, cs, cs * m22, c], axis=1)
-
-
-def _disc_jacobian(terms, W: np.ndarray, J: np.ndarray | None = None) -> np.ndarray:
-    """The disc models' Jacobians (see :func:`disc_model`) up to a factor per row and spot
-    (:func:`_disc_scale`), shape (8, K, n) (written in ``J`` if given): a contiguous (K, n)
-    block per parameter, zero in the padding.
+def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
+    """The disc models' Jacobians (see :func:`disc_model`) up to the factor per row and spot
+    in ``terms[-1]``, shape (8, K, n): a contiguous (K, n) block per parameter, zero in the
+    padding, in ``work.J`` (whose row 3 must hold ``W`` already).
 
     Spot-wide factors (amplitude, blur, m11, m22) are left to the 8 x 8 normal equations, and
-    the sums over per-pixel terms with per-spot coefficients are done by a small matrix
-    product: fewer passes over the pixels.
+    the sums over per-pixel terms with per-spot coefficients are done by small matrix
+    products: fewer passes over the pixels. To be called under ``np.errstate(divide="ignore",
+    invalid="ignore")`` (at ``v = 0`` a 0 / 0 is then set to 0).
     """
-    T, rho, nv, G, dist, z, phi, m11, m12, m22 = terms
-    K, n = rho.shape
-    if J is None:
-        J = np.empty((8, K, n))
-    q = np.multiply(z, z)
-    q *= -0.5
+    T, S, m11, m12, m22, _ = terms
+    rho, nv, G, dist, z, phi, _ = S
+    K = len(m11)
+    J, R, k = work.J[:, :K], work.R[:, :K], work.k[:, :K]
+    q, inv, beta, gamma = work.Q[:, :K]
+    np.multiply(z, -0.5, out=q)
+    q *= z
     np.exp(q, out=q)
     q *= W  # gauss, zero in the padding
     np.multiply(q, z, out=J[7])
     np.multiply(phi, W, out=J[2])
-    J[3] = W
     q /= G  # alpha (up to the spot's factor)
     # beta = alpha (1 - dist G / rho) / rho = alpha (2 rho - 1) / rho^2, as dist G = 1 - rho.
-    inv = np.reciprocal(rho)
-    beta = np.subtract(2.0, inv)
+    np.reciprocal(rho, out=inv)
+    np.subtract(2.0, inv, out=beta)
     beta *= inv
     beta *= q
     # gamma = alpha dist / (|v| rho); at the ellipse's very centre v = 0 (and the profile is
     # flat there): no gradient.
-    gamma = np.multiply(q, dist)
+    np.multiply(q, dist, out=gamma)
     gamma /= np.multiply(nv, rho, out=inv)
     if not nv.all():
         gamma[nv == 0] = 0.0
-    R = np.empty((4, K, n))
     np.multiply(beta, T[2], out=R[0])  # beta w
     np.multiply(beta, T[3], out=R[1])
     np.multiply(gamma, T[4], out=R[2])  # gamma v
     np.multiply(gamma, T[5], out=R[3])
-    # k = beta w + M gamma v; d/dc = -M^T k.
-    zero, one = np.zeros(K), np.ones(K)
-    q12, q22 = m11 * m12, m12 * m12 + m22 * m22
-    Ck = np.stack(
-        [-m11, zero, -m11 * m11, -q12,
-         -m12, -m22, -q12, -q22,
-         one, zero, m11, m12,
-         zero, one, zero, m22],
-        axis=1,
-    ).reshape(K, 4, 4)  # fmt: skip
-    Rk = R.transpose(1, 0, 2)
-    np.matmul(Ck[:, :2], Rk, out=J[:2].transpose(1, 0, 2))  # d/dcx, d/dcy
-    k = np.empty((2, K, n))
-    np.matmul(Ck[:, 2:], Rk, out=k.transpose(1, 0, 2))
+    # k = beta w + M gamma v = [I, M] R; d/dc = -M^T k.
+    Ek, Mt = work.Ek[:K], work.Mt[:K]
+    Ek[:, 0, 2], Ek[:, 0, 3], Ek[:, 1, 3] = m11, m12, m22
+    np.negative(Ek[:, :, 2:].transpose(0, 2, 1), out=Mt)
+    np.matmul(Ek, R.transpose(1, 0, 2), out=k.transpose(1, 0, 2))
+    np.matmul(Mt, k.transpose(1, 0, 2), out=J[:2].transpose(1, 0, 2))
     # d/dm11 = m11 (ux k1 + gamma vx wx), d/dm12 = uy k1 + gamma vy wx,
-    # d/dm22 = m22 (uy k2 + gamma vy wy); m11 and m22 left to the scale.
-    tmp = np.multiply(R[2], T[2])
+    # d/dm22 = m22 (uy k2 + gamma vy wy); m11 and m22 left to the factors.
+    tmp = beta
     np.multiply(T[0], k[0], out=J[4])
-    J[4] += tmp
-    np.multiply(R[3], T[2], out=tmp)
+    J[4] += np.multiply(R[2], T[2], out=tmp)
     np.multiply(T[1], k[0], out=J[5])
-    J[5] += tmp
-    np.multiply(R[3], T[3], out=tmp)
+    J[5] += np.multiply(R[3], T[2], out=tmp)
     np.multiply(T[1], k[1], out=J[6])
-    J[6] += tmp
+    J[6] += np.multiply(R[3], T[3], out=tmp)
     return J
 
 
@@ -474,57 +494,52 @@ def _disc_levenberg_marquardt(
     K, n = Z.shape
     p_out = np.array(p0, dtype=np.float64)
     converged = np.zeros(K, bool)
-    T_all, J_all = np.empty((6, K, n)), np.empty((8, K, n))  # reused by every round
-    diag = np.arange(8)
+    work = _DiscWork(K, n)
     with np.errstate(all="ignore"):  # non-finite trial steps are rejected by their cost
-        r, terms = _disc_residual(p_out, XY1, Z, W, T_all)
+        r, terms = _disc_residual(p_out, XY1, Z, W, work)
         cost = np.einsum("kn,kn->k", r, r)
         live = np.flatnonzero(np.isfinite(cost))  # the others fail at their start
         p = p_out[live]
         if len(live) < K:
-            XY1, Z, W, r, cost = XY1[live], Z[live], W[live], r[live], cost[live]
-            terms = _disc_residual(p, XY1, Z, W, T_all[:, : len(live)])[1]
-        Kl = len(live)
-        need = np.ones(Kl, bool)  # spots needing the Jacobian at p
-        A, g, scale = np.empty((Kl, 8, 8)), np.empty((Kl, 8, 1)), np.empty((Kl, 8))
-        nfev, lam = np.ones(Kl, int), np.full(Kl, 1e-3)
+            XY1, Z, W, cost = XY1[live], Z[live], W[live], cost[live]
+            r, terms = _disc_residual(p, XY1, Z, W, work)
+        work.J[3, : len(live)] = W
+        need = np.ones(len(live), bool)  # spots needing the Jacobian at p
+        nfev, lam = np.ones(len(live), int), np.full(len(live), 1e-3)
         while len(live):
-            if need.any():
-                if need.all():
-                    pn, rn = p, r
-                    Jn = _disc_jacobian(terms, W, J_all[:, : len(live)])
-                else:  # after a rejected step (rare): the others only
-                    pn, rn = p[need], r[need]
-                    tn = tuple(t[:, need] if t.ndim == 3 else t[need] for t in terms)
-                    Jn = _disc_jacobian(tn, W[need])
-                D = _disc_scale(pn)
-                Jk = Jn.transpose(1, 0, 2)
-                An = Jk @ Jn.transpose(1, 2, 0)
-                An *= D[:, :, None]
-                An *= D[:, None, :]
-                gn = Jk @ rn[:, :, None]
-                gn *= -D[:, :, None]
-                A[need], g[need] = An, gn
-                scale[need] = np.sqrt(np.maximum(An[:, diag, diag], 1e-300))
+            if need.all():
+                J = _disc_jacobian(terms, W, work)
+                A, g, scale = _normal_equations(J, r, terms[-1])
+            elif need.any():  # after a rejected step (rare): the others only
+                T, S = terms[0][:, need], terms[1][:, need]
+                tn = (T, S) + tuple(t[need] for t in terms[2:])
+                sub = _DiscWork(len(T[0]), n)
+                sub.J[3] = W[need]
+                J = _disc_jacobian(tn, W[need], sub)
+                A[need], g[need], scale[need] = _normal_equations(J, r[need], tn[-1])
             M = A.copy()
-            M[:, diag, diag] *= 1.0 + lam[:, None]
+            M.reshape(-1, 64)[:, ::9] *= 1.0 + lam[:, None]
             step, solved = _solve_normal(M, g)
             p2 = p + step
-            r2, terms2 = _disc_residual(p2, XY1, Z, W, T_all[:, : len(live)])
+            r2, terms2 = _disc_residual(p2, XY1, Z, W, work)
             nfev += 1
             cost2 = np.einsum("kn,kn->k", r2, r2)
             accept = solved & (cost2 <= cost)  # False for NaN
-            small_step = np.linalg.norm(scale * step, axis=1) <= xtol * np.linalg.norm(
-                scale * p2, axis=1
+            ds, ps = scale * step, scale * p2
+            small_step = np.sqrt(np.einsum("ki,ki->k", ds, ds)) <= xtol * np.sqrt(
+                np.einsum("ki,ki->k", ps, ps)
             )
             small_gain = cost - cost2 <= ftol * cost
             lam = np.where(accept, np.maximum(lam / 10.0, 1e-12), lam * 10.0)
             # Stopped: converged (a small step or gain), no step lowers the cost (at the
             # minimum: converged), or out of evaluations (not converged).
-            done_conv = (accept & (small_step | small_gain)) | (~accept & (lam > 1e12))
+            done_conv = np.where(accept, small_step | small_gain, lam > 1e12)
             done = done_conv | (nfev >= max_nfev)
-            p = np.where(accept[:, None], p2, p)
-            cost = np.where(accept, cost2, cost)
+            if accept.all():
+                p, cost = p2, cost2
+            else:
+                p = np.where(accept[:, None], p2, p)
+                cost = np.where(accept, cost2, cost)
             # The residuals and terms are needed only where the step was accepted (for the
             # Jacobian there); a rejected spot keeps its normal equations.
             r, terms, need = r2, terms2, accept
@@ -532,23 +547,32 @@ def _disc_levenberg_marquardt(
                 p_out[live[done]] = p[done]
                 converged[live[done]] = done_conv[done]
                 keep = ~done
-                live = live[keep]
-                if not len(live):
+                live, m = live[keep], int(keep.sum())
+                if not m:
                     break
-                XY1, Z, W, r, p, cost = XY1[keep], Z[keep], W[keep], r[keep], p[keep], cost[keep]
+                XY1, Z, W, p, cost = XY1[keep], Z[keep], W[keep], p[keep], cost[keep]
                 A, g, scale, nfev, lam = A[keep], g[keep], scale[keep], nfev[keep], lam[keep]
                 need = need[keep]
-                if need.any():  # the kept spots' terms, moved to the front of the buffers
-                    terms = tuple(_front(t, keep, T_all) if t.ndim == 3 else t[keep] for t in terms)
+                work.J[3, :m] = W
+                # The kept spots' terms, moved to the front of the buffers.
+                T, S = terms[0], terms[1]
+                work.T[:, :m], work.S[:, :m] = T[:, keep], S[:, keep]
+                terms = (work.T[:, :m], work.S[:, :m]) + tuple(t[keep] for t in terms[2:])
+                r = work.S[6, :m]
     return p_out, converged
 
 
-def _front(T: np.ndarray, keep: np.ndarray, buf: np.ndarray) -> np.ndarray:
-    """``T[:, keep]`` (T a view of ``buf``'s first spots) written back at the front of
-    ``buf``."""
-    m = int(keep.sum())
-    buf[:, :m] = T[:, keep]
-    return buf[:, :m]
+def _normal_equations(J: np.ndarray, r: np.ndarray, D: np.ndarray):
+    """``A = J^T J``, ``g = -J^T r`` (shapes (K, 8, 8) and (K, 8, 1)) and the parameters'
+    scales ``sqrt(diag A)`` of K spots from their Jacobians ``D * J`` (``J`` (8, K, n) as
+    :func:`_disc_jacobian` gives it, ``D`` (K, 8) the factors)."""
+    Jk = J.transpose(1, 0, 2)
+    A = Jk @ J.transpose(1, 2, 0)
+    A *= D[:, :, None] * D[:, None, :]
+    g = Jk @ r[:, :, None]
+    g *= -D[:, :, None]
+    scale = np.sqrt(np.maximum(A.reshape(len(A), 64)[:, ::9], 1e-300))
+    return A, g, scale
 
 
 def _solve_normal(M: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
