@@ -10,11 +10,14 @@ top-left pixel).
   zero, so background noise does not bias it.
 * :func:`fit_gauss`: least-squares fit of an elliptical Gaussian plus a constant background.
 * :func:`fit_disc`: least-squares fit of a uniform ellipse with a Gaussian-blurred edge (an LED
-  disc seen at an angle, blurred by the lens) plus a constant background.
+  disc seen at an angle, blurred by the lens) plus a constant background; :func:`fit_discs`
+  fits all the spots of a frame at once.
 
 The fits are the maximum-likelihood centre under read-noise-limited (constant variance) noise,
-with saturated pixels left out (a clipped pixel only says "at least this bright"). They are
-written with SciPy's ``least_squares``: no library fits these spot models.
+with saturated pixels left out (a clipped pixel only says "at least this bright"); no library
+fits these spot models. The Gaussian is fitted with SciPy's ``least_squares``; the disc by a
+Levenberg-Marquardt written here, batched over the spots (``least_squares`` has no batched
+mode, and its per-call cost exceeds a spot's whole fit).
 """
 
 from __future__ import annotations
@@ -263,12 +266,11 @@ def fit_discs(
     Z = np.empty((K, n))
     Z[slot] = patches[valid]
     if not slot.all():
-        pad = ~slot
-        pad[counts == 0] = False  # no pixel at all: the fit fails on its singular equations
-        XY1[:, 0:2][:, :, 0][counts == 0] = 0.0
-        Z[counts == 0] = 0.0
-        for a in (XY1[:, 0], XY1[:, 1], Z):
-            np.copyto(a, a[:, :1], where=pad)
+        none = counts == 0  # a spot without pixels: padding (0, 0), value 0
+        XY1[none, :2, 0] = 0.0
+        Z[none, 0] = 0.0
+        for arr in (XY1[:, 0], XY1[:, 1], Z):
+            np.copyto(arr, arr[:, :1], where=~slot)
     W = slot.astype(np.float64)
     p, converged = _disc_levenberg_marquardt(XY1, Z, W, p0, max_nfev=50 * 8)
     if sizes is None:
@@ -341,9 +343,7 @@ class _DiscWork:
     def __init__(self, K: int, n: int):
         self.T = np.empty((6, K, n))  # ux, uy, wx, wy, vx, vy
         self.S = np.empty((7, K, n))  # rho, |v|, G, dist, z, Phi(z), residual
-        self.Q = np.empty((4, K, n))  # Jacobian scratch
-        self.R = np.empty((4, K, n))  # beta w, gamma v
-        self.k = np.empty((2, K, n))
+        self.Q = np.empty((4, K, n))  # Jacobian scratch, then beta w, gamma v
         self.J = np.empty((8, K, n))  # row 3 (d/db): the weights, set by the caller
         self.E = np.tile(np.eye(2, 3), (K, 1, 1))  # [I, -c]
         self.L = np.tile(np.eye(6, 2), (K, 1, 1))  # [I; M; M^T M]
@@ -404,7 +404,8 @@ def _disc_residual(p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray,
 def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
     """The disc models' Jacobians (see :func:`disc_model`) up to the factor per row and spot
     in ``terms[-1]``, shape (8, K, n): a contiguous (K, n) block per parameter, zero in the
-    padding, in ``work.J`` (whose row 3 must hold ``W`` already).
+    padding, in ``work.J`` (whose row 3 must hold ``W`` already). Overwrites ``terms``'
+    rho and v (spent by then).
 
     Spot-wide factors (amplitude, blur, m11, m22) are left to the 8 x 8 normal equations, and
     the sums over per-pixel terms with per-spot coefficients are done by small matrix
@@ -414,8 +415,8 @@ def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
     T, S, m11, m12, m22, _ = terms
     rho, nv, G, dist, z, phi, _ = S
     K = len(m11)
-    J, R, k = work.J[:, :K], work.R[:, :K], work.k[:, :K]
-    q, inv, beta, gamma = work.Q[:, :K]
+    J, R = work.J[:, :K], work.Q[:, :K]
+    q, inv, beta, gamma = R  # R's rows once q, inv, beta are spent (fewer buffers)
     np.multiply(z, -0.5, out=q)
     q *= z
     np.exp(q, out=q)
@@ -437,8 +438,9 @@ def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
     np.multiply(beta, T[2], out=R[0])  # beta w
     np.multiply(beta, T[3], out=R[1])
     np.multiply(gamma, T[4], out=R[2])  # gamma v
-    np.multiply(gamma, T[5], out=R[3])
-    # k = beta w + M gamma v = [I, M] R; d/dc = -M^T k.
+    gamma *= T[5]  # R[3]
+    # k = beta w + M gamma v = [I, M] R (in the rows of v, spent); d/dc = -M^T k.
+    k = T[4:6]
     Ek, Mt = work.Ek[:K], work.Mt[:K]
     Ek[:, 0, 2], Ek[:, 0, 3], Ek[:, 1, 3] = m11, m12, m22
     np.negative(Ek[:, :, 2:].transpose(0, 2, 1), out=Mt)
@@ -446,7 +448,7 @@ def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
     np.matmul(Mt, k.transpose(1, 0, 2), out=J[:2].transpose(1, 0, 2))
     # d/dm11 = m11 (ux k1 + gamma vx wx), d/dm12 = uy k1 + gamma vy wx,
     # d/dm22 = m22 (uy k2 + gamma vy wy); m11 and m22 left to the factors.
-    tmp = beta
+    tmp = rho  # spent
     np.multiply(T[0], k[0], out=J[4])
     J[4] += np.multiply(R[2], T[2], out=tmp)
     np.multiply(T[1], k[0], out=J[5])
