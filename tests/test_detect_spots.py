@@ -259,8 +259,8 @@ def test_batched_disc_fits_match_one_spot_at_a_time(session):
     # fit_discs fits spots of different sizes (zero-padded patches, padded pixel lists) in one
     # batch; each spot takes the steps it takes alone: only the grouping of its sums differs
     # (relative 1e-16), so the centres agree to 1e-9 px (the fits stop at relative changes of
-    # 1e-8, far above that). A spot without valid pixels (all saturated) does in the batch what
-    # it does alone.
+    # 1e-8, far above that). A spot without valid pixels (all saturated) is no fit, in the
+    # batch as alone: it keeps its start and says so.
     _, image, _ = render_session(session, RenderOptions(), rng=6)[0]
     spots = find_spots(image, DetectOptions(centring="centroid"))
     sizes = [17, 21, 25, 19, 23]
@@ -281,4 +281,5 @@ def test_batched_disc_fits_match_one_spot_at_a_time(session):
     for k, (ax, ay, aok) in enumerate(alone):
         assert bok[k] == aok
         assert np.hypot(bx[k] - ax, by[k] - ay) < 1e-9
-    assert bok.sum() >= K - 1
+    assert not bok[3] and (bx[3], by[3]) == (x0[3], y0[3])
+    assert bok.sum() == K - 1

@@ -278,6 +278,7 @@ def fit_discs(
     x, y = p[:, 0], p[:, 1]
     ok = (
         converged
+        & (counts >= p0.shape[1])  # fewer usable pixels than parameters: no fit (saturated)
         & np.isfinite(p).all(axis=1)
         & (x >= 0) & (x <= sizes[:, 1] - 1) & (y >= 0) & (y <= sizes[:, 0] - 1)
     )  # fmt: skip
