@@ -176,6 +176,11 @@ def test_seed_from_previous_frame():
     # A seed that points at the wrong spots (each LED at its neighbour's place) is not trusted.
     r = identify(P, tgt, cam, seed=np.roll(prev, 1, axis=0))
     assert r.ok and not r.seeded and _wrong(r, pts) == 0
+    # Without the search afresh (tracking), the good seed is taken, the wrong one rejected.
+    r = identify(P, tgt, cam, seed=prev, search=False)
+    assert r.ok and r.seeded and _wrong(r, pts) == 0
+    r = identify(P, tgt, cam, seed=np.roll(prev, 1, axis=0), search=False)
+    assert not r.ok and "do not fit" in r.reason and r.n_found == 0
 
 
 def test_lens_distortion_with_camera():

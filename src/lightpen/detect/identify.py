@@ -326,6 +326,7 @@ def identify(
     options: DetectOptions | None = None,
     seed: np.ndarray | None = None,
     seed_pose: Pose | None = None,
+    search: bool = True,
 ) -> Identification:
     """Assign spots to the target's LEDs.
 
@@ -344,6 +345,9 @@ def identify(
     seed_pose : Pose, optional
         The previous frame's target2camera pose: with a camera and a planar target, the seeded
         assignment's pose is refined from it instead of solved afresh (verified as strictly).
+    search : bool
+        Without a seed, or if it does not verify, search the spots afresh (default); False:
+        reject the frame at once (tracking, which then searches the whole frame afresh).
 
     Returns
     -------
@@ -379,6 +383,8 @@ def identify(
             v = _verify(geo, start, Q, seed_pose if camera is not None else None)
             if v is not None and geo.redundant((v.assign >= 0).nonzero()[0]):
                 return accepted(v, True)
+    if not search:
+        return rejected("the last frame's identities do not fit")
 
     layout = geo.layout
     bar_target = layout.line.size >= 4 and layout.off.size >= 2 and geo.planar

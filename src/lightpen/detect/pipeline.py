@@ -198,8 +198,8 @@ class FrameDetector:
             spots = find_spots(image, opt, search=windows, stats=self._stats)
         except FrameRejected:
             return None
-        ident = identify(spots.xy, self.target, self.camera, opt, predicted, self._pose)
-        if not (ident.ok and ident.seeded):
+        ident = identify(spots.xy, self.target, self.camera, opt, predicted, self._pose, False)
+        if not ident.ok:
             return None
         return FrameResult(_corrected(ident, self.target, self.camera, opt), spots, tracked=True)
 
