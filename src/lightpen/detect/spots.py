@@ -179,8 +179,10 @@ def _median(values: np.ndarray) -> np.ndarray | float:
     middle values is taken in float64 whatever the type of ``values``."""
     n = values.shape[-1]
     lo, hi = (n - 1) // 2, n // 2
-    values.partition((lo, hi) if hi != lo else lo, axis=-1)
-    a, b = values[..., lo], values[..., hi]
+    values.partition(hi, axis=-1)
+    # The lower middle value is the largest of those partitioned below the upper one: one
+    # selection instead of two.
+    a, b = (values[..., :hi].max(axis=-1) if lo != hi else values[..., lo]), values[..., hi]
     if values.dtype != np.float64:
         a = a.astype(np.float64)  # pixel values (partitioned in their own type: faster)
     return 0.5 * (a + b)
