@@ -206,7 +206,7 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     sample = image[step // 2 :: step, step // 2 :: step]
     s = sample.astype(np.float64)
     sat = _saturation_level(image, options)
-    if np.count_nonzero(s >= sat) > 0.5 * s.size:
+    if np.count_nonzero(sample >= sat) > 0.5 * sample.size:
         raise FrameRejected("over-exposed: most of the frame is saturated")
     ty, tx, by, bx = g.ty, g.tx, g.by, g.bx
     # The tiles' medians from the pixels in the image's type (an eighth of the bytes of
@@ -227,7 +227,10 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
         if np.count_nonzero(keep) < 3 or (kept is not None and (keep == kept).all()):
             break  # too few tiles left, or the same tiles as the last fit: converged
         kept, Ak = keep, A[keep]
-        coef = np.linalg.solve(Ak.T @ Ak, Ak.T @ med[keep])
+        ok, sol = cv2.solve(Ak.T @ Ak, (Ak.T @ med[keep])[:, None], flags=cv2.DECOMP_CHOLESKY)
+        if not ok:
+            break  # tiles on one line: keep the last plane
+        coef = sol.ravel()
     resid = s - (coef[0] + coef[1] * g.xs + coef[2] * g.ys)
     resid = resid.reshape(-1)
     noise = 1.4826 * float(_median(np.abs(resid - _median(resid.copy()))))
