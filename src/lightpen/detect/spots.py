@@ -245,7 +245,6 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
 
 
 _BAND = 8  # scanned rows per band of the full-frame search
-_BAND_ROWS = np.arange(_BAND)
 
 
 def _band_max(view: np.ndarray) -> np.ndarray:
@@ -318,39 +317,33 @@ def candidate_windows(
     last = first + n_hits - 1
     lo_x = np.minimum.reduceat(hx, first)
     hi_x = np.maximum.reduceat(hx, first)
-    # The bright scanned rows of every hit's cell (its column over its band's rows): each hit
-    # has one at least (its band's maximum is above the threshold).
-    rows = hb[:, None] * _BAND + _BAND_ROWS
-    bright = view[np.minimum(rows, n_scan - 1), hx[:, None]] > T
-    if n_scan % _BAND:
-        bright &= rows < n_scan  # the last band is short
     # Bright scanned pixels per group: at least one per hit, at most _BAND. Counted exactly
-    # where it decides whether the group is skipped.
+    # (each hit's column over its band's rows) where it decides whether the group is skipped.
     count = n_hits
     small = count * r < options.min_area
     if small.any():
         sel = small[rank]
-        exact = np.bincount(rank[sel], weights=bright[sel].sum(axis=1), minlength=len(first))
+        rows = hb[sel, None] * _BAND + np.arange(_BAND)
+        vals = view[np.minimum(rows, n_scan - 1), hx[sel, None]]
+        bright = ((vals > T) & (rows < n_scan)).sum(axis=1)
+        exact = np.bincount(rank[sel], weights=bright, minlength=len(first))
         count = np.where(small, exact, count)
-    big = np.flatnonzero(count * r >= options.min_area)
-    if len(big) == 0:
-        return []
-    # Each group's box: its columns, and the first and last bright scanned rows over them in
-    # its bands. Every bright pixel of that rectangle lies in a hit's cell inside it (of this
-    # group or another): the extremes of those cells' bright rows.
-    top = hb * _BAND + bright.argmax(axis=1)
-    bottom = hb * _BAND + (_BAND - 1) - bright[:, ::-1].argmax(axis=1)
-    x0, x1 = lo_x[big], hi_x[big]
-    b0, b1 = hb[first[big]], hb[last[big]]
-    inside = (hx >= x0[:, None]) & (hx <= x1[:, None]) & (hb >= b0[:, None]) & (hb <= b1[:, None])
-    ylo = np.where(inside, top, n_scan).min(axis=1) * r
-    yhi = np.where(inside, bottom, -1).max(axis=1) * r
     m = int(np.ceil(options.margin_px)) + 2
     my = m + r - 1
-    boxes = [
-        (a - m, lo - my, b + 1 + m, hi + 1 + my)
-        for a, b, lo, hi in zip(x0.tolist(), x1.tolist(), ylo.tolist(), yhi.tolist())
-    ]
+    boxes = []
+    big = count * r >= options.min_area
+    # Python ints for the loop (indexing NumPy arrays element by element costs more).
+    for x0, x1, b0, b1 in zip(
+        lo_x[big].tolist(),
+        (hi_x[big] + 1).tolist(),
+        hb[first[big]].tolist(),
+        hb[last[big]].tolist(),
+    ):
+        v0, v1 = b0 * _BAND, (b1 + 1) * _BAND
+        # The group's bright scanned rows (its columns are those of its hits).
+        _, by, _, bh = cv2.boundingRect(cv2.compare(view[v0:v1, x0:x1], T, cv2.CMP_GT))
+        ylo, yhi = (v0 + by) * r, (v0 + by + bh - 1) * r
+        boxes.append((x0 - m, ylo - my, x1 + m, yhi + 1 + my))
     return _merge_windows(boxes, W, H)
 
 
