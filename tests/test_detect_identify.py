@@ -143,10 +143,21 @@ def test_general_planar_target_without_camera():
     for pts in s.truth.points[::3]:
         P, seen = _spots(rng, pts, occlude=0.1, n_distractors=2, camera=spec.camera)
         r = identify(P, tgt, None)
-        if seen.sum() >= 5:
+        if seen.sum() == 6:
             assert r.ok, r.reason
         if r.ok:
             assert _wrong(r, pts) == 0
+    # Five LEDs: a homography through them checks 2 coordinates beyond its 8, too few against
+    # the many assignments tried (benchmarks/identify_stress.py found wrong identities so);
+    # a pose checks 4, enough.
+    for pts in s.truth.points[1::4]:
+        hidden = pts.copy()
+        hidden[2] = np.nan
+        P, _ = _spots(rng, hidden, n_distractors=2, camera=spec.camera)
+        r = identify(P, tgt, None)
+        assert not r.ok and "too few to check" in r.reason and "give the camera" in r.reason
+        r = identify(P, tgt, spec.camera)
+        assert r.ok and r.n_found == 5 and _wrong(r, pts) == 0
 
 
 def test_mirror_symmetric_views_are_ambiguous_without_the_facing_rule():

@@ -124,13 +124,23 @@ class _Geometry:
                 _DETERMINED[key] = bool(sv[1] > 1e-6 * max(sv[0], 1e-12))
         return _DETERMINED[key]
 
+    @property
+    def min_leds(self) -> int:
+        """Fewest LEDs whose fit checks ``_MIN_CHECKS`` image coordinates beyond the model's
+        own degrees of freedom (a pose: 6; a homography: 8)."""
+        dof = 8 if self.camera is None else 6
+        return -(-(dof + _MIN_CHECKS) // 2)
+
     def redundant(self, idx) -> bool:
-        """Every LED of ``idx`` is over-determined: ``idx`` minus any one still determines."""
+        """Every LED of ``idx`` is over-determined: ``idx`` minus any one still determines, and
+        there are at least :attr:`min_leds` of them."""
         mask = int(self._bits[idx].sum())
         key = self._key + (mask, "redundant")
         if key not in _DETERMINED:
             bits = [1 << k for k in range(self.n) if mask >> k & 1]
-            _DETERMINED[key] = len(bits) > 0 and all(self._determined(mask ^ b) for b in bits)
+            _DETERMINED[key] = len(bits) >= self.min_leds and all(
+                self._determined(mask ^ b) for b in bits
+            )
         return _DETERMINED[key]
 
     def predict(self, idx, pts, refine: bool = False, start: Pose | None = None):
@@ -215,6 +225,11 @@ def _refined(obj, xn, start: Pose) -> list[Pose]:
 
 _SCALE = 1e4
 _K = np.diag([_SCALE, _SCALE, 1.0])
+# A fit of K LEDs checks 2 K image coordinates less the model's degrees of freedom. With 2 (a
+# homography through 5 LEDs), a spot among the many assignments the search tries can land
+# within the residual cap by chance: benchmarks/identify_stress.py gave wrong identities that
+# way without a camera; with 4 or more (a pose through 5, a homography through 6) none.
+_MIN_CHECKS = 4
 _DETERMINED: dict = {}
 
 
@@ -286,6 +301,12 @@ def _conflict(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def _not_redundant(geo: _Geometry, v: _Verified) -> str:
+    if v.count < geo.min_leds:
+        return (
+            f"{v.count} LEDs fit, too few to check each identity against the others "
+            f"({geo.min_leds} needed"
+            + (" without a camera file: give the camera)" if geo.camera is None else ")")
+        )
     if geo.camera is None:
         return (
             f"{v.count} LEDs fit, but without a camera file a homography cannot check every "
