@@ -301,3 +301,14 @@ def test_whole_line_shortcut_gives_the_full_search_answer(monkeypatch):
     assert any(r.reason and r.reason.startswith("ambiguous") for r in quick)
     for a, b in zip(quick, slow):
         assert np.array_equal(a.index, b.index) and a.reason == b.reason
+
+
+def test_too_many_spots_for_a_target_without_a_line_says_so():
+    # Targets without a line of 4 LEDs are searched over every ordered spot quadruple: beyond
+    # 12 spots the frame is rejected with that reason, not as "nothing fits".
+    leds = np.array([[0, 0, 0], [120, 10, 0], [60, 90, 0], [-30, 70, 0], [150, 80, 0],
+                     [40, 40, 0]], float)  # fmt: skip
+    rng = np.random.default_rng(22)
+    P = np.vstack([leds[:, :2] * 3 + 500, rng.uniform(0, 2000, (7, 2))])
+    r = identify(P, Target("hexa", leds), None)
+    assert not r.ok and r.reason.startswith("13 LED-like spots: too many")

@@ -230,6 +230,7 @@ _K = np.diag([_SCALE, _SCALE, 1.0])
 # within the residual cap by chance: benchmarks/identify_stress.py gave wrong identities that
 # way without a camera; with 4 or more (a pose through 5, a homography through 6) none.
 _MIN_CHECKS = 4
+_MAX_BASIS_SPOTS = 12  # targets without a line of 4 LEDs: every ordered spot quadruple
 _DETERMINED: dict = {}
 
 
@@ -430,7 +431,14 @@ def identify(
         else:
             none = "no line of at least 4 spots matches the spacing of the target's bar"
     else:
-        hyps = basis_hypotheses(target.leds, layout, Q, geo.match_tol, geo.facing)
+        if len(Q) > _MAX_BASIS_SPOTS:
+            return rejected(
+                f"{len(Q)} LED-like spots: too many to search for a target without a line of 4 "
+                f"LEDs (at most {_MAX_BASIS_SPOTS}; M^4 spot quadruples)"
+            )
+        hyps = basis_hypotheses(
+            target.leds, layout, Q, geo.match_tol, geo.facing, max_spots=_MAX_BASIS_SPOTS
+        )
         none = "no arrangement of the spots fits the target's geometry"
         verified = _search(geo, hyps, Q)
     if not hyps:
