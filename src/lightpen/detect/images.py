@@ -159,5 +159,5 @@ def _to_grey(image: np.ndarray, options: DetectOptions) -> np.ndarray:
         return cv2.cvtColor(np.ascontiguousarray(colour), cv2.COLOR_BGR2GRAY)
     raise FrameRejected(
         "colour image: lightpen expects grey frames from a monochrome camera "
-        "(use colour conversion to accept it)"
+        "(lightpen detect --colour convert, or DetectOptions(colour='convert'), converts it)"
     )
