@@ -27,6 +27,7 @@ import numpy as np
 
 from lightpen.detect import identify
 from lightpen.simulate import preset, simulate_session
+from lightpen.simulate.spots import detected_spots
 from lightpen.target import Target
 
 NOISE_PX = 0.02
@@ -34,23 +35,6 @@ SAME_SPOT_PX = 0.2
 HEXA = np.array(
     [[0, 0, 0], [120, 10, 0], [60, 90, 0], [-30, 70, 0], [150, 80, 0], [40, 40, 0]], float
 )
-
-
-def _spots(rng, pts, occlude, n_distractors, width, height):
-    """Seen LEDs with noise, minus occluded ones, plus distractors (half near the bar)."""
-    seen = np.isfinite(pts[:, 0]) & (rng.random(len(pts)) >= occlude)
-    P = [pts[seen] + NOISE_PX * rng.standard_normal((seen.sum(), 2))]
-    known = pts[np.isfinite(pts[:, 0])]
-    for j in range(n_distractors):
-        if j % 2 == 0:
-            a, b = rng.choice(len(known), 2, replace=False)
-            q = known[a] + rng.uniform(-0.2, 1.2) * (known[b] - known[a]) + rng.normal(0, 15, 2)
-        else:
-            q = rng.uniform([0, 0], [width, height])
-        if np.hypot(*(known - q).T).min() > 30:
-            P.append(q[None])
-    P = np.vstack(P)
-    return P[rng.permutation(len(P))], seen
 
 
 def main() -> None:
@@ -79,7 +63,7 @@ def main() -> None:
                 s = simulate_session(spec, rng)
                 cam, tgt = s.spec.camera, s.spec.target
                 for pts in s.truth.points:
-                    P, seen = _spots(rng, pts, occ, nd, cam.width, cam.height)
+                    P, seen = detected_spots(pts, rng, NOISE_PX, occ, nd, (cam.width, cam.height))
                     for camera in (cam, None):
                         t0 = time.perf_counter()
                         r = identify(P, tgt, camera)

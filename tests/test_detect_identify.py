@@ -14,6 +14,7 @@ from lightpen.detect import DetectOptions, identify
 from lightpen.detect.hypotheses import target_layout
 from lightpen.detect.posefit import refine_pose
 from lightpen.simulate import PoseSpec, preset, simulate_session
+from lightpen.simulate.spots import detected_spots
 from lightpen.target import Target, builtin_target
 
 # Centring noise of these synthetic spots, px (what the detector gives on bright LEDs).
@@ -31,19 +32,8 @@ def _scene(rng, **changes):
 def _spots(rng, pts, occlude=0.0, n_distractors=0, camera=None):
     """Detected spots: seen LEDs with noise, minus occluded ones, plus distractors of which
     half lie near the bar (the hard case), in random order."""
-    seen = np.isfinite(pts[:, 0]) & (rng.random(len(pts)) >= occlude)
-    P = [pts[seen] + NOISE_PX * rng.standard_normal((seen.sum(), 2))]
-    known = pts[np.isfinite(pts[:, 0])]
-    for j in range(n_distractors):
-        if j % 2 == 0:
-            a, b = rng.choice(len(known), 2, replace=False)
-            q = known[a] + rng.uniform(-0.2, 1.2) * (known[b] - known[a]) + rng.normal(0, 15, 2)
-        else:
-            q = rng.uniform([0, 0], [camera.width, camera.height])
-        if np.hypot(*(known - q).T).min() > 30:
-            P.append(q[None])
-    P = np.vstack(P)
-    return P[rng.permutation(len(P))], seen
+    size = None if camera is None else (camera.width, camera.height)
+    return detected_spots(pts, rng, NOISE_PX, occlude, n_distractors, size)
 
 
 def _wrong(result, pts) -> int:

@@ -3,6 +3,7 @@ import pytest
 
 from lightpen.errors import InputError
 from lightpen.simulate import PRESETS, preset, simulate_session
+from lightpen.simulate.spots import detected_spots
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -58,3 +59,21 @@ def test_drop_and_clip():
 def test_unknown_preset():
     with pytest.raises(InputError, match="unknown preset"):
         preset("nope")
+
+
+def test_detected_spots_have_the_truth_they_claim():
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([np.linspace(100, 800, 8), np.linspace(900, 200, 8)])
+    pts[3] = np.nan  # out of view
+    P, seen = detected_spots(pts, rng, noise_px=0.02, occlude=0.25, n_distractors=10,
+                             frame_size=(1000, 1000))  # fmt: skip
+    assert not seen[3] and 0 < seen.sum() < 7
+    # Each seen LED is one spot within 5 std (0.1 px) of its truth; every other spot is a
+    # distractor at least 30 px from every LED, inside the frame or near the LEDs' lines.
+    d = np.hypot(*(P[:, None] - pts[None]).transpose(2, 0, 1))
+    near = np.nanmin(d, axis=1)
+    assert np.sum(near < 0.1) == seen.sum()
+    assert np.all((near < 0.1) | (near > 30))
+    assert len(P) > seen.sum()  # some of the 10 distractors were kept
+    with pytest.raises(InputError, match="frame_size"):
+        detected_spots(pts, rng, n_distractors=2)
