@@ -165,6 +165,22 @@ class _QuadTable:
     slots: np.ndarray  # (L,) -1 - arange(L): distinct fillers for LEDs without a spot
 
 
+def _ratio_factor(s, s1, s2, s3):
+    """(s - s1)(s2 - s3) / ((s - s3)(s2 - s1)): the part of the cross-ratio of (s, s1, s2, s3)
+    that depends on the target alone (NaN at s = s3, 0 / 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))
+
+
+def _map_through(ratio, t1, t2, t3):
+    """The 1D projective map through (s1, t1), (s2, t2), (s3, t3) at the LEDs of factors
+    ``ratio`` (:func:`_ratio_factor`): it keeps the cross-ratio, so (t - t1)(t2 - t3) /
+    ((t - t3)(t2 - t1)) equals ``ratio``, solved for t in closed form (NaN at s3, which the
+    caller sets to t3). Broadcasts; the caller holds the error state."""
+    k = ratio * ((t2 - t1) / (t2 - t3))
+    return (t1 - k * t3) / (1.0 - k)
+
+
 _QUAD_TABLES: dict = {}
 
 
@@ -175,9 +191,7 @@ def _quad_table(s: np.ndarray, k: int, m: int) -> _QuadTable:
         leds = np.array(list(combinations(range(len(s)), 4)), dtype=np.intp).reshape(-1, 4)
         a, b, c, d = s[leds].T
         leds3 = np.stack([leds[:, [0, 1, 3]], leds[:, [3, 2, 0]]], axis=1)  # (B, 2, 3)
-        s1, s2, s3 = (s[leds3[..., i]][..., None] for i in range(3))
-        with np.errstate(divide="ignore", invalid="ignore"):  # NaN at s3 (0 / 0)
-            ratio = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))  # (B, 2, L)
+        ratio = _ratio_factor(s, *(s[leds3[..., i]][..., None] for i in range(3)))  # (B, 2, L)
         _QUAD_TABLES[key] = _QuadTable(
             pts,
             pts[:, [0, 1, 3]],
@@ -234,10 +248,7 @@ def line_maps(
         # reduces over a short last axis slowly, over the first fast.
         t1, t2, t3 = t[tab.points3[qi]].T[..., None]  # (n, 1) each, for both orders
         j3 = tab.led3[qj].reshape(-1)
-        # The cross-ratio is kept: (t - t1)(t2 - t3) / ((t - t3)(t2 - t1)) equals the same of
-        # s, solved for t at every bar LED's s (closed form; the s factor is tabulated).
-        k = tab.ratio[:, qj] * ((t2 - t1) / (t2 - t3))  # (L, n, 2)
-        pred = ((t1 - k * t3) / (1.0 - k)).reshape(L, -1)
+        pred = _map_through(tab.ratio[:, qj], t1, t2, t3).reshape(L, -1)  # (L, n, 2) first
         pred[j3, np.arange(len(j3))] = np.repeat(t3, 2)  # 0 / 0 in the closed form
         # A view of a line in front of the camera is monotone (no vanishing point between
         # LEDs).
@@ -291,59 +302,21 @@ def whole_line(
     mid = L // 2
     key = s.tobytes()
     if key not in _WHOLE_RATIOS:
-        s1, s2, s3 = s[0], s[mid], s[-1]
-        with np.errstate(divide="ignore", invalid="ignore"):  # 0 / 0 at s3
-            _WHOLE_RATIOS[key] = (s - s1) * (s2 - s3) / ((s - s3) * (s2 - s1))
+        _WHOLE_RATIOS[key] = _ratio_factor(s, s[0], s[mid], s[-1])
     ratio = _WHOLE_RATIOS[key]
     c, u, _ = _principal_axes(Q[members])
     t = (Q[members] - c) @ u
     members = members[t.argsort()]
     t = np.sort(t)
     T = np.stack([t, t[::-1]])  # (2, L): the spots of LEDs 1..L, in order and reversed
-    t1, t2, t3 = T[:, :1], T[:, mid : mid + 1], T[:, -1:]
     with np.errstate(divide="ignore", invalid="ignore"):
-        k = ratio * ((t2 - t1) / (t2 - t3))
-        pred = (t1 - k * t3) / (1.0 - k)
+        pred = _map_through(ratio, T[:, :1], T[:, mid : mid + 1], T[:, -1:])
     pred[:, -1] = T[:, -1]  # 0 / 0 in the closed form
     fits = (np.abs(pred - T) <= tol).all(axis=1)
     if not fits.any():
         return None
     assign = np.stack([members, members[::-1]])[fits]
     return np.full(len(assign), L), assign
-
-
-def homographies(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Batched homographies from 4 correspondences.
-
-    Parameters
-    ----------
-    src, dst : ndarray of shape (K, 4, 2)
-
-    Returns
-    -------
-    ndarray of shape (K, 3, 3)
-        By the direct linear transform with h33 = 1; NaN where singular.
-    """
-    K = len(src)
-    x, y = src[..., 0], src[..., 1]
-    u, v = dst[..., 0], dst[..., 1]
-    A = np.zeros((K, 8, 8))
-    b = np.zeros((K, 8))
-    A[:, 0::2, 0], A[:, 0::2, 1], A[:, 0::2, 2] = x, y, 1
-    A[:, 0::2, 6], A[:, 0::2, 7] = -x * u, -y * u
-    A[:, 1::2, 3], A[:, 1::2, 4], A[:, 1::2, 5] = x, y, 1
-    A[:, 1::2, 6], A[:, 1::2, 7] = -x * v, -y * v
-    b[:, 0::2], b[:, 1::2] = u, v
-    H = np.full((K, 9), np.nan)
-    H[:, 8] = 1.0
-    try:
-        H[:, :8] = np.linalg.solve(A, b[..., None])[..., 0]
-    except np.linalg.LinAlgError:  # some singular: solve the others
-        ok = np.abs(np.linalg.det(A)) > 1e-300
-        if np.any(ok):
-            H[ok, :8] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-        H[~ok] = np.nan
-    return H.reshape(K, 3, 3)
 
 
 def score_homographies(
@@ -698,13 +671,16 @@ def basis_hypotheses(
     if m < 4 or m > max_spots or not layout.basis:
         return []
     xy = leds[:, :2]
+    xy_h = _homogeneous(xy)
     tuples = np.array(list(permutations(range(m), 4)))
+    # The spots' side of every homography once, each basis' side per basis (see
+    # homographies_from_basis).
+    B, det = _basis(Q[tuples])
     out = []
     for quad in layout.basis[:max_bases]:
-        quad = list(quad)
-        src = np.ascontiguousarray(np.broadcast_to(xy[quad], (len(tuples), 4, 2)))
-        H = homographies(src, Q[tuples])
-        counts, D2 = score_homographies(H, xy, Q, match_tol, facing)
+        src, src_det = _basis(xy[list(quad)])
+        H = B @ np.linalg.inv(src)
+        counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det / src_det, xy_h)
         out += _best(counts, D2, match_tol, 5, 10)
     out.sort(key=lambda h: -h[0])
     return out
