@@ -652,6 +652,9 @@ def _best(counts, D2, tol, min_count: int, limit: int):
     return out
 
 
+MAX_BASIS_SPOTS = 12  # more spots: the M^4 ordered quadruples are not searched
+
+
 def basis_hypotheses(
     leds: np.ndarray,
     layout: TargetLayout,
@@ -659,7 +662,7 @@ def basis_hypotheses(
     match_tol: float,
     facing: str,
     max_bases: int = 4,
-    max_spots: int = 12,
+    max_spots: int = MAX_BASIS_SPOTS,
 ) -> list[tuple[int, np.ndarray]]:
     """Starting assignments from every ordered spot 4-tuple onto the best 4-LED bases.
 

@@ -39,6 +39,7 @@ from ..camera import Camera
 from ..pose import Pose, in_general_position, pnp_candidates
 from ..target import Target
 from .hypotheses import (
+    MAX_BASIS_SPOTS,
     bar_hypotheses,
     basis_hypotheses,
     facing_sign,
@@ -230,7 +231,6 @@ _K = np.diag([_SCALE, _SCALE, 1.0])
 # within the residual cap by chance: benchmarks/identify_stress.py gave wrong identities that
 # way without a camera; with 4 or more (a pose through 5, a homography through 6) none.
 _MIN_CHECKS = 4
-_MAX_BASIS_SPOTS = 12  # targets without a line of 4 LEDs: every ordered spot quadruple
 _DETERMINED: dict = {}
 
 
@@ -431,14 +431,12 @@ def identify(
         else:
             none = "no line of at least 4 spots matches the spacing of the target's bar"
     else:
-        if len(Q) > _MAX_BASIS_SPOTS:
+        if len(Q) > MAX_BASIS_SPOTS:
             return rejected(
                 f"{len(Q)} LED-like spots: too many to search for a target without a line of 4 "
-                f"LEDs (at most {_MAX_BASIS_SPOTS}; M^4 spot quadruples)"
+                f"LEDs (at most {MAX_BASIS_SPOTS}; M^4 spot quadruples)"
             )
-        hyps = basis_hypotheses(
-            target.leds, layout, Q, geo.match_tol, geo.facing, max_spots=_MAX_BASIS_SPOTS
-        )
+        hyps = basis_hypotheses(target.leds, layout, Q, geo.match_tol, geo.facing)
         none = "no arrangement of the spots fits the target's geometry"
         verified = _search(geo, hyps, Q)
     if not hyps:
