@@ -567,20 +567,11 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
         nsat = ((P >= sat) & C).sum(axis=0).sum(axis=1)
     else:
         nsat = np.zeros(K, int)
-    # Drop spots without flux, then too elongated ones; the reasons are counted in the order
-    # a spot-by-spot pass would first meet them.
-    no_flux = ~good
+    # Drop spots without flux, then too elongated ones.
     streak = good & (elong > options.max_elongation)
-    reasons = [
-        (int(bad.argmax()), reason, int(bad.sum()))
-        for bad, reason in (
-            (no_flux, "no flux above the local background"),
-            (streak, "too elongated"),
-        )
-        if bad.any()
-    ]
-    for _, reason, n in sorted(reasons):
-        dropped[reason] = dropped.get(reason, 0) + n
+    for bad, reason in ((~good, "no flux above the local background"), (streak, "too elongated")):
+        if bad.any():
+            dropped[reason] = dropped.get(reason, 0) + int(np.count_nonzero(bad))
     idx = np.flatnonzero(good & ~streak)
     xs, ys, ok = x[idx], y[idx], np.ones(len(idx))
     if options.centring == "disc" and len(idx):
