@@ -13,8 +13,12 @@ from ..errors import InputError
 from ..fileio import write_json
 from ..sessions import load_frames
 from ..target import load_target, save_target
-from ._common import check_outputs, fmt_vec
-from .detect_command import add_led_diameter_arguments, led_diameter
+from ._common import (
+    add_led_diameter_arguments,
+    check_outputs,
+    fmt_vec,
+    led_diameter,
+)
 
 
 def add_parser(sub) -> None:

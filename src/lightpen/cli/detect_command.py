@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 
@@ -12,7 +11,7 @@ from ..errors import InputError
 from ..fileio import write_json
 from ..observations import frames_to_json
 from ..target import load_target
-from ._common import check_outputs
+from ._common import add_led_diameter_arguments, check_led_diameter, check_outputs, led_diameter
 
 PROGRESS_MIN_FILES = 20
 
@@ -61,41 +60,6 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=run)
-
-
-def add_led_diameter_arguments(p, help_text: str) -> None:
-    """``--led-diameter MM`` and ``--no-perspective-correction`` (one or the other)."""
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--led-diameter", type=float, metavar="MM", help=help_text)
-    g.add_argument(
-        "--no-perspective-correction",
-        action="store_true",
-        help="do not correct the LED centres for perspective, whatever the target file says",
-    )
-
-
-def check_led_diameter(args) -> float | None:
-    """``--led-diameter`` checked: a positive finite number of mm, or None when not given."""
-    given = getattr(args, "led_diameter", None)
-    if given is not None and not (math.isfinite(given) and given > 0):
-        raise InputError(f"must be a positive number of mm, got {given:g}", "--led-diameter")
-    return given
-
-
-def led_diameter(args, target) -> tuple[float | None, str]:
-    """The LED diameter that corrects the perspective offsets, mm (None: no correction).
-
-    ``--led-diameter`` if given, else the target file's ``led_diameter``; also where it came
-    from, for the printed summary.
-    """
-    if getattr(args, "no_perspective_correction", False):
-        return None, "off (--no-perspective-correction)"
-    given = check_led_diameter(args)
-    if given is not None:
-        return given, f"LED diameter {given:g} mm (--led-diameter)"
-    if target.led_diameter_mm is not None:
-        return target.led_diameter_mm, f"LED diameter {target.led_diameter_mm:g} mm (target file)"
-    return None, "none (the target file has no led_diameter)"
 
 
 def _progress(stream):

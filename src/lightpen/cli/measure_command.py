@@ -32,8 +32,13 @@ from ..measuring import (
 from ..observations import load_observations
 from ..points_io import PointsCsvWriter, read_points_csv
 from ..target import load_target
-from ._common import check_outputs, fmt_vec
-from .detect_command import add_led_diameter_arguments, check_led_diameter, led_diameter
+from ._common import (
+    add_led_diameter_arguments,
+    check_led_diameter,
+    check_outputs,
+    fmt_vec,
+    led_diameter,
+)
 
 __all__ = ["add_parser", "run"]
 
