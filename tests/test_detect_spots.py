@@ -14,6 +14,8 @@ from lightpen.detect.centroid import (
     disc_model,
     fit_disc,
     fit_discs,
+    ring_background,
+    run_medians,
 )
 from lightpen.simulate.render import RenderOptions, render_session
 
@@ -175,11 +177,27 @@ def test_batched_moments_equal_the_plain_formulas():
         region[2 : h - 2, 3 : w - 2] = 1
         P[i, :h, :w], R[i, :h, :w] = img, region
         ref.append(_reference_moments(img.astype(float), region > 0, bg[i]))
-    x, y, flux, cxx, cxy, cyy = batch_moments(P, R, bg)
+    # Side by side, as find_spots lays them out: (h, K, w).
+    x, y, flux, cxx, cxy, cyy = batch_moments(P.transpose(1, 0, 2), R.transpose(1, 0, 2), bg)
     for i, (rx, ry, rf, (rxx, rxy, ryy)) in enumerate(ref):
         assert abs(x[i] - rx) < 1e-9 and abs(y[i] - ry) < 1e-9
         assert flux[i] == pytest.approx(rf, rel=1e-12)
         assert np.allclose([cxx[i], cxy[i], cyy[i]], [rxx, rxy, ryy], atol=1e-9)
+
+
+def test_run_medians_equal_each_rings_median():
+    # The local backgrounds of a frame's patches in one sort: each must be exactly its own
+    # ring's median (8- and 16-bit pixels, odd and even ring lengths, ties).
+    rng = np.random.default_rng(5)
+    for dtype, top in ((np.uint8, 256), (np.uint16, 65536)):
+        patches = [
+            rng.integers(0, top, size=rng.integers(3, 40, 2)).astype(dtype) for _ in range(9)
+        ]
+        patches.append(np.full((4, 5), 7, dtype))  # all equal
+        rings = [np.concatenate([p[0], p[-1], p[1:-1, 0], p[1:-1, -1]]) for p in patches]
+        got = run_medians(np.concatenate(rings), [len(r) for r in rings])
+        assert got.tolist() == [ring_background(p) for p in patches]
+        assert got.tolist() == [float(np.median(r)) for r in rings]
 
 
 def test_disc_model_jacobian_matches_finite_differences():

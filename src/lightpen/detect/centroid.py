@@ -29,6 +29,7 @@ from scipy.special import ndtr
 
 __all__ = [
     "ring_background",
+    "run_medians",
     "batch_moments",
     "fit_gauss",
     "fit_disc",
@@ -40,9 +41,32 @@ __all__ = [
 def ring_background(patch: np.ndarray) -> float:
     """Median of the patch's outermost ring of pixels (the local background level)."""
     ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
-    ring.sort()
-    n = len(ring)
-    return 0.5 * (float(ring[(n - 1) // 2]) + float(ring[n // 2]))
+    return float(run_medians(ring, [len(ring)])[0])
+
+
+def run_medians(values: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Medians of consecutive runs of ``values``, all runs in one sort.
+
+    Parameters
+    ----------
+    values : ndarray of shape (N,)
+        Integers in 0 .. 65535 (8- or 16-bit pixels), run after run.
+    lengths : ndarray of shape (K,)
+        Each run's length (at least 1); they add up to N.
+
+    Returns
+    -------
+    ndarray of shape (K,)
+        The median of each run (the mean of its two middle values if its length is even).
+    """
+    lengths = np.asarray(lengths, dtype=np.int64)
+    # Each value tagged with its run in the bits above it: one sort orders runs, then values.
+    key = np.repeat(np.arange(len(lengths), dtype=np.int64) << 16, lengths)
+    key |= values
+    key.sort()
+    start = np.cumsum(lengths) - lengths
+    lo, hi = key[start + (lengths - 1) // 2], key[start + lengths // 2]
+    return 0.5 * ((lo & 0xFFFF) + (hi & 0xFFFF))
 
 
 _POWERS: dict = {}
@@ -63,10 +87,10 @@ def batch_moments(
 
     Parameters
     ----------
-    patches : ndarray of shape (K, h, w)
-        float64 or integer pixel values, one spot per patch (zero-padded to a common size);
-        any strides (a transposed view of patches laid side by side will do).
-    regions : ndarray of shape (K, h, w), uint8 (0 or 1) or bool
+    patches : ndarray of shape (h, K, w)
+        float64 or integer pixel values: the patches side by side, spot k in
+        ``patches[:, k, :]`` (zero-padded to a common size).
+    regions : ndarray of shape (h, K, w), uint8 (0 or 1) or bool
         Pixels that take part (none in the padding).
     background : ndarray of shape (K,)
 
@@ -83,30 +107,32 @@ def batch_moments(
 
     Notes
     -----
-    Each set of weights is read once, by a matrix product with the columns 1, x (and x^2): it
-    gives the row sums of ``w x^a``; a second, small product with 1, y (and y^2) gives every
-    sum ``w x^a y^b`` of a spot. Integer pixels less a half-integer background (a median) are
+    Both sets of weights are read once, by one matrix product with the columns 1, x, x^2: it
+    gives the row sums of ``w x^a``; a second, small product with 1, y, y^2 gives every sum
+    ``w x^a y^b`` of a spot. Integer pixels less a half-integer background (a median) are
     exact in float64, and so are these sums in any order of summation: the centres do not
     depend on how the sums are grouped.
     """
-    K, h, w = patches.shape
+    h, K, w = patches.shape
     X, Y = _powers(w), _powers(h)
-    W = patches - background[:, None, None]  # float64
-    W *= regions
-    M = np.swapaxes(W @ X[:, :2], 1, 2) @ Y[:, :2]  # (K, 2, 2): [a, b] = sum W x^a y^b
-    flux = M[:, 0, 0]
+    # The weights and the clipped weights in one array: one product for both.
+    Wt = np.empty((2, h, K, w))
+    np.subtract(patches, background[:, None], out=Wt[0])
+    Wt[0] *= regions
+    np.maximum(Wt[0], 0.0, out=Wt[1])
+    # M[c, b, k, a] = sum over spot k of weights c times x^a y^b.
+    M = (Y.T @ (Wt.reshape(-1, w) @ X).reshape(2, h, K * 3)).reshape(2, 3, K, 3)
+    flux = M[0, 0, :, 0]
     # NaN instead of a non-positive flux: NaN centres without a division warning (cheaper
     # than silencing it with np.errstate on these few values).
     f = np.where(flux > 0, flux, np.nan)
-    x, y = M[:, 1, 0] / f, M[:, 0, 1] / f
-    np.maximum(W, 0.0, out=W)
-    M = np.swapaxes(W @ X, 1, 2) @ Y  # (K, 3, 3), clipped weights
-    s = np.where(flux > 0, M[:, 0, 0], np.nan)  # clipped sum >= flux: positive where it is
-    mx, my = M[:, 1, 0] / s, M[:, 0, 1] / s
+    x, y = M[0, 0, :, 1] / f, M[0, 1, :, 0] / f
+    s = np.where(flux > 0, M[1, 0, :, 0], np.nan)  # clipped sum >= flux: positive where it is
+    mx, my = M[1, 0, :, 1] / s, M[1, 1, :, 0] / s
     # Central moments about (x, y), not about the clipped weights' own centroid.
-    cxx = M[:, 2, 0] / s - 2.0 * x * mx + x * x
-    cyy = M[:, 0, 2] / s - 2.0 * y * my + y * y
-    cxy = M[:, 1, 1] / s - x * my - y * mx + x * y
+    cxx = M[1, 0, :, 2] / s - 2.0 * x * mx + x * x
+    cyy = M[1, 2, :, 0] / s - 2.0 * y * my + y * y
+    cxy = M[1, 1, :, 1] / s - x * my - y * mx + x * y
     return x, y, flux, cxx, cxy, cyy
 
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .centroid import batch_moments, fit_discs, fit_gauss, ring_background
+from .centroid import batch_moments, fit_discs, fit_gauss, run_medians
 from .options import DetectOptions
 
 __all__ = [
@@ -203,15 +203,15 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
     H, W = image.shape
     g = _sample_grid(H, W)
     step = g.step
-    sample = image[step // 2 :: step, step // 2 :: step]
-    s = sample.astype(np.float64)
+    # One strided read of the frame; every later step reads this small copy.
+    sample = np.ascontiguousarray(image[step // 2 :: step, step // 2 :: step])
     sat = _saturation_level(image, options)
     if np.count_nonzero(sample >= sat) > 0.5 * sample.size:
         raise FrameRejected("over-exposed: most of the frame is saturated")
+    s = sample.astype(np.float64)
     ty, tx, by, bx = g.ty, g.tx, g.by, g.bx
     # The tiles' medians from the pixels in the image's type (an eighth of the bytes of
-    # float64 to partition for 8-bit frames): the same values. Partitioned in a copy, never
-    # in the frame itself.
+    # float64 to partition for 8-bit frames): the same values. Partitioned in a copy.
     tiles = np.empty((ty, tx, by, bx), image.dtype)
     np.copyto(tiles, sample[: ty * by, : tx * bx].reshape(ty, by, tx, bx).transpose(0, 2, 1, 3))
     med = _median(tiles.reshape(ty * tx, by * bx))
@@ -249,18 +249,21 @@ _BAND = 8  # scanned rows per band of the full-frame search
 
 def _band_max(view: np.ndarray) -> np.ndarray:
     """Maximum of every ``_BAND`` consecutive rows of ``view`` (the last band may be shorter),
-    shape (ceil(rows / _BAND), W): a tree of ``cv2.max`` over row pairs, each level reading the
-    last one's output (the frame's rows are read once)."""
+    shape (ceil(rows / _BAND), W): the bands' first rows, then ``cv2.max`` of that with each
+    next row of every band in place (the frame's rows are read once; only the result, an
+    eighth of them, is written)."""
     n = view.shape[0]
-    full = n // _BAND * _BAND
-    bands = []
-    if full:
-        m = cv2.max(view[0:full:2], view[1:full:2])
-        m = cv2.max(m[0::2], m[1::2])
-        bands.append(cv2.max(m[0::2], m[1::2]))
-    if full < n:
-        bands.append(cv2.reduce(view[full:], 0, cv2.REDUCE_MAX))
-    return bands[0] if len(bands) == 1 else np.vstack(bands)
+    out = view[0::_BAND].copy()
+    full = n // _BAND
+    for k in range(1, _BAND):
+        rows = view[k::_BAND]
+        if len(rows) == 0:
+            break  # fewer than _BAND rows in all
+        if len(rows) == len(out):
+            cv2.max(out, rows, dst=out)
+        else:  # the last band is shorter than _BAND rows
+            cv2.max(out[:full], rows, dst=out[:full])
+    return out
 
 
 def candidate_windows(
@@ -271,7 +274,8 @@ def candidate_windows(
     The search reads every ``scan_rows``-th row; in bands of 8 such rows it keeps the maximum
     of each column and thresholds that: bright (band, column) cells of ``cell`` columns are
     grouped by connected components. A group with too few bright pixels for an LED (counted
-    exactly over the scanned rows, times ``scan_rows``: below ``min_area``) is skipped. Each
+    exactly over the scanned rows of its box, times ``scan_rows``: below ``min_area``) is
+    skipped. Each
     window is the bounding box of a group's bright scanned pixels grown by ``margin_px + 2`` px,
     and by ``scan_rows - 1`` more rows up and down (rows the scan skipped); overlapping windows
     are merged. A spot reaching further out (a shape its scanned rows do not bound) is caught
@@ -285,7 +289,6 @@ def candidate_windows(
     H, W = image.shape
     r = int(options.scan_rows)
     view = image[::r] if r > 1 else image
-    n_scan = view.shape[0]
     T = float(threshold)
     hits = cv2.findNonZero(cv2.compare(_band_max(view), T, cv2.CMP_GT))
     if hits is None:
@@ -300,50 +303,28 @@ def candidate_windows(
                 "spot threshold"
             )
     c = int(options.cell)
-    hx, hb = hits[:, 0], hits[:, 1]  # in row-major order: by band, then column
+    hx, hb = hits[:, 0], hits[:, 1]  # (column, band) of every bright band-column
     cx = hx // c
     grid = np.zeros((int(hb[-1]) + 1, (W + c - 1) // c), np.uint8)
     grid[hb, cx] = 1
-    _, lab = cv2.connectedComponentsWithAlgorithm(grid, 8, cv2.CV_32S, cv2.CCL_GRANA)
-    group = lab[hb, cx]
-    order = group.argsort(kind="stable")  # each group's hits stay in row-major order
-    group, hx, hb = group[order], hx[order], hb[order]
-    starts = np.empty(len(group), bool)
-    starts[0] = True
-    np.not_equal(group[1:], group[:-1], out=starts[1:])
-    first = starts.nonzero()[0]
-    rank = starts.cumsum() - 1  # each hit's group
-    n_hits = np.bincount(rank)
-    last = first + n_hits - 1
-    lo_x = np.minimum.reduceat(hx, first)
-    hi_x = np.maximum.reduceat(hx, first)
-    # Bright scanned pixels per group: at least one per hit, at most _BAND. Counted exactly
-    # (each hit's column over its band's rows) where it decides whether the group is skipped.
-    count = n_hits
-    small = count * r < options.min_area
-    if small.any():
-        sel = small[rank]
-        rows = hb[sel, None] * _BAND + np.arange(_BAND)
-        vals = view[np.minimum(rows, n_scan - 1), hx[sel, None]]
-        bright = ((vals > T) & (rows < n_scan)).sum(axis=1)
-        exact = np.bincount(rank[sel], weights=bright, minlength=len(first))
-        count = np.where(small, exact, count)
+    # Connected groups of bright cells, their boxes (cells, bands) and bright band-columns.
+    n, lab, cells, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+        grid, 8, cv2.CV_32S, cv2.CCL_GRANA
+    )
+    n_hits = np.bincount(lab[hb, cx], minlength=n)
+    need = options.min_area / r  # bright scanned pixels of the smallest LED
     m = int(np.ceil(options.margin_px)) + 2
     my = m + r - 1
     boxes = []
-    big = count * r >= options.min_area
-    # Python ints for the loop (indexing NumPy arrays element by element costs more).
-    for x0, x1, b0, b1 in zip(
-        lo_x[big].tolist(),
-        (hi_x[big] + 1).tolist(),
-        hb[first[big]].tolist(),
-        hb[last[big]].tolist(),
-    ):
-        v0, v1 = b0 * _BAND, (b1 + 1) * _BAND
-        # The group's bright scanned rows (its columns are those of its hits).
-        _, by, _, bh = cv2.boundingRect(cv2.compare(view[v0:v1, x0:x1], T, cv2.CMP_GT))
+    for (gx, gb, gw, gh, _), k in zip(cells[1:].tolist(), n_hits[1:].tolist()):
+        v0, x0 = gb * _BAND, gx * c
+        bright = cv2.compare(view[v0 : (gb + gh) * _BAND, x0 : (gx + gw) * c], T, cv2.CMP_GT)
+        # A band-column holds 1 to _BAND bright scanned pixels: count them where that decides.
+        if k < need and cv2.countNonZero(bright) < need:
+            continue
+        bx, by, bw, bh = cv2.boundingRect(bright)
         ylo, yhi = (v0 + by) * r, (v0 + by + bh - 1) * r
-        boxes.append((x0 - m, ylo - my, x1 + m, yhi + 1 + my))
+        boxes.append((x0 + bx - m, ylo - my, x0 + bx + bw + m, yhi + 1 + my))
     return _merge_windows(boxes, W, H)
 
 
@@ -533,27 +514,26 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
     (inside its patch: the patch reaches one pixel further)."""
     K = len(keep)
     meta = np.array([item[4:] for item in keep])  # fx, fy, h, w, area
-    hmax, wmax = int(meta[:, 2].max()), int(meta[:, 3].max())
+    hmax, wmax = max(item[6] for item in keep), max(item[7] for item in keep)
     # The patches side by side, (hmax, K, wmax): OpenCV dilates row by row, and rows of K
     # patches cost a third of what the same pixels cost stacked one patch below the other
     # (rows of wmax px are too short for its vector loops). Pixels keep the image's type.
     P = np.zeros((hmax, K, wmax), keep[0][0].dtype)
     C = np.zeros((hmax, K, wmax), bool)
-    bg = np.empty(K)
+    rings = []  # each patch's outermost ring of pixels, its local background
     for i, (sub, one, px, py, _, _, h, w, _) in enumerate(keep):
         raw = sub[py : py + h, px : px + w]
         P[:h, i, :w] = raw
-        np.not_equal(one[py : py + h, px : px + w], 0, out=C[:h, i, :w])
-        bg[i] = ring_background(raw)
+        C[:h, i, :w] = one[py : py + h, px : px + w]  # nonzero: the component's pixels
+        rings += (raw[0], raw[-1], raw[1:-1, 0], raw[1:-1, -1])
+    bg = run_medians(np.concatenate(rings), 2 * (meta[:, 2] + meta[:, 3]) - 4)
     comp = C.view(np.uint8)
     if options.margin_px > 0:
         grow = _disc_kernel(options.margin_px)
         region = cv2.dilate(comp.reshape(hmax, K * wmax), grow).reshape(hmax, K, wmax)
     else:
         region = comp
-    x, y, flux, cxx, cxy, cyy = batch_moments(
-        P.transpose(1, 0, 2), region.transpose(1, 0, 2), bg
-    )  # (K, hmax, wmax) views
+    x, y, flux, cxx, cxy, cyy = batch_moments(P, region, bg)
     good = flux > 0
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))  # NaN (no warning) where not good
@@ -591,7 +571,8 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
             xs[j], ys[j], ok[j] = fit_gauss(patch, valid, float(xs[j]), float(ys[j]),
                                             float(bg[i]), moments)  # fmt: skip
     m = meta[idx]
-    return np.column_stack(
-        [xs + m[:, 0], ys + m[:, 1], m[:, 4], peak[idx], flux[idx], nsat[idx], elong[idx],
-         bg[idx], ok]
-    )  # fmt: skip
+    out = np.empty((len(idx), 9))
+    out[:, 0], out[:, 1], out[:, 2] = xs + m[:, 0], ys + m[:, 1], m[:, 4]
+    out[:, 3], out[:, 4], out[:, 5] = peak[idx], flux[idx], nsat[idx]
+    out[:, 6], out[:, 7], out[:, 8] = elong[idx], bg[idx], ok
+    return out
