@@ -131,9 +131,14 @@ class Spots:
         )
 
 
+_TYPE_MAX = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
+
+
 def _saturation_level(image: np.ndarray, options: DetectOptions) -> float:
     if options.saturation is not None:
         return float(options.saturation)
+    if image.dtype in _TYPE_MAX:
+        return _TYPE_MAX[image.dtype]
     if image.dtype.kind in "ui":
         return float(np.iinfo(image.dtype).max)
     return float("inf")
@@ -174,18 +179,29 @@ def _sample_grid(H: int, W: int) -> _SampleGrid:
 
 
 def _median(values: np.ndarray) -> np.ndarray | float:
-    """Median along the last axis, as np.median, by a partial sort of ``values`` in place
-    (callers pass a temporary): faster than np.median on small arrays. The mean of the two
+    """Median along the last axis, as np.median, faster on small arrays: by a partial sort of
+    ``values`` in place (callers pass a temporary), or a sort of a copy if ``values`` is short
+    and 1D (sorting 64 values costs less than setting up a selection). The mean of the two
     middle values is taken in float64 whatever the type of ``values``."""
     n = values.shape[-1]
     lo, hi = (n - 1) // 2, n // 2
-    values.partition(hi, axis=-1)
-    # The lower middle value is the largest of those partitioned below the upper one: one
-    # selection instead of two.
-    a, b = (values[..., :hi].max(axis=-1) if lo != hi else values[..., lo]), values[..., hi]
+    if values.ndim == 1 and n <= _SHORT:
+        values = np.sort(values)
+        a, b = values[lo], values[hi]
+    elif values.ndim == 1:
+        values.partition(hi)
+        # The lower middle value is the largest of those partitioned below the upper one: one
+        # selection instead of two.
+        a, b = (values[:hi].max() if lo != hi else values[lo]), values[hi]
+    else:  # rows: both middle values in one partition of each row
+        values.partition((lo, hi) if lo != hi else hi, axis=-1)
+        a, b = values[..., lo], values[..., hi]
     if values.dtype != np.float64:
         a = a.astype(np.float64)  # pixel values (partitioned in their own type: faster)
     return 0.5 * (a + b)
+
+
+_SHORT = 512
 
 
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
@@ -224,9 +240,9 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
         r = med - A @ coef
         spread = 1.4826 * _median(np.abs(r - _median(r.copy())))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
-        if np.count_nonzero(keep) < 3 or (kept is not None and (keep == kept).all()):
+        if np.count_nonzero(keep) < 3 or (kept is not None and keep.tobytes() == kept):
             break  # too few tiles left, or the same tiles as the last fit: converged
-        kept, Ak = keep, A[keep]
+        kept, Ak = keep.tobytes(), A[keep]
         ok, sol = cv2.solve(Ak.T @ Ak, (Ak.T @ med[keep])[:, None], flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             break  # tiles on one line: keep the last plane
