@@ -82,9 +82,10 @@ class Camera:
             return np.zeros((0, 2))
         if not self.has_distortion:
             K = self.camera_matrix
-            y = (pts[:, 0, 1] - K[1, 2]) / K[1, 1]
-            x = (pts[:, 0, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-            return np.column_stack([x, y])
+            out = np.empty((len(pts), 2))
+            out[:, 1] = (pts[:, 0, 1] - K[1, 2]) / K[1, 1]
+            out[:, 0] = (pts[:, 0, 0] - K[0, 2] - K[0, 1] * out[:, 1]) / K[0, 0]
+            return out
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
         out = cv2.undistortPoints(
             pts, self.camera_matrix, self.dist_coeffs, None, None, criteria=criteria

@@ -308,14 +308,14 @@ def whole_line(
     t = (Q[members] - c) @ u
     members = members[t.argsort()]
     t = np.sort(t)
-    T = np.stack([t, t[::-1]])  # (2, L): the spots of LEDs 1..L, in order and reversed
+    T = np.array([t, t[::-1]])  # (2, L): the spots of LEDs 1..L, in order and reversed
     with np.errstate(divide="ignore", invalid="ignore"):
         pred = _map_through(ratio, T[:, :1], T[:, mid : mid + 1], T[:, -1:])
     pred[:, -1] = T[:, -1]  # 0 / 0 in the closed form
     fits = (np.abs(pred - T) <= tol).all(axis=1)
     if not fits.any():
         return None
-    assign = np.stack([members, members[::-1]])[fits]
+    assign = np.array([members, members[::-1]])[fits]
     return np.full(len(assign), L), assign
 
 

@@ -57,11 +57,12 @@ def refine_pose(
     X = np.asarray(X, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64)
     c = X.sum(axis=0) / len(X)
-    obj = (X - c).reshape(-1, 1, 3)
+    Xc = X - c
+    obj = Xc.reshape(-1, 1, 3)
     target = np.asarray(xn, dtype=np.float64).reshape(-1)
     rv = cv2.Rodrigues(R)[0]
     tv = (np.asarray(t, dtype=np.float64).reshape(3) + R @ c).reshape(3, 1)
-    if not np.all((X - c) @ R[2] + tv[2, 0] > 0):
+    if not (Xc @ R[2]).min() + tv[2, 0] > 0:
         return None
     proj, J = cv2.projectPoints(obj, rv, tv, _EYE, None)
     r = proj.reshape(-1) - target
@@ -101,6 +102,6 @@ def refine_pose(
         lam = 1e-3 if lam == 0.0 else 10.0 * lam
     R = cv2.Rodrigues(rv)[0]
     t = tv.reshape(3) - R @ c
-    if not np.all(X @ R[2] + t[2] > 0):
+    if not (X @ R[2]).min() + t[2] > 0:
         return None
     return R, t, cost
