@@ -46,7 +46,9 @@ def refine_pose(
     tol : float
         Stop when the RMS residual is below this (normalized units: 1e-8 is about 1e-4 px),
         the next Gauss-Newton step would move no point by more than this, or a step lowers the
-        cost by less than 1e-4 of itself (the RMS by 5e-5 of itself).
+        cost by less than 1e-4 of itself (the RMS by 5e-5 of itself). A Gauss-Newton step that
+        moves no point by more than ``100 tol`` is the last one: taken without the cost
+        evaluation that would confirm it.
 
     Returns
     -------
@@ -82,8 +84,16 @@ def refine_pose(
             M = JTJ.copy()
             M.flat[::7] *= 1.0 + lam
         ok, step = cv2.solve(M, g, flags=cv2.DECOMP_LU)
-        if ok and lam == 0.0 and float(np.abs(Jp @ step).max()) <= tol:
-            break  # the Gauss-Newton step would move no point by more than tol: converged
+        if ok and lam == 0.0:
+            move = float(np.abs(Jp @ step).max())
+            if move <= tol:
+                break  # the Gauss-Newton step would move no point by more than tol: converged
+            if move <= 100.0 * tol:
+                # So small a step lands on the minimum to second order in its size (1e-12 for
+                # 1e-6): taken without evaluating it, its cost the linear model's.
+                rv, tv = rv + step[:3], tv + step[3:]
+                cost = max(cost - float(g.ravel() @ step.ravel()), 0.0)
+                break
         if ok:
             rv2, tv2 = rv + step[:3], tv + step[3:]
             proj2, J2 = cv2.projectPoints(obj, rv2, tv2, _EYE, None)
