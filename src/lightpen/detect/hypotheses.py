@@ -375,7 +375,8 @@ def greedy_assign(pred: np.ndarray, Q: np.ndarray, tol: float) -> np.ndarray:
 
 def _greedy(D2: np.ndarray, tol2: float) -> np.ndarray:
     """:func:`greedy_assign` from the squared distances D2 (N, M) (NaN: never within)."""
-    out = np.full(D2.shape[0], -1)
+    out = np.empty(D2.shape[0], np.intp)
+    out.fill(-1)
     with np.errstate(invalid="ignore"):
         ii, jj = np.nonzero(D2 <= tol2)
     li, lj = ii.tolist(), jj.tolist()

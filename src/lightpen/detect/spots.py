@@ -186,7 +186,8 @@ def _median(values: np.ndarray) -> np.ndarray | float:
     n = values.shape[-1]
     lo, hi = (n - 1) // 2, n // 2
     if values.ndim == 1 and n <= _SHORT:
-        values = np.sort(values)
+        values = values.copy()
+        values.sort()
         a, b = values[lo], values[hi]
     elif values.ndim == 1:
         values.partition(hi)
@@ -355,19 +356,25 @@ def _clip_windows(search, W: int, H: int) -> list[list[int]]:
     return boxes
 
 
+def _any_overlap(boxes: list) -> bool:
+    """Two of ``boxes`` (x0, y0, x1, y1), sorted by x0, overlap."""
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            if b[0] >= a[2]:
+                break  # this one and the later ones start right of a
+            if b[1] < a[3] and a[1] < b[3]:
+                return True
+    return False
+
+
 def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
     """Clip windows to the frame and merge overlapping ones (each pixel is then labelled once)."""
     boxes = _clip_windows(search, W, H)
     if len(boxes) < 2:
         return [tuple(b) for b in boxes]
     boxes.sort()
-    if not any(
-        b[0] < a[2] and a[0] < b[2] and b[1] < a[3] and a[1] < b[3]
-        for i, a in enumerate(boxes)
-        for b in boxes[i + 1 :]
-        if b[0] < a[2]  # sorted by x0: the later ones start at or after a[0]
-    ):
-        return [tuple(b) for b in boxes]  # no two overlap: nothing to merge
+    if not _any_overlap(boxes):
+        return [tuple(b) for b in boxes]  # nothing to merge
     merged = True
     while merged:
         merged = False
@@ -530,7 +537,7 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
     (inside its patch: the patch reaches one pixel further)."""
     K = len(keep)
     meta = np.array([item[4:] for item in keep])  # fx, fy, h, w, area
-    hmax, wmax = max(item[6] for item in keep), max(item[7] for item in keep)
+    hmax, wmax = meta[:, 2:4].max(axis=0).tolist()
     # The patches side by side, (hmax, K, wmax): OpenCV dilates row by row, and rows of K
     # patches cost a third of what the same pixels cost stacked one patch below the other
     # (rows of wmax px are too short for its vector loops). Pixels keep the image's type.
