@@ -17,10 +17,12 @@ search reading every second row instead of every fourth), ``FrameDetector`` (see
 frames) and ``FrameDetector`` with ``track=True``, with the default ``centroid`` centring and
 with the precise ``disc`` fit (what ``lightpen calibrate`` and ``lightpen detect`` use). Each
 method runs over all the frames of a sequence once per repeat, the methods interleaved, and its
-best repeat is kept; ``x minMaxLoc`` is that over minMaxLoc's best. Every lightpen result is checked
-against the renderer's truth: frames identified, wrong identities (a reported LED more than
-2 px from its true centre), largest centre error. Targets (issue 4): at least 200 frames/s and
-at most 4x minMaxLoc.
+best repeat is kept; ``x minMaxLoc`` is that over minMaxLoc's best. SimpleBlobDetector is timed
+after the interleaved repeats, on its own: its tens of MB of temporaries per frame evict the
+caches, and interleaved it slowed whichever method came next by 5-10 %. Every lightpen result
+is checked against the renderer's truth: frames identified, wrong identities (a reported LED
+more than 2 px from its true centre), largest centre error. Targets (issue 4): at least
+200 frames/s and at most 4x minMaxLoc.
 
 Last, a frame from scratch stage by stage: background statistics, the scan for candidate
 windows, labelling and centring, identification, each timed alone beside minMaxLoc.
@@ -141,9 +143,19 @@ def main() -> None:
         out = {}
         for _ in range(args.repeat):
             for label, fn in methods:
+                if fn is blobs:
+                    continue  # timed below, on its own
                 t0 = time.perf_counter()
                 out[label] = fn(frames)
                 best[label] = min(best[label], (time.perf_counter() - t0) / len(frames))
+        # SimpleBlobDetector's temporaries (tens of MB a frame) evict the caches: interleaved
+        # with the others, it slowed the method timed after it by 5-10 %. Timed after them.
+        for _ in range(min(args.repeat, 3)):
+            t0 = time.perf_counter()
+            blobs(frames)
+            best["cv2.SimpleBlobDetector"] = min(
+                best["cv2.SimpleBlobDetector"], (time.perf_counter() - t0) / len(frames)
+            )
         base = best[methods[0][0]]
         for label, fn in methods:
             t = best[label]
