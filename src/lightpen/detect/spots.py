@@ -8,9 +8,9 @@ Steps, each a pass over as little of the frame as it can:
    ``threshold_sigma`` robust noise stds (1.4826 x the median absolute deviation about the
    plane).
 2. :func:`candidate_windows`: every ``scan_rows``-th row is read once: the maximum of each
-   column over bands of 8 such rows (a tree of ``cv2.max``), thresholded, gives the bright
-   (band, column) cells; connected groups of them that can hold ``min_area`` bright pixels
-   give windows around their bright scanned pixels.
+   column over bands of 8 such rows (``cv2.max`` in place, row by row), thresholded, gives the
+   bright (band, column) cells; connected groups of them that can hold ``min_area`` bright
+   pixels give windows around their bright scanned pixels.
 3. Each window is labelled at full resolution (OpenCV's connected components); components
    too small (hot pixels, noise), too large (glare) or cut by the image border are dropped and
    counted by reason; one reaching past its window (a shape the scanned rows do not bound) is
