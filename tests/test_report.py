@@ -33,6 +33,8 @@ from lightpen.report.figures import (
 )
 from lightpen.simulate import preset, simulate_session
 
+from .html_checks import embedded_images
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 IMG_RE = re.compile(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"')
 
@@ -109,13 +111,7 @@ def test_page_embeds_every_figure_as_png(two_step_page):
 
 def test_page_is_self_contained(two_step_page, degraded):
     for page in (two_step_page, degraded[2]):
-        assert page.startswith("<!DOCTYPE html>")
-        low = page.lower()
-        assert "http://" not in low and "https://" not in low
-        assert "<script" not in low and "<link" not in low and "url(" not in low
-        assert "<iframe" not in low and "@import" not in low
-        srcs = re.findall(r'src="([^"]*)"', page)
-        assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
+        assert embedded_images(page)
 
 
 def test_page_prints_the_numbers_of_the_result(two_step_page, two_step, sess):
