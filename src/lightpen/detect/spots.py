@@ -178,6 +178,9 @@ def _sample_grid(H: int, W: int) -> _SampleGrid:
     return _GRIDS[(H, W)]
 
 
+_SHORT = 512  # a 1D array this short is sorted for its median
+
+
 def _median(values: np.ndarray) -> np.ndarray | float:
     """Median along the last axis, as np.median, faster on small arrays: by a partial sort of
     ``values`` in place (callers pass a temporary), or a sort of a copy if ``values`` is short
@@ -200,9 +203,6 @@ def _median(values: np.ndarray) -> np.ndarray | float:
     if values.dtype != np.float64:
         a = a.astype(np.float64)  # pixel values (partitioned in their own type: faster)
     return 0.5 * (a + b)
-
-
-_SHORT = 512
 
 
 def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundStats:
@@ -292,11 +292,10 @@ def candidate_windows(
     of each column and thresholds that: bright (band, column) cells of ``cell`` columns are
     grouped by connected components. A group with too few bright pixels for an LED (counted
     exactly over the scanned rows of its box, times ``scan_rows``: below ``min_area``) is
-    skipped. Each
-    window is the bounding box of a group's bright scanned pixels grown by ``margin_px + 2`` px,
-    and by ``scan_rows - 1`` more rows up and down (rows the scan skipped); overlapping windows
-    are merged. A spot reaching further out (a shape its scanned rows do not bound) is caught
-    by :func:`find_spots`, which then grows its window.
+    skipped. Each window is the bounding box of a group's bright scanned pixels grown by
+    ``margin_px + 2`` px, and by ``scan_rows - 1`` more rows up and down (rows the scan
+    skipped); overlapping windows are merged. A spot reaching further out (a shape its
+    scanned rows do not bound) is caught by :func:`find_spots`, which then grows its window.
 
     Raises
     ------
