@@ -10,12 +10,12 @@ from scipy.optimize import least_squares
 from lightpen.detect import DetectOptions, FrameRejected, background_stats, find_spots
 from lightpen.detect.centroid import (
     _disc_levenberg_marquardt,
-    batch_moments,
     disc_model,
     fit_disc,
     fit_discs,
+    grow_rows,
     ring_background,
-    run_medians,
+    spot_moments,
 )
 from lightpen.simulate.render import RenderOptions, render_session
 
@@ -163,41 +163,57 @@ def _reference_moments(patch, region, bg):
                         (c * (ys - y) ** 2).sum() / s)  # fmt: skip
 
 
-def test_batched_moments_equal_the_plain_formulas():
-    # Three spots of different sizes in one zero-padded stack: each must get exactly what the
-    # formulas give on its own patch (double precision: 1e-9 px).
-    sizes = [(21, 25), (14, 12), (30, 30)]
-    P = np.zeros((3, 30, 30))
-    R = np.zeros((3, 30, 30), np.uint8)
-    bg = np.array([10.0, 9.5, 11.0])
-    ref = []
-    for i, (h, w) in enumerate(sizes):
-        img = _blob(_frame(10, (h, w)), w // 2, h // 2, min(h, w) // 4)
-        region = np.zeros((h, w), np.uint8)
-        region[2 : h - 2, 3 : w - 2] = 1
-        P[i, :h, :w], R[i, :h, :w] = img, region
-        ref.append(_reference_moments(img.astype(float), region > 0, bg[i]))
-    # Side by side, as find_spots lays them out: (h, K, w).
-    x, y, flux, cxx, cxy, cyy = batch_moments(P.transpose(1, 0, 2), R.transpose(1, 0, 2), bg)
-    for i, (rx, ry, rf, (rxx, rxy, ryy)) in enumerate(ref):
-        assert abs(x[i] - rx) < 1e-9 and abs(y[i] - ry) < 1e-9
-        assert flux[i] == pytest.approx(rf, rel=1e-12)
-        assert np.allclose([cxx[i], cxy[i], cyy[i]], [rxx, rxy, ryy], atol=1e-9)
+def test_spot_moments_equal_the_plain_formulas():
+    # Spots of different sizes, 8- and 16-bit, grown by discs of radius 0 to 4: the compiled
+    # pass must give what the plain formulas give over the OpenCV dilation of the spot, with
+    # the median of the patch's outer ring as background (double precision: 1e-9 px; the
+    # background, peak and saturated count exactly).
+    rng = np.random.default_rng(21)
+    n_checked = 0
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        for (h, w), radius in (((21, 25), 0), ((14, 12), 1), ((30, 30), 3), ((33, 29), 4)):
+            img = _blob(_frame(10, (h, w)), w // 2, h // 2, min(h, w) // 4).astype(np.int64)
+            img = (img + rng.integers(0, 9, (h, w))).astype(dtype)
+            img[h // 2, w // 2] = top  # one saturated pixel
+            r = radius + 1
+            spot = np.zeros((h, w), bool)
+            spot[r : h - r, r : w - r] = img[r : h - r, r : w - r] > 40
+            labels = np.where(spot, 3, 0).astype(np.int32)
+            labels[0, :4] = 2  # another component in the patch: not part of the spot
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+            region = cv2.dilate(spot.astype(np.uint8), kernel) > 0
+            ring = np.concatenate([img[0], img[-1], img[1:-1, 0], img[1:-1, -1]])
+            bg = float(np.median(ring))
+            rx, ry, rf, (rxx, rxy, ryy) = _reference_moments(img.astype(float), region, bg)
+            lo, hi = grow_rows(kernel)
+            x, y, flux, cxx, cxy, cyy, peak, nsat, got_bg = spot_moments(
+                img, labels, 3, lo, hi, float(top)
+            )
+            assert got_bg == bg == ring_background(img)
+            assert abs(x - rx) < 1e-9 and abs(y - ry) < 1e-9
+            assert flux == pytest.approx(rf, rel=1e-12)
+            assert np.allclose([cxx, cxy, cyy], [rxx, rxy, ryy], atol=1e-9)
+            assert peak == img[spot].max() == top
+            assert nsat == np.count_nonzero(img[spot] >= top) == 1
+            n_checked += 1
+    assert n_checked == 8
 
 
-def test_run_medians_equal_each_rings_median():
-    # The local backgrounds of a frame's patches in one sort: each must be exactly its own
-    # ring's median (8- and 16-bit pixels, odd and even ring lengths, ties).
-    rng = np.random.default_rng(5)
-    for dtype, top in ((np.uint8, 256), (np.uint16, 65536)):
-        patches = [
-            rng.integers(0, top, size=rng.integers(3, 40, 2)).astype(dtype) for _ in range(9)
-        ]
-        patches.append(np.full((4, 5), 7, dtype))  # all equal
-        rings = [np.concatenate([p[0], p[-1], p[1:-1, 0], p[1:-1, -1]]) for p in patches]
-        got = run_medians(np.concatenate(rings), [len(r) for r in rings])
-        assert got.tolist() == [ring_background(p) for p in patches]
-        assert got.tolist() == [float(np.median(r)) for r in rings]
+def test_spot_moments_without_flux_are_nan():
+    # A spot no brighter than its surroundings has no centre: NaN, not a number.
+    img = np.full((9, 9), 50, np.uint8)
+    labels = np.zeros((9, 9), np.int32)
+    labels[3:6, 3:6] = 1
+    x, y, flux, cxx, *_ = spot_moments(img, labels, 1, *grow_rows(np.ones((3, 3))), 255.0)
+    assert flux == 0.0 and np.isnan(x) and np.isnan(y) and np.isnan(cxx)
+
+
+def test_grow_rows_of_a_disc_and_bad_kernels():
+    lo, hi = grow_rows(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+    assert lo.tolist() == [0, -2, -3, -3, -3, -2, 0] and hi.tolist() == (-lo).tolist()
+    for bad in (np.ones((2, 2)), np.ones((3, 5)), np.array([[1, 0, 1], [1, 1, 1], [0, 1, 0]])):
+        with pytest.raises(ValueError):
+            grow_rows(bad)
 
 
 def test_disc_model_jacobian_matches_finite_differences():

@@ -4,9 +4,9 @@ All functions work on a small patch (uint8, uint16 or float64, background not ye
 the patch's own pixel coordinates (x = column, y = row; origin at the centre of the patch's
 top-left pixel).
 
-* :func:`batch_moments`: background-subtracted intensity-weighted centroid over a region (the
-  spot's above-threshold pixels grown by a margin that holds the PSF tails), its flux and
-  second moments, for all the spots of a frame at once. Centroid weights are not clipped at
+* :func:`spot_moments`: background-subtracted intensity-weighted centroid over a region (the
+  spot's above-threshold pixels grown by a margin that holds the PSF tails), its flux, second
+  moments and local background, in one compiled pass. Centroid weights are not clipped at
   zero, so background noise does not bias it.
 * :func:`fit_gauss`: least-squares fit of an elliptical Gaussian plus a constant background.
 * :func:`fit_disc`: least-squares fit of a uniform ellipse with a Gaussian-blurred edge (an LED
@@ -27,10 +27,12 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.special import ndtr
 
+from ._jit import jit
+
 __all__ = [
     "ring_background",
-    "run_medians",
-    "batch_moments",
+    "grow_rows",
+    "spot_moments",
     "fit_gauss",
     "fit_disc",
     "fit_discs",
@@ -41,99 +43,148 @@ __all__ = [
 def ring_background(patch: np.ndarray) -> float:
     """Median of the patch's outermost ring of pixels (the local background level)."""
     ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
-    return float(run_medians(ring, [len(ring)])[0])
+    return float(np.median(ring))
 
 
-def run_medians(values: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Medians of consecutive runs of ``values``, all runs in one sort.
-
-    Parameters
-    ----------
-    values : ndarray of shape (N,)
-        Integers in 0 .. 65535 (8- or 16-bit pixels), run after run.
-    lengths : ndarray of shape (K,)
-        Each run's length (at least 1); they add up to N.
+def grow_rows(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A structuring element (2r + 1, 2r + 1) whose rows are runs (as an OpenCV ellipse) as
+    the column offsets of each row's first and last pixel, for :func:`spot_moments`.
 
     Returns
     -------
-    ndarray of shape (K,)
-        The median of each run (the mean of its two middle values if its length is even).
+    lo, hi : ndarray of shape (2r + 1,), int64
+        Row q covers columns lo[q] .. hi[q] about the centre, for the row offset q - r.
+
+    Raises
+    ------
+    ValueError
+        If a row is empty or not one run.
     """
-    lengths = np.asarray(lengths, dtype=np.int64)
-    # Each value tagged with its run in the bits above it: one sort orders runs, then values.
-    key = np.repeat(np.arange(len(lengths), dtype=np.int64) << 16, lengths)
-    key |= values
-    key.sort()
-    start = np.cumsum(lengths) - lengths
-    lo, hi = key[start + (lengths - 1) // 2], key[start + lengths // 2]
-    return 0.5 * ((lo & 0xFFFF) + (hi & 0xFFFF))
+    kernel = np.asarray(kernel) != 0
+    if kernel.ndim != 2 or kernel.shape[0] != kernel.shape[1] or kernel.shape[0] % 2 != 1:
+        raise ValueError(f"kernel must be square of odd size, got shape {kernel.shape}")
+    c = kernel.shape[0] // 2
+    lo, hi = np.empty(len(kernel), np.int64), np.empty(len(kernel), np.int64)
+    for q, row in enumerate(kernel):
+        on = np.flatnonzero(row)
+        if len(on) == 0 or on[-1] - on[0] + 1 != len(on):
+            raise ValueError(f"kernel row {q} is not one run of pixels")
+        lo[q], hi[q] = on[0] - c, on[-1] - c
+    return lo, hi
 
 
-_POWERS: dict = {}
-
-
-def _powers(n: int) -> np.ndarray:
-    """Pixel coordinates 0 .. n - 1 and their powers, shape (n, 3): columns 1, i, i^2."""
-    if n not in _POWERS:
-        i = np.arange(n, dtype=np.float64)
-        _POWERS[n] = np.stack([np.ones(n), i, i * i], axis=1)
-    return _POWERS[n]
-
-
-def batch_moments(
-    patches: np.ndarray, regions: np.ndarray, background: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Background-subtracted centroid, flux and second moments of many spots at once.
+@jit
+def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
+    """Background-subtracted centroid, flux and second moments of one spot, in one pass.
 
     Parameters
     ----------
-    patches : ndarray of shape (h, K, w)
-        float64 or integer pixel values: the patches side by side, spot k in
-        ``patches[:, k, :]`` (zero-padded to a common size).
-    regions : ndarray of shape (h, K, w), uint8 (0 or 1) or bool
-        Pixels that take part (none in the padding).
-    background : ndarray of shape (K,)
+    patch : ndarray of shape (h, w)
+        Integer pixels (8- or 16-bit) around the spot.
+    labels : ndarray of shape (h, w), int32
+        Component labels of the same pixels; the spot's are ``label``.
+    label : int
+    grow_lo, grow_hi : ndarray of shape (2r + 1,), int64
+        The structuring element that grows the spot into the region the moments are taken over
+        (:func:`grow_rows`; the spot's pixels alone for r = 0). The spot must stay r pixels
+        inside the patch for the region to be the spot's dilation by the element.
+    saturation : float
+        Pixels at or above it are counted as saturated.
 
     Returns
     -------
-    x, y : ndarray of shape (K,)
-        Centroids with weights ``patch - background`` (not clipped at zero, so background noise
-        does not bias them), patch pixels; NaN where the flux is not positive.
-    flux : ndarray of shape (K,)
-        Background-subtracted sums over the regions.
-    cxx, cxy, cyy : ndarray of shape (K,)
-        Second central moments about (x, y) with weights clipped at zero, px^2; NaN where the
-        flux is not positive.
+    x, y : float
+        Centroid with weights ``patch - background`` (not clipped at zero, so background noise
+        does not bias it), patch pixels (origin at the centre of the top-left pixel); NaN if
+        the flux is not positive.
+    flux : float
+        Background-subtracted sum over the region.
+    cxx, cxy, cyy : float
+        Second central moments about (x, y) with weights clipped at zero, px^2; NaN if the flux
+        is not positive.
+    peak : float
+        Brightest pixel of the spot.
+    n_saturated : int
+        Pixels of the spot at or above ``saturation``.
+    background : float
+        Median of the patch's outermost ring of pixels (the local background).
 
     Notes
     -----
-    Both sets of weights are read once, by one matrix product with the columns 1, x, x^2: it
-    gives the row sums of ``w x^a``; a second, small product with 1, y, y^2 gives every sum
-    ``w x^a y^b`` of a spot. Integer pixels less a half-integer background (a median) are
-    exact in float64, and so are these sums in any order of summation: the centres do not
-    depend on how the sums are grouped.
+    Integer pixels less a half-integer background (a median) are exact in float64, and so are
+    the sums of their products with pixel coordinates in any order: the result does not depend
+    on how the sums are grouped. (Compiled: as NumPy steps, the dozen passes over a few hundred
+    pixels of each of a frame's spots cost more to set up than to run.)
     """
-    h, K, w = patches.shape
-    X, Y = _powers(w), _powers(h)
-    # The weights and the clipped weights in one array: one product for both.
-    Wt = np.empty((2, h, K, w))
-    np.subtract(patches, background[:, None], out=Wt[0])
-    Wt[0] *= regions
-    np.maximum(Wt[0], 0.0, out=Wt[1])
-    # M[c, b, k, a] = sum over spot k of weights c times x^a y^b.
-    M = (Y.T @ (Wt.reshape(-1, w) @ X).reshape(2, h, K * 3)).reshape(2, 3, K, 3)
-    flux = M[0, 0, :, 0]
-    # NaN instead of a non-positive flux: NaN centres without a division warning (cheaper
-    # than silencing it with np.errstate on these few values).
-    f = np.where(flux > 0, flux, np.nan)
-    x, y = M[0, 0, :, 1] / f, M[0, 1, :, 0] / f
-    s = np.where(flux > 0, M[1, 0, :, 0], np.nan)  # clipped sum >= flux: positive where it is
-    mx, my = M[1, 0, :, 1] / s, M[1, 1, :, 0] / s
+    h, w = patch.shape
+    n = 2 * (h + w) - 4
+    ring = np.empty(n, np.int64)
+    k = 0
+    for x in range(w):
+        ring[k] = patch[0, x]
+        ring[k + 1] = patch[h - 1, x]
+        k += 2
+    for y in range(1, h - 1):
+        ring[k] = patch[y, 0]
+        ring[k + 1] = patch[y, w - 1]
+        k += 2
+    ring.sort()
+    background = 0.5 * (ring[(n - 1) // 2] + ring[n // 2])
+    # The region: each run of the spot's pixels in a row, grown by every row of the element.
+    region = np.zeros((h, w), np.uint8)
+    r = (len(grow_lo) - 1) // 2
+    peak = 0.0
+    n_saturated = 0
+    for y in range(h):
+        x = 0
+        while x < w:
+            if labels[y, x] != label:
+                x += 1
+                continue
+            first = x
+            while x < w and labels[y, x] == label:
+                v = patch[y, x]
+                peak = max(peak, v)
+                if v >= saturation:
+                    n_saturated += 1
+                x += 1
+            for q in range(len(grow_lo)):
+                yy = y + q - r
+                if 0 <= yy < h:
+                    for xx in range(max(first + grow_lo[q], 0), min(x + grow_hi[q], w)):
+                        region[yy, xx] = 1
+    # Row sums first, then over the rows: weights w0 and the clipped ones w1.
+    s0 = sx = sy = t0 = tx = ty = txx = txy = tyy = 0.0
+    for y in range(h):
+        a0 = a1 = b0 = b1 = b2 = 0.0
+        for x in range(w):
+            if region[y, x]:
+                w0 = patch[y, x] - background
+                w1 = max(w0, 0.0)
+                a0 += w0
+                a1 += w0 * x
+                b0 += w1
+                b1 += w1 * x
+                b2 += w1 * x * x
+        s0 += a0
+        sx += a1
+        sy += a0 * y
+        t0 += b0
+        tx += b1
+        ty += b0 * y
+        txx += b2
+        txy += b1 * y
+        tyy += b0 * y * y
+    if not s0 > 0:
+        nan = np.nan
+        return nan, nan, s0, nan, nan, nan, peak, n_saturated, background
+    x, y = sx / s0, sy / s0
+    mx, my = tx / t0, ty / t0  # the clipped sum is at least the flux: positive
     # Central moments about (x, y), not about the clipped weights' own centroid.
-    cxx = M[1, 0, :, 2] / s - 2.0 * x * mx + x * x
-    cyy = M[1, 2, :, 0] / s - 2.0 * y * my + y * y
-    cxy = M[1, 1, :, 1] / s - x * my - y * mx + x * y
-    return x, y, flux, cxx, cxy, cyy
+    cxx = txx / t0 - 2.0 * x * mx + x * x
+    cyy = tyy / t0 - 2.0 * y * my + y * y
+    cxy = txy / t0 - x * my - y * mx + x * y
+    return x, y, s0, cxx, cxy, cyy, peak, n_saturated, background
 
 
 def _grid(patch):

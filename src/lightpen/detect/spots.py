@@ -15,7 +15,7 @@ Steps, each a pass over as little of the frame as it can:
    too small (hot pixels, noise), too large (glare) or cut by the image border are dropped and
    counted by reason; one reaching past its window (a shape the scanned rows do not bound) is
    looked for again in a grown window.
-4. The kept spots are centred together (:func:`lightpen.detect.centroid.batch_moments`): each
+4. Each kept spot is centred (:func:`lightpen.detect.centroid.spot_moments`): each
    in a patch around it, with the local background from the patch's outer ring; too elongated
    ones (streaks) are dropped; ``gauss`` and ``disc`` then fit each spot.
 
@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .centroid import batch_moments, fit_discs, fit_gauss, run_medians
+from ._jit import jit
+from .centroid import fit_discs, fit_gauss, grow_rows, spot_moments
 from .options import DetectOptions
 
 __all__ = [
@@ -472,6 +473,39 @@ def find_spots(
     )
 
 
+@jit
+def _component_boxes(labels, n):
+    """Box (x, y, w, h) and pixel count of the components 1 .. n - 1 of a label image (h, w),
+    shape (n, 5) (row 0 unused): one pass, instead of two OpenCV calls and a mask per
+    component."""
+    out = np.zeros((n, 5), np.int64)
+    out[:, 0], out[:, 1] = labels.shape[1], labels.shape[0]
+    out[:, 2], out[:, 3] = -1, -1
+    for y in range(labels.shape[0]):
+        for x in range(labels.shape[1]):
+            j = labels[y, x]
+            if j:
+                out[j, 0] = min(out[j, 0], x)
+                out[j, 1] = min(out[j, 1], y)
+                out[j, 2] = max(out[j, 2], x)
+                out[j, 3] = max(out[j, 3], y)
+                out[j, 4] += 1
+    out[:, 2] += 1 - out[:, 0]
+    out[:, 3] += 1 - out[:, 1]
+    return out
+
+
+_GROW: dict = {}
+
+
+def _grow(margin_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the disc that grows a spot by ``margin_px`` (:func:`grow_rows`)."""
+    if margin_px not in _GROW:
+        kernel = _disc_kernel(margin_px) if margin_px > 0 else np.ones((1, 1), np.uint8)
+        _GROW[margin_px] = grow_rows(kernel)
+    return _GROW[margin_px]
+
+
 def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown) -> np.ndarray:
     """Label the windows ``boxes`` at full resolution and centre each spot; rows of
     (x, y, area, peak, flux, saturated, elongation, background, fit ok).
@@ -484,18 +518,22 @@ def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown)
     H, W = image.shape
     T = float(stats.threshold)
     pad = int(np.ceil(options.margin_px)) + 1
-    keep = []  # (window pixels, component mask, patch x0 and y0 in them and in the frame, h, w)
+    lo, hi = _grow(options.margin_px)
+    sat = float(stats.saturation)
+    rows = []  # per spot: its patch's corner in the frame, area, then spot_moments' values
+    patches = []  # per spot: its patch and the spot's pixels in it (for the model fits)
     for x0, y0, x1, y1 in boxes:
         sub = image[y0:y1, x0:x1]
         mask = cv2.compare(sub, T, cv2.CMP_GT)
         # Grana's block-based labelling, without OpenCV's statistics (on small windows they
-        # cost more than the labelling): the box and area of each component below.
+        # cost more than the labelling).
         n, lab = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+        if n < 2:
+            continue
         ww, wh = x1 - x0, y1 - y0
-        for j in range(1, n):
-            one = mask if n == 2 else (lab == j).view(np.uint8)
-            bx, by, bw, bh = cv2.boundingRect(one)
-            area = cv2.countNonZero(one)
+        for j, (bx, by, bw, bh, area) in enumerate(_component_boxes(lab, n).tolist()):
+            if j == 0:
+                continue
             fx, fy = x0 + bx, y0 + by  # the component's box in the frame
             key = (fx, fy, bw, bh, area)
             if key in seen:
@@ -521,54 +559,29 @@ def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown)
                     continue
             seen.add(key)
             if reason is None:
-                keep.append((sub, one, bx - pad, by - pad, fx - pad, fy - pad, bh + 2 * pad,
-                             bw + 2 * pad, area))  # fmt: skip
+                px, py = bx - pad, by - pad
+                patch = sub[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+                labels = lab[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+                centred = spot_moments(patch, labels, j, lo, hi, sat)
+                rows.append((fx - pad, fy - pad, area) + centred)
+                if options.centring != "centroid":
+                    patches.append((patch, labels == j))
             else:
                 dropped[reason] = dropped.get(reason, 0) + 1
-    if not keep:
+    if not rows:
         return np.zeros((0, 9))
-    return _centre(keep, stats, options, dropped)
+    return _centred(np.array(rows), patches, stats, options, dropped)
 
 
-def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
-    """Centre the components ``keep`` (see :func:`_window_spots`) all at once: their patches
-    zero-padded to one size, each one's region its pixels dilated by a disc of ``margin_px``
-    (inside its patch: the patch reaches one pixel further)."""
-    K = len(keep)
-    meta = np.array([item[4:] for item in keep])  # fx, fy, h, w, area
-    hmax, wmax = meta[:, 2:4].max(axis=0).tolist()
-    # The patches side by side, (hmax, K, wmax): OpenCV dilates row by row, and rows of K
-    # patches cost a third of what the same pixels cost stacked one patch below the other
-    # (rows of wmax px are too short for its vector loops). Pixels keep the image's type.
-    P = np.zeros((hmax, K, wmax), keep[0][0].dtype)
-    C = np.zeros((hmax, K, wmax), bool)
-    rings = []  # each patch's outermost ring of pixels, its local background
-    for i, (sub, one, px, py, _, _, h, w, _) in enumerate(keep):
-        raw = sub[py : py + h, px : px + w]
-        P[:h, i, :w] = raw
-        C[:h, i, :w] = one[py : py + h, px : px + w]  # nonzero: the component's pixels
-        rings += (raw[0], raw[-1], raw[1:-1, 0], raw[1:-1, -1])
-    bg = run_medians(np.concatenate(rings), 2 * (meta[:, 2] + meta[:, 3]) - 4)
-    comp = C.view(np.uint8)
-    if options.margin_px > 0:
-        grow = _disc_kernel(options.margin_px)
-        region = cv2.dilate(comp.reshape(hmax, K * wmax), grow).reshape(hmax, K, wmax)
-    else:
-        region = comp
-    x, y, flux, cxx, cxy, cyy = batch_moments(P, region, bg)
+def _centred(rows: np.ndarray, patches: list, stats: BackgroundStats, options, dropped):
+    """The spots of :func:`_window_spots` without those that cannot be LEDs, fitted by the
+    spot model if ``options.centring`` asks for one."""
+    ox, oy, area, x, y, flux, cxx, cxy, cyy, peak, nsat, bg = rows.T
     good = flux > 0
     tr, det = cxx + cyy, cxx * cyy - cxy * cxy
     disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))  # NaN (no warning) where not good
     l1, l2 = tr / 2 + disc, tr / 2 - disc
     elong = np.where(l2 > 0, np.sqrt(l1 / np.where(l2 > 0, l2, np.nan)), np.inf)
-    # Reduced over the rows first (whole rows of K patches at a time), then per patch: a third
-    # of the cost of reducing both axes of each patch at once.
-    peak = (P * C).max(axis=0).max(axis=1).astype(np.float64)  # pixels are not negative
-    sat = stats.saturation
-    if (peak >= sat).any():
-        nsat = ((P >= sat) & C).sum(axis=0).sum(axis=1)
-    else:
-        nsat = np.zeros(K, int)
     # Drop spots without flux, then too elongated ones.
     streak = good & (elong > options.max_elongation)
     for bad, reason in ((~good, "no flux above the local background"), (streak, "too elongated")):
@@ -576,25 +589,47 @@ def _centre(keep: list, stats: BackgroundStats, options, dropped) -> np.ndarray:
             dropped[reason] = dropped.get(reason, 0) + int(np.count_nonzero(bad))
     idx = np.flatnonzero(good & ~streak)
     xs, ys, ok = x[idx], y[idx], np.ones(len(idx))
-    if options.centring == "disc" and len(idx):
-        # All the spots in one batched fit (a patch's region and padding outside its own h x w
-        # are empty: the region reaches margin_px, less than the patch's border, past the spot).
-        Pi = P[:, idx]
-        valid = (region[:, idx] > 0) & (Pi < sat)
+    if options.centring != "centroid" and len(idx):
         moments = np.column_stack([cxx[idx], cxy[idx], cyy[idx]])
-        xs, ys, ok = fit_discs(Pi.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg[idx],
-                               moments, sizes=meta[idx, 2:4])  # fmt: skip
-    elif options.centring == "gauss":
-        for j, i in enumerate(idx.tolist()):
-            h, w = int(meta[i, 2]), int(meta[i, 3])
-            patch = P[:h, i, :w].astype(np.float64)
-            valid = (region[:h, i, :w] > 0) & (patch < sat)
-            moments = (float(cxx[i]), float(cxy[i]), float(cyy[i]))
-            xs[j], ys[j], ok[j] = fit_gauss(patch, valid, float(xs[j]), float(ys[j]),
-                                            float(bg[i]), moments)  # fmt: skip
-    m = meta[idx]
+        xs, ys, ok = _fitted([patches[i] for i in idx.tolist()], xs, ys, bg[idx], moments,
+                             stats, options)  # fmt: skip
     out = np.empty((len(idx), 9))
-    out[:, 0], out[:, 1], out[:, 2] = xs + m[:, 0], ys + m[:, 1], m[:, 4]
+    out[:, 0], out[:, 1], out[:, 2] = xs + ox[idx], ys + oy[idx], area[idx]
     out[:, 3], out[:, 4], out[:, 5] = peak[idx], flux[idx], nsat[idx]
     out[:, 6], out[:, 7], out[:, 8] = elong[idx], bg[idx], ok
     return out
+
+
+def _fitted(patches: list, xs, ys, bg, moments, stats: BackgroundStats, options):
+    """Centres of the spot model fitted to each (patch, spot pixels) of ``patches``, from the
+    centroids (xs, ys), backgrounds and second moments (K, 3): (x, y, converged)."""
+    K = len(patches)
+    sizes = np.array([p.shape for p, _ in patches])
+    hmax, wmax = sizes.max(axis=0).tolist()
+    # Zero-padded to one size, side by side (hmax, K, wmax): OpenCV dilates row by row, and
+    # rows of K patches cost less than the same pixels stacked.
+    P = np.zeros((hmax, K, wmax), patches[0][0].dtype)
+    C = np.zeros((hmax, K, wmax), np.uint8)
+    for i, (patch, spot) in enumerate(patches):
+        h, w = patch.shape
+        P[:h, i, :w], C[:h, i, :w] = patch, spot
+    if options.margin_px > 0:
+        grow = _disc_kernel(options.margin_px)
+        region = cv2.dilate(C.reshape(hmax, K * wmax), grow).reshape(hmax, K, wmax)
+    else:
+        region = C
+    sat = stats.saturation
+    ok = np.ones(K)
+    if options.centring == "disc":
+        # All the spots in one batched fit (a patch's region and padding outside its own h x w
+        # are empty: the region reaches margin_px, less than the patch's border, past the spot).
+        valid = (region > 0) & (P < sat)
+        return fit_discs(P.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg, moments,
+                         sizes=sizes)  # fmt: skip
+    xs, ys = xs.copy(), ys.copy()
+    for i, (h, w) in enumerate(sizes.tolist()):
+        patch = P[:h, i, :w].astype(np.float64)
+        valid = (region[:h, i, :w] > 0) & (patch < sat)
+        xs[i], ys[i], ok[i] = fit_gauss(patch, valid, float(xs[i]), float(ys[i]), float(bg[i]),
+                                        tuple(moments[i].tolist()))  # fmt: skip
+    return xs, ys, ok
