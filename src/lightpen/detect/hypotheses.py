@@ -12,8 +12,11 @@
   spots onto the best-conditioned 4-LED sets.
 
 Each hypothesis is the assignment of every LED its homography predicts onto a spot, with that
-count; the caller verifies it (:mod:`lightpen.detect.identify`). Everything is batched NumPy:
-there is no library for these projective-invariant searches.
+count; the caller verifies it (:mod:`lightpen.detect.identify`). There is no library for these
+projective-invariant searches. The steps every frame takes (the line search, the whole-line
+check, the homographies through the bar's ends and two off-line spots) are compiled loops
+(:mod:`lightpen.detect._jit`): on a few dozen points each NumPy step costs more to set up than
+to run. The rest is batched NumPy.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 
 from ..pose import in_general_position
 from ..target import Target
+from ._jit import jit
 
 __all__ = ["TargetLayout", "target_layout", "bar_hypotheses", "basis_hypotheses"]
 
@@ -113,43 +117,15 @@ def _principal_axes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return c, np.array([ca, sa]), np.array([-sa, ca])
 
 
-_PAIR_INDEX: dict = {}
-
-
 def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
     """Sets of at least ``min_count`` points of ``Q`` (M, 2) on one line, largest first.
 
     Every pair of points proposes a line; its inliers (distance <= ``tol``) are refitted by
     total least squares and taken again.
     """
-    m = len(Q)
-    if m < min_count:
+    if len(Q) < min_count:
         return []
-    if m not in _PAIR_INDEX:
-        _PAIR_INDEX[m] = np.triu_indices(m, 1)
-    i, j = _PAIR_INDEX[m]
-    x, y = Q[:, 0], Q[:, 1]
-    dx, dy = x[j] - x[i], y[j] - y[i]
-    norm = np.sqrt(dx * dx + dy * dy)
-    # Distance of every point from the line through each pair (pairs of one point: none).
-    cross = (x - x[i, None]) * dy[:, None] - (y - y[i, None]) * dx[:, None]
-    inl = np.abs(cross) <= (tol * norm)[:, None]
-    inl &= (norm > 0)[:, None]
-    counts = inl.sum(axis=1)
-    order = np.argsort(-counts, kind="stable")
-    seen, refit, out = set(), set(), []
-    for p in order[counts[order] >= min_count].tolist():
-        key = inl[p].tobytes()
-        if key in refit:
-            continue
-        refit.add(key)
-        c, _, nrm = _principal_axes(Q[inl[p]])
-        members = (np.abs((Q - c) @ nrm) <= tol).nonzero()[0]
-        key = members.tobytes()
-        if len(members) >= min_count and key not in seen:
-            seen.add(key)
-            out.append(members)
-    return out
+    return [np.flatnonzero(row) for row in _line_sets(Q, float(tol), int(min_count))]
 
 
 @dataclass(frozen=True)
@@ -298,25 +274,14 @@ def whole_line(
     -------
     (counts, assignments) as :func:`line_maps`, or None if neither order fits.
     """
-    L = len(s)
-    mid = L // 2
     key = s.tobytes()
     if key not in _WHOLE_RATIOS:
-        _WHOLE_RATIOS[key] = _ratio_factor(s, s[0], s[mid], s[-1])
-    ratio = _WHOLE_RATIOS[key]
-    c, u, _ = _principal_axes(Q[members])
-    t = (Q[members] - c) @ u
-    members = members[t.argsort()]
-    t = np.sort(t)
-    T = np.array([t, t[::-1]])  # (2, L): the spots of LEDs 1..L, in order and reversed
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pred = _map_through(ratio, T[:, :1], T[:, mid : mid + 1], T[:, -1:])
-    pred[:, -1] = T[:, -1]  # 0 / 0 in the closed form
-    fits = (np.abs(pred - T) <= tol).all(axis=1)
+        _WHOLE_RATIOS[key] = _ratio_factor(s, s[0], s[len(s) // 2], s[-1])
+    members, fits = _whole_line(Q, members, _WHOLE_RATIOS[key], float(tol))
     if not fits.any():
         return None
     assign = np.array([members, members[::-1]])[fits]
-    return np.full(len(assign), L), assign
+    return np.full(len(assign), len(s)), assign
 
 
 def score_homographies(
@@ -439,7 +404,6 @@ def bar_hypotheses(
     shortcut : bool
         A whole line was taken.
     """
-    m = len(Q)
     xy = leds[:, :2]
     maps, shortcut = [], False
     for members in line_sets(Q, line_tol, 4)[:6]:
@@ -456,42 +420,238 @@ def bar_hypotheses(
         return [], 0, shortcut
     best_line = int(counts.max())
     on_line = on_line[counts >= best_line - 1]  # (h, L) spots
-    # The first and last bar LEDs found (their spots e1, e2), and the spots free in each.
-    found = on_line >= 0
-    first = found.argmax(axis=1)
-    last = found.shape[1] - 1 - found[:, ::-1].argmax(axis=1)
-    rows = np.arange(len(on_line))
-    e1, e2 = on_line[rows, first], on_line[rows, last]
-    free = np.ones((len(on_line), m + 1), bool)
-    free[rows[:, None], on_line] = False  # -1 marks column m
-    free = free[:, :m]
-    # Side of the image line e1 -> e2 each spot is on (sign of the triangle's orientation).
-    d = Q[e2] - Q[e1]
-    r = Q - Q[e1][:, None, :]
-    side = d[:, None, 0] * r[..., 1] - d[:, None, 1] * r[..., 0]  # (h, M)
-    # Per pair of LEDs off the bar (P pairs) and row: the LED side of the homography through
-    # the bar's end LEDs and the pair, and the side of the bar line each of the pair is on.
     tab = _bar_table(xy, layout, facing)
-    general = tab.general[:, first, last]  # (P, h)
-    # The homography through e1, e2, p, q is valid (every LED in front, the side the LEDs
-    # face) only if it keeps or flips the orientation of every triangle as the facing requires
-    # (a projective map with all w > 0 multiplies it by sign(det H)): off-line spots on the
-    # wrong side of the bar's line would score 0. The same hypotheses in the same order as all
-    # ordered pairs (p, q) of free spots, less those.
-    ok1 = free & general[..., None]  # (P, h, M)
-    ok2 = free[None]
-    if facing != "any":
-        ok1 = ok1 & (side * tab.side1[:, first, last, None] > 0)
-        ok2 = ok2 & (side * tab.side2[:, first, last, None] > 0)
-    k, h, p, q = np.nonzero(ok1[..., None] & ok2[..., None, :] & _off_diagonal(m))
-    if len(h) == 0:
+    spots4, counts, D2 = _offline_scores(
+        on_line, Q, tab.general, tab.inverse, tab.det, tab.side1, tab.side2, tab.homogeneous,
+        float(match_tol), _FACING[facing],
+    )  # fmt: skip
+    if len(spots4) == 0:
         return [], best_line, shortcut
-    row = (k, first[h], last[h])
-    spots4 = np.empty((len(h), 4), np.intp)
-    spots4[:, 0], spots4[:, 1], spots4[:, 2], spots4[:, 3] = e1[h], e2[h], p, q
-    H, det = homographies_from_basis(tab.inverse[row], tab.det[row], Q[spots4])
-    counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det, tab.homogeneous)
     return _best(counts, D2, match_tol, 5, 24), best_line, shortcut
+
+
+_FACING = {"any": 0, "+z": 1, "-z": -1}
+
+
+@jit
+def _line_sets(Q, tol, min_count):
+    """:func:`line_sets` as rows of a (S, M) membership matrix, compiled (see the module
+    notes)."""
+    m = Q.shape[0]
+    n_pairs = m * (m - 1) // 2
+    inl = np.zeros((n_pairs, m), np.bool_)
+    counts = np.zeros(n_pairs, np.int64)
+    p = 0
+    for i in range(m):
+        for j in range(i + 1, m):
+            dx, dy = Q[j, 0] - Q[i, 0], Q[j, 1] - Q[i, 1]
+            norm = np.sqrt(dx * dx + dy * dy)
+            if norm > 0:
+                limit = tol * norm
+                for k in range(m):
+                    if abs((Q[k, 0] - Q[i, 0]) * dy - (Q[k, 1] - Q[i, 1]) * dx) <= limit:
+                        inl[p, k] = True
+                        counts[p] += 1
+            p += 1
+    order = np.argsort(-counts, kind="mergesort")
+    refit = np.zeros((n_pairs, m), np.bool_)
+    out = np.zeros((n_pairs, m), np.bool_)
+    n_refit = n_out = 0
+    for p in order:
+        if counts[p] < min_count:
+            break  # sorted: no later pair has enough inliers
+        if _has_row(refit, n_refit, inl[p]):
+            continue
+        refit[n_refit] = inl[p]
+        n_refit += 1
+        # The total least-squares line through the inliers (as _principal_axes).
+        cx = cy = 0.0
+        for k in range(m):
+            if inl[p, k]:
+                cx += Q[k, 0]
+                cy += Q[k, 1]
+        cx, cy = cx / counts[p], cy / counts[p]
+        sxx = sxy = syy = 0.0
+        for k in range(m):
+            if inl[p, k]:
+                ux, uy = Q[k, 0] - cx, Q[k, 1] - cy
+                sxx += ux * ux
+                sxy += ux * uy
+                syy += uy * uy
+        a = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        nx, ny = -np.sin(a), np.cos(a)
+        row = np.zeros(m, np.bool_)
+        n_members = 0
+        for k in range(m):
+            if abs((Q[k, 0] - cx) * nx + (Q[k, 1] - cy) * ny) <= tol:
+                row[k] = True
+                n_members += 1
+        if n_members >= min_count and not _has_row(out, n_out, row):
+            out[n_out] = row
+            n_out += 1
+    return out[:n_out]
+
+
+@jit
+def _has_row(rows, n, row):
+    """``row`` is one of ``rows[:n]``."""
+    for s in range(n):
+        same = True
+        for k in range(len(row)):
+            if rows[s, k] != row[k]:
+                same = False
+                break
+        if same:
+            return True
+    return False
+
+
+@jit
+def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h, tol, facing):
+    """Scores of the homographies through the end bar LEDs found on a line and two off-line
+    LEDs (see :func:`bar_hypotheses`), compiled: a few dozen 3 x 3 homographies per frame cost
+    far less as loops than as some fifty NumPy steps.
+
+    ``on_line`` (h, L): the spots of the bar's LEDs (-1: none); ``general``, ``inverse``,
+    ``det_src``, ``side1``, ``side2``: the :class:`_BarTable` arrays; ``leds_h`` (3, N);
+    ``facing``: 0 any, 1 +z, -1 -z. Returns the spots (K, 4) of each homography (e1, e2, p, q:
+    the same order as ``np.nonzero`` over (pair, row, p, q)), its count of LEDs within ``tol``
+    of a spot (0 if not valid: the horizon between LEDs, or the wrong side facing) and the
+    squared distances (M, K, N) of every spot from its LEDs (inf where not finite).
+    """
+    h, L = on_line.shape
+    m = Q.shape[0]
+    n_pairs = general.shape[0]
+    n = leds_h.shape[1]
+    first = np.empty(h, np.int64)
+    last = np.empty(h, np.int64)
+    free = np.ones((h, m), np.bool_)
+    side = np.empty((h, m))
+    for r in range(h):
+        first[r], last[r] = -1, -1
+        for a in range(L):
+            s = on_line[r, a]
+            if s >= 0:
+                free[r, s] = False
+                if first[r] < 0:
+                    first[r] = a
+                last[r] = a
+        e1, e2 = on_line[r, first[r]], on_line[r, last[r]]
+        dx, dy = Q[e2, 0] - Q[e1, 0], Q[e2, 1] - Q[e1, 1]
+        for s in range(m):
+            side[r, s] = dx * (Q[s, 1] - Q[e1, 1]) - dy * (Q[s, 0] - Q[e1, 0])
+    # The hypotheses, in the order of np.nonzero over (pair, row, p, q).
+    spots = np.empty((n_pairs * h * m * m, 4), np.int64)
+    rows = np.empty((n_pairs * h * m * m, 2), np.int64)
+    K = 0
+    for k in range(n_pairs):
+        for r in range(h):
+            f, g = first[r], last[r]
+            if not general[k, f, g]:
+                continue
+            for p in range(m):
+                if not free[r, p] or (facing != 0 and not side[r, p] * side1[k, f, g] > 0):
+                    continue
+                for q in range(m):
+                    if q == p or not free[r, q]:
+                        continue
+                    if facing != 0 and not side[r, q] * side2[k, f, g] > 0:
+                        continue
+                    spots[K, 0], spots[K, 1] = on_line[r, f], on_line[r, g]
+                    spots[K, 2], spots[K, 3] = p, q
+                    rows[K, 0], rows[K, 1] = k, r
+                    K += 1
+    counts = np.zeros(K, np.int64)
+    D2 = np.empty((m, K, n))
+    B = np.empty((3, 3))
+    H = np.empty((3, 3))
+    P = np.empty((3, n))
+    for c in range(K):
+        k, r = rows[c, 0], rows[c, 1]
+        f, g = first[r], last[r]
+        det = _basis4(Q, spots[c], B) * det_src[k, f, g]
+        inv = inverse[k, f, g]
+        for i in range(3):
+            for j in range(3):
+                H[i, j] = B[i, 0] * inv[0, j] + B[i, 1] * inv[1, j] + B[i, 2] * inv[2, j]
+        wmin, wmax = np.inf, -np.inf
+        for j in range(n):
+            for i in range(3):
+                P[i, j] = H[i, 0] * leds_h[0, j] + H[i, 1] * leds_h[1, j] + H[i, 2] * leds_h[2, j]
+            wmin, wmax = min(wmin, P[2, j]), max(wmax, P[2, j])
+        valid = wmin > 0 or wmax < 0
+        if facing != 0:
+            jac = np.sign(P[2, 0]) * det
+            valid = valid and (jac < 0 if facing > 0 else jac > 0)
+        hits = 0
+        for j in range(n):
+            u, v = P[0, j] / P[2, j], P[1, j] / P[2, j]
+            near = np.inf
+            for s in range(m):
+                du, dv = u - Q[s, 0], v - Q[s, 1]
+                d2 = du * du + dv * dv
+                if not d2 == d2:
+                    d2 = np.inf  # NaN: not finite
+                D2[s, c, j] = d2
+                near = min(near, d2)
+            if near <= tol * tol:
+                hits += 1
+        counts[c] = hits if valid else 0
+    return spots[:K], counts, D2
+
+
+@jit
+def _basis4(Q, spots, B):
+    """The projective basis (:func:`_basis`) of the 4 points ``Q[spots]`` into B (3, 3);
+    returns its determinant."""
+    area = np.empty(4)
+    for t in range(4):
+        a, b, c = _TRIANGLES[t, 0], _TRIANGLES[t, 1], _TRIANGLES[t, 2]
+        xa, ya = Q[spots[a], 0], Q[spots[a], 1]
+        xb, yb = Q[spots[b], 0], Q[spots[b], 1]
+        xc, yc = Q[spots[c], 0], Q[spots[c], 1]
+        area[t] = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
+    for i in range(3):
+        B[0, i] = Q[spots[i], 0] * area[i]
+        B[1, i] = Q[spots[i], 1] * area[i]
+        B[2, i] = area[i]
+    return area[0] * area[1] * area[2] * area[3]
+
+
+@jit
+def _whole_line(Q, members, ratio, tol):
+    """:func:`whole_line`, compiled: the members sorted along the line, and whether the bar's
+    order and its reverse fit."""
+    K = len(members)
+    cx = cy = 0.0
+    for i in range(K):
+        cx += Q[members[i], 0]
+        cy += Q[members[i], 1]
+    cx, cy = cx / K, cy / K
+    sxx = sxy = syy = 0.0
+    for i in range(K):
+        ux, uy = Q[members[i], 0] - cx, Q[members[i], 1] - cy
+        sxx += ux * ux
+        sxy += ux * uy
+        syy += uy * uy
+    a = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    ux, uy = np.cos(a), np.sin(a)
+    t = np.empty(K)
+    for i in range(K):
+        t[i] = (Q[members[i], 0] - cx) * ux + (Q[members[i], 1] - cy) * uy
+    order = np.argsort(t)
+    members, t = members[order], t[order]
+    mid = K // 2
+    fits = np.ones(2, np.bool_)
+    for o in range(2):
+        T = t if o == 0 else t[::-1]
+        t1, t2, t3 = T[0], T[mid], T[K - 1]
+        for i in range(K - 1):  # the last LED is t3 itself (0 / 0 in the closed form)
+            k = ratio[i] * ((t2 - t1) / (t2 - t3))
+            if not abs((t1 - k * t3) / (1.0 - k) - T[i]) <= tol:
+                fits[o] = False
+                break
+    return members, fits
 
 
 @dataclass(frozen=True)
@@ -549,16 +709,6 @@ def _make_bar_table(xy: np.ndarray, layout: TargetLayout, facing: str) -> _BarTa
     return _BarTable(_homogeneous(xy), general, inverse, det, side1, side2)
 
 
-_OFF_DIAGONAL: dict = {}
-
-
-def _off_diagonal(m: int) -> np.ndarray:
-    """(M, M) bool, True off the diagonal (pairs of distinct spots)."""
-    if m not in _OFF_DIAGONAL:
-        _OFF_DIAGONAL[m] = ~np.eye(m, dtype=bool)
-    return _OFF_DIAGONAL[m]
-
-
 def _homogeneous(xy: np.ndarray) -> np.ndarray:
     """(3, N) rows x, y, 1 of the points ``xy`` (N, 2)."""
     return np.vstack([xy.T, np.ones(len(xy))])
@@ -594,35 +744,6 @@ def _basis(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     np.multiply(y[..., :3], lam, out=B[..., 1, :])
     B[..., 2, :] = lam
     return B, lam.prod(axis=-1) * area[..., 3]
-
-
-def homographies_from_basis(
-    src_inv: np.ndarray, src_det: np.ndarray, dst: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Batched homographies from 4 correspondences, the source side precomputed.
-
-    A homography through 4 points in general position is B_dst B_src^-1, B the projective
-    basis of each side (:func:`_basis`): closed-form, about 12 NumPy steps for the whole batch
-    instead of an 8 x 8 solve per homography, with the source side (the target's LEDs) cached
-    per LED set.
-
-    Parameters
-    ----------
-    src_inv : ndarray of shape (K, 3, 3)
-        Inverses of the source points' projective bases.
-    src_det : ndarray of shape (K,)
-        Their determinants.
-    dst : ndarray of shape (K, 4, 2)
-
-    Returns
-    -------
-    H : ndarray of shape (K, 3, 3)
-        Up to scale; singular where 3 destination points are collinear.
-    det : ndarray of shape (K,)
-        det(H).
-    """
-    B, det = _basis(dst)
-    return B @ src_inv, det * src_det
 
 
 def _best(counts, D2, tol, min_count: int, limit: int):
@@ -677,8 +798,8 @@ def basis_hypotheses(
     xy = leds[:, :2]
     xy_h = _homogeneous(xy)
     tuples = np.array(list(permutations(range(m), 4)))
-    # The spots' side of every homography once, each basis' side per basis (see
-    # homographies_from_basis).
+    # The spots' side of every homography once, each basis' side per basis: a homography
+    # through 4 points in general position is B_dst B_src^-1 (B their projective bases).
     B, det = _basis(Q[tuples])
     out = []
     for quad in layout.basis[:max_bases]:
