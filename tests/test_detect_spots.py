@@ -186,13 +186,15 @@ def test_spot_moments_equal_the_plain_formulas():
             bg = float(np.median(ring))
             rx, ry, rf, (rxx, rxy, ryy) = _reference_moments(img.astype(float), region, bg)
             lo, hi = grow_rows(kernel)
-            x, y, flux, cxx, cxy, cyy, peak, nsat, got_bg = spot_moments(
+            x, y, flux, cxx, cxy, cyy, elong, peak, nsat, got_bg = spot_moments(
                 img, labels, 3, lo, hi, float(top)
             )
             assert got_bg == bg == ring_background(img)
             assert abs(x - rx) < 1e-9 and abs(y - ry) < 1e-9
             assert flux == pytest.approx(rf, rel=1e-12)
             assert np.allclose([cxx, cxy, cyy], [rxx, rxy, ryy], atol=1e-9)
+            eig = np.linalg.eigvalsh([[rxx, rxy], [rxy, ryy]])
+            assert elong == pytest.approx(np.sqrt(eig[1] / eig[0]), rel=1e-9)
             assert peak == img[spot].max() == top
             assert nsat == np.count_nonzero(img[spot] >= top) == 1
             n_checked += 1
@@ -204,8 +206,10 @@ def test_spot_moments_without_flux_are_nan():
     img = np.full((9, 9), 50, np.uint8)
     labels = np.zeros((9, 9), np.int32)
     labels[3:6, 3:6] = 1
-    x, y, flux, cxx, *_ = spot_moments(img, labels, 1, *grow_rows(np.ones((3, 3))), 255.0)
-    assert flux == 0.0 and np.isnan(x) and np.isnan(y) and np.isnan(cxx)
+    x, y, flux, cxx, _, _, elong, *_ = spot_moments(
+        img, labels, 1, *grow_rows(np.ones((3, 3))), 255.0
+    )
+    assert flux == 0.0 and np.isnan(x) and np.isnan(y) and np.isnan(cxx) and elong == np.inf
 
 
 def test_grow_rows_of_a_disc_and_bad_kernels():

@@ -102,6 +102,9 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
     cxx, cxy, cyy : float
         Second central moments about (x, y) with weights clipped at zero, px^2; NaN if the flux
         is not positive.
+    elongation : float
+        Ratio of the principal axes (square root of the ratio of the moments' eigenvalues);
+        inf if the smaller one is not positive (or the flux is not).
     peak : float
         Brightest pixel of the spot.
     n_saturated : int
@@ -177,14 +180,18 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
         tyy += b0 * y * y
     if not s0 > 0:
         nan = np.nan
-        return nan, nan, s0, nan, nan, nan, peak, n_saturated, background
+        return nan, nan, s0, nan, nan, nan, np.inf, peak, n_saturated, background
     x, y = sx / s0, sy / s0
     mx, my = tx / t0, ty / t0  # the clipped sum is at least the flux: positive
     # Central moments about (x, y), not about the clipped weights' own centroid.
     cxx = txx / t0 - 2.0 * x * mx + x * x
     cyy = tyy / t0 - 2.0 * y * my + y * y
     cxy = txy / t0 - x * my - y * mx + x * y
-    return x, y, s0, cxx, cxy, cyy, peak, n_saturated, background
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
+    l1, l2 = tr / 2 + disc, tr / 2 - disc
+    elongation = np.sqrt(l1 / l2) if l2 > 0 else np.inf
+    return x, y, s0, cxx, cxy, cyy, elongation, peak, n_saturated, background
 
 
 def _grid(patch):

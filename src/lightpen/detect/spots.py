@@ -333,16 +333,36 @@ def candidate_windows(
     m = int(np.ceil(options.margin_px)) + 2
     my = m + r - 1
     boxes = []
-    for (gx, gb, gw, gh, _), k in zip(cells[1:].tolist(), n_hits[1:].tolist()):
-        v0, x0 = gb * _BAND, gx * c
-        bright = cv2.compare(view[v0 : (gb + gh) * _BAND, x0 : (gx + gw) * c], T, cv2.CMP_GT)
-        # A band-column holds 1 to _BAND bright scanned pixels: count them where that decides.
-        if k < need and cv2.countNonZero(bright) < need:
+    bright = _bright_boxes(view, cells, T, _BAND, c)
+    for (x0, v0, x1, v1, count), k in zip(bright[1:].tolist(), n_hits[1:].tolist()):
+        # A band-column holds 1 to _BAND bright scanned pixels: their count decides there.
+        if k < need and count < need:
             continue
-        bx, by, bw, bh = cv2.boundingRect(bright)
-        ylo, yhi = (v0 + by) * r, (v0 + by + bh - 1) * r
-        boxes.append((x0 + bx - m, ylo - my, x0 + bx + bw + m, yhi + 1 + my))
+        boxes.append((x0 - m, v0 * r - my, x1 + 1 + m, v1 * r + 1 + my))
     return _merge_windows(boxes, W, H)
+
+
+@jit
+def _bright_boxes(view, cells, threshold, band, cell):
+    """Box (x0, v0, x1, v1, inclusive; v in scanned rows) and count of the scanned pixels above
+    ``threshold`` in each group's cells (``cells`` (n, 5): OpenCV's statistics of the groups on
+    the cell grid, row 0 the background), shape (n, 5): the groups' boxes in one pass, instead
+    of three OpenCV calls each."""
+    rows, cols = view.shape
+    out = np.zeros((len(cells), 5), np.int64)
+    for g in range(1, len(cells)):
+        gx, gb, gw, gh = cells[g, 0], cells[g, 1], cells[g, 2], cells[g, 3]
+        x0, x1 = gx * cell, min((gx + gw) * cell, cols)
+        v0, v1 = gb * band, min((gb + gh) * band, rows)
+        bx0, bv0, bx1, bv1, count = x1, v1, -1, -1, 0
+        for v in range(v0, v1):
+            for x in range(x0, x1):
+                if view[v, x] > threshold:
+                    count += 1
+                    bx0, bx1 = min(bx0, x), max(bx1, x)
+                    bv0, bv1 = min(bv0, v), max(bv1, v)
+        out[g, 0], out[g, 1], out[g, 2], out[g, 3], out[g, 4] = bx0, bv0, bx1, bv1, count
+    return out
 
 
 def _clip_windows(search, W: int, H: int) -> list[list[int]]:
@@ -520,8 +540,10 @@ def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown)
     pad = int(np.ceil(options.margin_px)) + 1
     lo, hi = _grow(options.margin_px)
     sat = float(stats.saturation)
-    rows = []  # per spot: its patch's corner in the frame, area, then spot_moments' values
-    patches = []  # per spot: its patch and the spot's pixels in it (for the model fits)
+    rows = []  # per spot: its row of the result
+    fits = []  # per spot: what the model fits start from
+    n_dark = n_streak = 0
+    fit = options.centring != "centroid"
     for x0, y0, x1, y1 in boxes:
         sub = image[y0:y1, x0:x1]
         mask = cv2.compare(sub, T, cv2.CMP_GT)
@@ -558,51 +580,46 @@ def _window_spots(image, boxes, stats, options, seen: set, dropped: dict, grown)
                             grown.append((fx - pad, fy - pad, fx + bw + pad, fy + bh + pad))
                     continue
             seen.add(key)
-            if reason is None:
-                px, py = bx - pad, by - pad
-                patch = sub[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
-                labels = lab[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
-                centred = spot_moments(patch, labels, j, lo, hi, sat)
-                rows.append((fx - pad, fy - pad, area) + centred)
-                if options.centring != "centroid":
-                    patches.append((patch, labels == j))
-            else:
+            if reason is not None:
                 dropped[reason] = dropped.get(reason, 0) + 1
+                continue
+            px, py = bx - pad, by - pad
+            patch = sub[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+            labels = lab[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+            x, y, flux, cxx, cxy, cyy, elong, peak, nsat, bg = spot_moments(
+                patch, labels, j, lo, hi, sat
+            )
+            if not flux > 0:
+                n_dark += 1
+            elif elong > options.max_elongation:
+                n_streak += 1  # a streak
+            else:
+                ox, oy = fx - pad, fy - pad  # the patch's corner in the frame
+                rows.append((x + ox, y + oy, area, peak, flux, nsat, elong, bg, 1.0))
+                if fit:
+                    fits.append((patch, labels == j, x, y, bg, (cxx, cxy, cyy), ox, oy))
+    for reason, count in (
+        ("no flux above the local background", n_dark),
+        ("too elongated", n_streak),
+    ):
+        if count:
+            dropped[reason] = dropped.get(reason, 0) + count
     if not rows:
         return np.zeros((0, 9))
-    return _centred(np.array(rows), patches, stats, options, dropped)
-
-
-def _centred(rows: np.ndarray, patches: list, stats: BackgroundStats, options, dropped):
-    """The spots of :func:`_window_spots` without those that cannot be LEDs, fitted by the
-    spot model if ``options.centring`` asks for one."""
-    ox, oy, area, x, y, flux, cxx, cxy, cyy, peak, nsat, bg = rows.T
-    good = flux > 0
-    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))  # NaN (no warning) where not good
-    l1, l2 = tr / 2 + disc, tr / 2 - disc
-    elong = np.where(l2 > 0, np.sqrt(l1 / np.where(l2 > 0, l2, np.nan)), np.inf)
-    # Drop spots without flux, then too elongated ones.
-    streak = good & (elong > options.max_elongation)
-    for bad, reason in ((~good, "no flux above the local background"), (streak, "too elongated")):
-        if bad.any():
-            dropped[reason] = dropped.get(reason, 0) + int(np.count_nonzero(bad))
-    idx = np.flatnonzero(good & ~streak)
-    xs, ys, ok = x[idx], y[idx], np.ones(len(idx))
-    if options.centring != "centroid" and len(idx):
-        moments = np.column_stack([cxx[idx], cxy[idx], cyy[idx]])
-        xs, ys, ok = _fitted([patches[i] for i in idx.tolist()], xs, ys, bg[idx], moments,
-                             stats, options)  # fmt: skip
-    out = np.empty((len(idx), 9))
-    out[:, 0], out[:, 1], out[:, 2] = xs + ox[idx], ys + oy[idx], area[idx]
-    out[:, 3], out[:, 4], out[:, 5] = peak[idx], flux[idx], nsat[idx]
-    out[:, 6], out[:, 7], out[:, 8] = elong[idx], bg[idx], ok
+    out = np.array(rows)
+    if fits:
+        out[:, 0], out[:, 1], out[:, 8] = _fitted(fits, stats, options)
     return out
 
 
-def _fitted(patches: list, xs, ys, bg, moments, stats: BackgroundStats, options):
-    """Centres of the spot model fitted to each (patch, spot pixels) of ``patches``, from the
-    centroids (xs, ys), backgrounds and second moments (K, 3): (x, y, converged)."""
+def _fitted(fits: list, stats: BackgroundStats, options):
+    """Centres (frame pixels) of the spot model fitted to each spot of ``fits`` (patch, spot
+    pixels, centroid x and y, background, second moments, patch corner x and y): (x, y,
+    converged)."""
+    patches = [(p, c) for p, c, *_ in fits]
+    xs, ys, bg = (np.array([f[k] for f in fits]) for k in (2, 3, 4))
+    moments = np.array([f[5] for f in fits])
+    corner = np.array([f[6:8] for f in fits], dtype=np.float64)
     K = len(patches)
     sizes = np.array([p.shape for p, _ in patches])
     hmax, wmax = sizes.max(axis=0).tolist()
@@ -624,12 +641,12 @@ def _fitted(patches: list, xs, ys, bg, moments, stats: BackgroundStats, options)
         # All the spots in one batched fit (a patch's region and padding outside its own h x w
         # are empty: the region reaches margin_px, less than the patch's border, past the spot).
         valid = (region > 0) & (P < sat)
-        return fit_discs(P.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg, moments,
-                         sizes=sizes)  # fmt: skip
-    xs, ys = xs.copy(), ys.copy()
+        xs, ys, ok = fit_discs(P.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg,
+                               moments, sizes=sizes)  # fmt: skip
+        return xs + corner[:, 0], ys + corner[:, 1], ok
     for i, (h, w) in enumerate(sizes.tolist()):
         patch = P[:h, i, :w].astype(np.float64)
         valid = (region[:h, i, :w] > 0) & (patch < sat)
         xs[i], ys[i], ok[i] = fit_gauss(patch, valid, float(xs[i]), float(ys[i]), float(bg[i]),
                                         tuple(moments[i].tolist()))  # fmt: skip
-    return xs, ys, ok
+    return xs + corner[:, 0], ys + corner[:, 1], ok
