@@ -15,9 +15,10 @@ Steps, each a pass over as little of the frame as it can:
    too small (hot pixels, noise), too large (glare) or cut by the image border are dropped and
    counted by reason; one reaching past its window (a shape the scanned rows do not bound) is
    looked for again in a grown window.
-4. Each kept spot is centred (:func:`lightpen.detect.centroid.spot_moments`): each
-   in a patch around it, with the local background from the patch's outer ring; too elongated
-   ones (streaks) are dropped; ``gauss`` and ``disc`` then fit each spot.
+4. Each kept spot is centred in a patch around it, in one compiled pass
+   (:func:`lightpen.detect.centroid.spot_moments`), with the local background from the
+   patch's outer ring; spots without flux and too elongated ones (streaks) are dropped;
+   ``gauss`` and ``disc`` then fit each spot.
 
 Tracking windows (``search``) skip step 2: each is cut down to the box around its bright
 pixels, then labelled as in step 3.
