@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import itertools
 
 import cv2
 import numpy as np
@@ -302,3 +303,59 @@ def test_too_many_spots_for_a_target_without_a_line_says_so():
     P = np.vstack([leds[:, :2] * 3 + 500, rng.uniform(0, 2000, (7, 2))])
     r = identify(P, Target("hexa", leds), None)
     assert not r.ok and r.reason.startswith("13 LED-like spots: too many")
+
+
+def test_bar_homographies_score_as_plain_perspective_transforms():
+    # The compiled scoring of the homographies through the bar's end LEDs and two off-line
+    # spots, against OpenCV's getPerspectiveTransform and the plain count, for every ordered
+    # pair of free spots (the side-of-the-line pruning included: a pair it leaves out must
+    # score 0). Normalized coordinates: tol = 1 px / f.
+    HY = importlib.import_module("lightpen.detect.hypotheses")
+    rng = np.random.default_rng(33)
+    s = _scene(rng)
+    cam, tgt = s.spec.camera, s.spec.target
+    layout = target_layout(tgt)
+    xy = tgt.leds[:, :2]
+    tol = 1.0 / cam.pixel_scale()
+    n_checked = 0
+    for pts in s.truth.points[::3]:
+        P, _ = _spots(rng, pts, occlude=0.15, n_distractors=4, camera=cam)
+        Q = cam.normalize(P)
+        lines = [HY.line_maps(Q, m, layout.s, tol, 12) for m in HY.line_sets(Q, tol, 4)]
+        if not lines:
+            continue
+        counts = np.concatenate([c for c, _ in lines])
+        on_line = np.vstack([a for _, a in lines])[counts >= counts.max() - 1]
+        tab = HY._bar_table(xy, layout, "+z")
+        pairs = list(itertools.combinations(layout.off.tolist(), 2))
+        assert len(pairs) == 1  # the paper's bar: (e1, e2, p, q) names a hypothesis of a row
+        for r, row in enumerate(on_line):
+            spots4, got, _ = HY._offline_scores(
+                on_line[r : r + 1], Q, tab.general, tab.inverse, tab.det, tab.side1,
+                tab.side2, tab.homogeneous, tol, 1,
+            )  # fmt: skip
+            got = {tuple(q): int(c) for q, c in zip(spots4.tolist(), got)}
+            found = np.flatnonzero(row >= 0)
+            i, j = layout.line[found[0]], layout.line[found[-1]]
+            e1, e2 = row[found[0]], row[found[-1]]
+            free = sorted(set(range(len(Q))) - set(row[row >= 0].tolist()))
+            for o1, o2 in pairs:
+                for p, q in itertools.permutations(free, 2):
+                    src = xy[[i, j, o1, o2]].astype(np.float32)
+                    H = cv2.getPerspectiveTransform(src, Q[[e1, e2, p, q]].astype(np.float32))
+                    w = np.column_stack([xy, np.ones(len(xy))]) @ H.T
+                    valid = (w[:, 2] > 0).all() or (w[:, 2] < 0).all()
+                    # +z faces the camera: the map's Jacobian determinant is negative.
+                    valid &= np.sign(w[0, 2]) * np.linalg.det(H) < 0
+                    d = np.hypot(*(w[:, None, :2] / w[:, None, 2:] - Q[None]).transpose(2, 0, 1))
+                    want = int((d.min(axis=1) <= tol).sum()) if valid else 0
+                    key = (e1, e2, p, q)
+                    # float32 transforms: a prediction within 1e-4 px of tol may flip.
+                    if key in got:
+                        assert abs(got[key] - want) <= int(
+                            (np.abs(d.min(axis=1) - tol) < 1e-4 * tol).sum()
+                        ), (key, got[key], want)
+                    else:
+                        assert want == 0, key
+                    n_checked += 1
+    assert n_checked > 100
