@@ -359,3 +359,31 @@ def test_bar_homographies_score_as_plain_perspective_transforms():
                         assert want == 0, key
                     n_checked += 1
     assert n_checked > 100
+
+
+def test_line_sets_are_the_total_least_squares_lines_through_every_pair():
+    # Points with a few lines of 4-7 among scattered ones: every set of >= 4 points that the
+    # refitted line through some pair's inliers holds, each once.
+    HY = importlib.import_module("lightpen.detect.hypotheses")
+    rng = np.random.default_rng(8)
+    tol = 0.01
+    for _ in range(20):
+        pts = [rng.uniform(-1, 1, (rng.integers(0, 8), 2))]
+        for _ in range(rng.integers(1, 3)):
+            a, b = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
+            t = rng.uniform(0, 1, rng.integers(4, 8))[:, None]
+            pts.append(a + t * (b - a) + rng.normal(0, tol / 4, (len(t), 2)))
+        Q = rng.permutation(np.vstack(pts))
+        want = set()
+        for i, j in itertools.combinations(range(len(Q)), 2):
+            d = (Q[j] - Q[i]) / np.linalg.norm(Q[j] - Q[i])
+            inl = np.abs((Q - Q[i]) @ np.array([-d[1], d[0]])) <= tol
+            if inl.sum() < 4:
+                continue
+            c = Q[inl].mean(axis=0)
+            normal = np.linalg.svd(Q[inl] - c)[2][1]  # total least squares
+            members = np.flatnonzero(np.abs((Q - c) @ normal) <= tol)
+            if len(members) >= 4:
+                want.add(tuple(members.tolist()))
+        got = [tuple(m.tolist()) for m in HY.line_sets(Q, tol, 4)]
+        assert len(got) == len(set(got)) and set(got) == want
