@@ -13,8 +13,9 @@
 
 Each hypothesis is the assignment of every LED its homography predicts onto a spot, with that
 count; the caller verifies it (:mod:`lightpen.detect.identify`). There is no library for these
-projective-invariant searches. The steps every frame takes (the line search, the whole-line
-check, the homographies through the bar's ends and two off-line spots) are compiled loops
+projective-invariant searches. The steps every frame takes (the line search and its line fit,
+the whole-line check, the homographies through the bar's ends and two off-line spots, the
+scoring of every homography) are compiled loops
 (:mod:`lightpen.detect._jit`): on a few dozen points each NumPy step costs more to set up than
 to run. The rest is batched NumPy.
 """
@@ -106,15 +107,23 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
-def _principal_axes(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centroid, direction and normal (unit vectors) of the total least-squares line through
-    points P (K, 2): the 2 x 2 scatter matrix's eigenvectors in closed form."""
-    c = P.sum(axis=0) / len(P)
-    d = P - c
-    (sxx, sxy), (_, syy) = (d.T @ d).tolist()
-    a = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-    ca, sa = math.cos(a), math.sin(a)
-    return c, np.array([ca, sa]), np.array([-sa, ca])
+@jit
+def _line_fit(Q, members):
+    """Centroid (cx, cy) and direction angle of the total least-squares line through the points
+    ``Q[members]`` (the 2 x 2 scatter matrix's eigenvector in closed form)."""
+    K = len(members)
+    cx = cy = 0.0
+    for i in range(K):
+        cx += Q[members[i], 0]
+        cy += Q[members[i], 1]
+    cx, cy = cx / K, cy / K
+    sxx = sxy = syy = 0.0
+    for i in range(K):
+        ux, uy = Q[members[i], 0] - cx, Q[members[i], 1] - cy
+        sxx += ux * ux
+        sxy += ux * uy
+        syy += uy * uy
+    return cx, cy, 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
 
 
 def line_sets(Q: np.ndarray, tol: float, min_count: int) -> list[np.ndarray]:
@@ -202,8 +211,8 @@ def line_maps(
     none = np.zeros(0, int), np.zeros((0, len(s)), int)
     if len(members) < 4:
         return none
-    c, u, _ = _principal_axes(Q[members])
-    t = (Q[members] - c) @ u
+    cx, cy, a = _line_fit(Q, members)
+    t = (Q[members] - (cx, cy)) @ (math.cos(a), math.sin(a))
     order = t.argsort()
     members, t = members[order], t[order]
     tab = _quad_table(s, len(t), len(Q))
@@ -285,25 +294,19 @@ def whole_line(
 
 
 def score_homographies(
-    H: np.ndarray,
-    xy: np.ndarray,
-    Q: np.ndarray,
-    tol: float,
-    facing: str,
-    det: np.ndarray | None = None,
-    xy_h: np.ndarray | None = None,
+    H: np.ndarray, det: np.ndarray, leds_h: np.ndarray, Q: np.ndarray, tol: float, facing: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """How many LEDs ``xy`` (N, 2) each homography (K, 3, 3) predicts within ``tol`` of a spot.
+    """How many LEDs each homography (K, 3, 3) predicts within ``tol`` of a spot of Q (M, 2).
 
     A homography that puts the line at infinity between LEDs, or shows the target from the side
     its LEDs do not face (see :func:`facing_sign`), counts 0.
 
     Parameters
     ----------
-    det : ndarray of shape (K,), optional
-        det(H), if known.
-    xy_h : ndarray of shape (3, N), optional
-        The LEDs' (x, y, 1), if known.
+    det : ndarray of shape (K,)
+        det(H).
+    leds_h : ndarray of shape (3, N)
+        The LEDs' (x, y, 1).
 
     Returns
     -------
@@ -312,20 +315,53 @@ def score_homographies(
         Squared distance of each spot from each predicted LED (inf where the prediction is not
         finite). Spot-major: NumPy reduces over a short last axis slowly, over the first fast.
     """
-    p = H @ (_homogeneous(xy) if xy_h is None else xy_h)  # (K, 3, N)
-    w = p[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):  # NaN (singular) rows: not valid
-        valid = (w.min(axis=1) > 0) | (w.max(axis=1) < 0)  # every LED on one side of the horizon
-        if facing != "any":
-            if det is None:
-                det = np.linalg.det(np.where(valid[:, None, None], H, 0.0))
-            valid &= facing_sign(np.sign(w[:, 0]) * det, facing)
-        du = p[:, 0] / w - Q[:, 0, None, None]
-        dv = p[:, 1] / w - Q[:, 1, None, None]
-        D2 = du * du + dv * dv
-        D2[np.isnan(D2)] = np.inf
-    hit = D2.min(axis=0) <= tol * tol
-    return np.where(valid, hit.sum(axis=1), 0), D2
+    H = np.ascontiguousarray(H, dtype=np.float64)
+    det = np.ascontiguousarray(det, dtype=np.float64)
+    return _score_all(H, det, leds_h, Q, float(tol), _FACING[facing])
+
+
+@jit
+def _score_all(H, det, leds_h, Q, tol, facing):
+    """:func:`score_homographies`, compiled."""
+    K = len(H)
+    counts = np.zeros(K, np.int64)
+    D2 = np.empty((Q.shape[0], K, leds_h.shape[1]))
+    P = np.empty((3, leds_h.shape[1]))
+    for c in range(K):
+        counts[c] = _score(H[c], det[c], leds_h, Q, tol, facing, D2, c, P)
+    return counts, D2
+
+
+@jit
+def _score(H, det, leds_h, Q, tol, facing, D2, c, P):
+    """The count of :func:`score_homographies` for one homography H (3, 3) of determinant
+    ``det`` (``facing``: 0 any, 1 +z, -1 -z), its squared distances written to D2[:, c]; P
+    (3, N) is scratch."""
+    n, m = leds_h.shape[1], Q.shape[0]
+    ahead = behind = True  # every LED on one side of the horizon (NaN: neither)
+    for j in range(n):
+        for i in range(3):
+            P[i, j] = H[i, 0] * leds_h[0, j] + H[i, 1] * leds_h[1, j] + H[i, 2] * leds_h[2, j]
+        ahead = ahead and P[2, j] > 0
+        behind = behind and P[2, j] < 0
+    valid = ahead or behind
+    if facing != 0:
+        jac = np.sign(P[2, 0]) * det
+        valid = valid and (jac < 0 if facing > 0 else jac > 0)
+    hits = 0
+    for j in range(n):
+        u, v = P[0, j] / P[2, j], P[1, j] / P[2, j]
+        near = np.inf
+        for s in range(m):
+            du, dv = u - Q[s, 0], v - Q[s, 1]
+            d2 = du * du + dv * dv
+            if not d2 == d2:
+                d2 = np.inf  # NaN: not finite
+            D2[s, c, j] = d2
+            near = min(near, d2)
+        if near <= tol * tol:
+            hits += 1
+    return hits if valid else 0
 
 
 def greedy_assign(pred: np.ndarray, Q: np.ndarray, tol: float) -> np.ndarray:
@@ -464,21 +500,7 @@ def _line_sets(Q, tol, min_count):
             continue
         refit[n_refit] = inl[p]
         n_refit += 1
-        # The total least-squares line through the inliers (as _principal_axes).
-        cx = cy = 0.0
-        for k in range(m):
-            if inl[p, k]:
-                cx += Q[k, 0]
-                cy += Q[k, 1]
-        cx, cy = cx / counts[p], cy / counts[p]
-        sxx = sxy = syy = 0.0
-        for k in range(m):
-            if inl[p, k]:
-                ux, uy = Q[k, 0] - cx, Q[k, 1] - cy
-                sxx += ux * ux
-                sxy += ux * uy
-                syy += uy * uy
-        a = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        cx, cy, a = _line_fit(Q, np.flatnonzero(inl[p]))
         nx, ny = -np.sin(a), np.cos(a)
         row = np.zeros(m, np.bool_)
         n_members = 0
@@ -574,29 +596,7 @@ def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h,
         for i in range(3):
             for j in range(3):
                 H[i, j] = B[i, 0] * inv[0, j] + B[i, 1] * inv[1, j] + B[i, 2] * inv[2, j]
-        wmin, wmax = np.inf, -np.inf
-        for j in range(n):
-            for i in range(3):
-                P[i, j] = H[i, 0] * leds_h[0, j] + H[i, 1] * leds_h[1, j] + H[i, 2] * leds_h[2, j]
-            wmin, wmax = min(wmin, P[2, j]), max(wmax, P[2, j])
-        valid = wmin > 0 or wmax < 0
-        if facing != 0:
-            jac = np.sign(P[2, 0]) * det
-            valid = valid and (jac < 0 if facing > 0 else jac > 0)
-        hits = 0
-        for j in range(n):
-            u, v = P[0, j] / P[2, j], P[1, j] / P[2, j]
-            near = np.inf
-            for s in range(m):
-                du, dv = u - Q[s, 0], v - Q[s, 1]
-                d2 = du * du + dv * dv
-                if not d2 == d2:
-                    d2 = np.inf  # NaN: not finite
-                D2[s, c, j] = d2
-                near = min(near, d2)
-            if near <= tol * tol:
-                hits += 1
-        counts[c] = hits if valid else 0
+        counts[c] = _score(H, det, leds_h, Q, tol, facing, D2, c, P)
     return spots[:K], counts, D2
 
 
@@ -623,18 +623,7 @@ def _whole_line(Q, members, ratio, tol):
     """:func:`whole_line`, compiled: the members sorted along the line, and whether the bar's
     order and its reverse fit."""
     K = len(members)
-    cx = cy = 0.0
-    for i in range(K):
-        cx += Q[members[i], 0]
-        cy += Q[members[i], 1]
-    cx, cy = cx / K, cy / K
-    sxx = sxy = syy = 0.0
-    for i in range(K):
-        ux, uy = Q[members[i], 0] - cx, Q[members[i], 1] - cy
-        sxx += ux * ux
-        sxy += ux * uy
-        syy += uy * uy
-    a = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    cx, cy, a = _line_fit(Q, members)
     ux, uy = np.cos(a), np.sin(a)
     t = np.empty(K)
     for i in range(K):
@@ -805,7 +794,7 @@ def basis_hypotheses(
     for quad in layout.basis[:max_bases]:
         src, src_det = _basis(xy[list(quad)])
         H = B @ np.linalg.inv(src)
-        counts, D2 = score_homographies(H, xy, Q, match_tol, facing, det / src_det, xy_h)
+        counts, D2 = score_homographies(H, det / src_det, xy_h, Q, match_tol, facing)
         out += _best(counts, D2, match_tol, 5, 10)
     out.sort(key=lambda h: -h[0])
     return out
