@@ -168,12 +168,7 @@ def fig_tip_trace(result: MeasureResult) -> Figure | None:
                     ms=5 if kind != "held" else 7, label=f"{label} ({int(m.sum())})")  # fmt: skip
         _rug_rejected(ax, fk)
         ax.set_ylabel(f"tip {_AXES[i]} (mm)")
-        ax.ticklabel_format(axis="y", useOffset=False)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("frame (sequence number in the run)")
-    axes[-1].set_xlim(-1, len(fk.names))
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 4), fontsize=8)
+    _frame_axes(fig, axes, len(fk.names), 4)
     return fig
 
 
@@ -206,13 +201,21 @@ def fig_point_scatter(result: MeasureResult) -> Figure | None:
             eb.lines[0].set_gid(f"frames:{p.name}")
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_ylabel(f"{_AXES[i]} - point (mm)")
+    _frame_axes(fig, axes, len(fk.names), 2)
+    return fig
+
+
+def _frame_axes(fig: Figure, axes, n_frames: int, max_columns: int) -> None:
+    """The common finish of the x, y, z panels over the run's frames: plain tick labels, grid,
+    the frame axis, and the first panel's legend below them in up to ``max_columns``."""
+    for ax in axes:
         ax.ticklabel_format(axis="y", useOffset=False)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("frame (sequence number in the run)")
-    axes[-1].set_xlim(-1, len(fk.names))
+    axes[-1].set_xlim(-1, n_frames)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=8)
-    return fig
+    ncol = min(len(labels), max_columns)
+    fig.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize=8)
 
 
 def _ellipse(cov2: np.ndarray, k: float) -> tuple[float, float, float]:
