@@ -617,18 +617,17 @@ def _fitted(fits: list, stats: BackgroundStats, options):
     """Centres (frame pixels) of the spot model fitted to each spot of ``fits`` (patch, spot
     pixels, centroid x and y, background, second moments, patch corner x and y): (x, y,
     converged)."""
-    patches = [(p, c) for p, c, *_ in fits]
-    xs, ys, bg = (np.array([f[k] for f in fits]) for k in (2, 3, 4))
-    moments = np.array([f[5] for f in fits])
-    corner = np.array([f[6:8] for f in fits], dtype=np.float64)
+    patches, spots, xs, ys, bg, moments, ox, oy = zip(*fits)
+    xs, ys, bg, moments = np.array(xs), np.array(ys), np.array(bg), np.array(moments)
+    ox, oy = np.array(ox), np.array(oy)
     K = len(patches)
-    sizes = np.array([p.shape for p, _ in patches])
+    sizes = np.array([p.shape for p in patches])
     hmax, wmax = sizes.max(axis=0).tolist()
     # Zero-padded to one size, side by side (hmax, K, wmax): OpenCV dilates row by row, and
     # rows of K patches cost less than the same pixels stacked.
-    P = np.zeros((hmax, K, wmax), patches[0][0].dtype)
+    P = np.zeros((hmax, K, wmax), patches[0].dtype)
     C = np.zeros((hmax, K, wmax), np.uint8)
-    for i, (patch, spot) in enumerate(patches):
+    for i, (patch, spot) in enumerate(zip(patches, spots)):
         h, w = patch.shape
         P[:h, i, :w], C[:h, i, :w] = patch, spot
     if options.margin_px > 0:
@@ -644,10 +643,10 @@ def _fitted(fits: list, stats: BackgroundStats, options):
         valid = (region > 0) & (P < sat)
         xs, ys, ok = fit_discs(P.transpose(1, 0, 2), valid.transpose(1, 0, 2), xs, ys, bg,
                                moments, sizes=sizes)  # fmt: skip
-        return xs + corner[:, 0], ys + corner[:, 1], ok
+        return xs + ox, ys + oy, ok
     for i, (h, w) in enumerate(sizes.tolist()):
         patch = P[:h, i, :w].astype(np.float64)
         valid = (region[:h, i, :w] > 0) & (patch < sat)
         xs[i], ys[i], ok[i] = fit_gauss(patch, valid, float(xs[i]), float(ys[i]), float(bg[i]),
                                         tuple(moments[i].tolist()))  # fmt: skip
-    return xs + corner[:, 0], ys + corner[:, 1], ok
+    return xs + ox, ys + oy, ok
