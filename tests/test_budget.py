@@ -47,6 +47,18 @@ def test_the_total_std_covers_a_layout_off_its_file(layout_sessions):
     assert sources == ["image noise", "LED layout"]
 
 
+def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_sessions):
+    # Each session's layout error is one draw of its 30 coordinates: what it adds to that
+    # session's residuals scatters far around its average, and subtracting the average left the
+    # fitted image noise 21 % off session to session (mean 0.96 of the truth). Fitted from the
+    # residuals outside the layout's subspace, it scatters as a std of ~250 degrees of freedom
+    # does, 1 / sqrt(2 * 250) = 4.5 %: 10 % is twice that, with the 40 sessions' sampling error.
+    true_px = layout_sessions[0][0].spec.pixel_noise
+    fitted = np.array([r.details["sigma_image_px"] for _, r in layout_sessions]) / true_px
+    assert abs(np.mean(fitted) - 1.0) < 0.04
+    assert np.std(fitted) < 0.10
+
+
 def test_no_declared_input_no_budget_beyond_image_noise():
     spec = preset("paper-experiment", rng=1)
     r = calibrate_ml(spec.camera, spec.target, simulate_session(spec, 1).frames)

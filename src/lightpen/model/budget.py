@@ -15,6 +15,15 @@ shared unknowns by the same Schur complement as the fit. Sources:
 
 Each source's covariance of the tip is reported beside the image-noise part; the total is their
 sum (the sources are independent).
+
+The image-noise part is fitted from the residuals, which hold what the declared inputs cause
+too. A systematic input (the layout, the intrinsics) is one draw shared by every frame: what it
+adds to one session's residuals is far from its average (a session's 30 LED coordinates are a
+sample of 30), so subtracting the average leaves the image noise over- or underestimated session
+by session. The residuals it can cause span a known subspace, the columns of (I - H) J_b, so the
+image noise is fitted from the residuals orthogonal to it instead, with the degrees of freedom
+that leaves: unbiased whatever this session's layout error is. The pivot play, new in every
+frame, averages out over the frames and is subtracted on average.
 """
 
 from __future__ import annotations
@@ -50,14 +59,17 @@ class BudgetItem:
     cov : ndarray of shape (3, 3)
         Its contribution to the tip's covariance, target frame, mm^2.
     expected_ssr_px2 : float
-        What it adds, on average, to the fit's sum of squared residuals, px^2 (the image-noise
-        part is fitted from the residuals net of this).
+        What it adds, on average, to the fit's sum of squared residuals, px^2.
+    systematic : bool
+        One draw shared by every frame (the layout, the intrinsics): the image-noise part is
+        fitted from the residuals its subspace leaves (:class:`Budget`), not net of its average.
     """
 
     source: str
     input_std: str
     cov: np.ndarray
     expected_ssr_px2: float = 0.0
+    systematic: bool = False
 
     @property
     def std(self) -> np.ndarray:
@@ -67,9 +79,23 @@ class BudgetItem:
 
 @dataclass(frozen=True)
 class Budget:
-    """The tip's uncertainty budget: the image-noise part first, then each declared input."""
+    """The tip's uncertainty budget: the image-noise part first, then each declared input.
+
+    Parameters
+    ----------
+    items : tuple of BudgetItem
+    ssr_px2 : float
+        The fit's weighted sum of squared residuals at the estimate, px^2.
+    systematic_ssr_px2 : float
+        The part of it inside the subspace the systematic inputs can cause, px^2.
+    systematic_rank : int
+        That subspace's dimension (degrees of freedom it takes from the image noise).
+    """
 
     items: tuple
+    ssr_px2: float = 0.0
+    systematic_ssr_px2: float = 0.0
+    systematic_rank: int = 0
 
     @property
     def cov_total(self) -> np.ndarray:
@@ -109,9 +135,21 @@ def _expected_ssr(lin, w, J_b, blk, Ainv, P_T, var_b, per_frame: bool = False) -
 
     The residuals are (I - H) J_b db; with H the hat matrix (an orthogonal projector),
     E|r|^2 = tr(Var(b) J_b^T (I - H) J_b), and J_b^T H J_b is taken through the arrow-shaped
-    inverse: sum_k b_rot,k^T A_k^-1 b_rot,k + g^T P_T g. ``per_frame``: each frame's inputs
-    are its own (pivot play), so g is taken frame by frame.
+    inverse (:func:`_input_gram`). ``per_frame``: each frame's inputs are its own (pivot
+    play), so g is taken frame by frame.
     """
+    if per_frame:
+        Jb, b_rot, g = _input_parts(lin, w, J_b, blk, Ainv)
+        diag = np.einsum("kmb,kmb->b", Jb, Jb) - np.einsum("kab,kac,kcb->b", b_rot, Ainv, b_rot)
+        diag = diag - np.einsum("kab,ac,kcb->b", g, P_T, g)
+    else:
+        diag = np.diag(_input_gram(lin, w, J_b, blk, Ainv, P_T)[0])
+    v = np.where(np.isfinite(var_b), var_b, 0.0)
+    return float(np.sum(v * np.clip(diag, 0.0, None)))
+
+
+def _input_parts(lin, w, J_b, blk, Ainv):
+    """sqrt(w) J_b flattened per frame (K, 2N, nb), b_rot (K, 3, nb) and g (K, n, nb)."""
     K, nb = J_b.shape[0], J_b.shape[-1]
     n = lin.J_pq.shape[-1]
     sw = np.sqrt(w)[..., None, None]
@@ -119,14 +157,48 @@ def _expected_ssr(lin, w, J_b, blk, Ainv, P_T, var_b, per_frame: bool = False) -
     b_rot = np.einsum("kma,kmb->kab", (sw * lin.J_rot).reshape(K, -1, 3), Jb)
     b_x = np.einsum("kma,kmb->kab", (sw * lin.J_pq).reshape(K, -1, n), Jb)
     g = b_x - np.einsum("kai,kab,kbc->kic", blk.B, Ainv, b_rot)
-    diag = np.einsum("kmb,kmb->b", Jb, Jb) - np.einsum("kab,kac,kcb->b", b_rot, Ainv, b_rot)
-    if per_frame:
-        diag = diag - np.einsum("kab,ac,kcb->b", g, P_T, g)
-    else:
-        g = g.sum(axis=0)
-        diag = diag - np.einsum("ab,ac,cb->b", g, P_T, g)
-    v = np.where(np.isfinite(var_b), var_b, 0.0)
-    return float(np.sum(v * np.clip(diag, 0.0, None)))
+    return Jb, b_rot, g
+
+
+def _input_gram(lin, w, J_b, blk, Ainv, P_T):
+    """G = R^T R and u = R^T r for R = (I - H) sqrt(W) J_b, the residuals inputs b cause.
+
+    Returns
+    -------
+    G : ndarray of shape (nb, nb)
+        J_b^T (I - H) J_b: sum_k (Jb_k^T Jb_k - b_rot,k^T A_k^-1 b_rot,k) - g^T P_T g.
+    u : ndarray of shape (nb,)
+        J_b^T sqrt(W) r: the residuals' components along the inputs' (r is orthogonal to the
+        model's columns at the optimum, so H drops out).
+    """
+    Jb, b_rot, g = _input_parts(lin, w, J_b, blk, Ainv)
+    g = g.sum(axis=0)
+    G = np.einsum("kma,kmb->ab", Jb, Jb) - np.einsum("kab,kac,kcd->bd", b_rot, Ainv, b_rot)
+    G = G - g.T @ P_T @ g
+    r = (np.sqrt(w)[..., None] * lin.residuals).reshape(w.shape[0], -1)
+    u = np.einsum("km,kmb->b", r, Jb)
+    return 0.5 * (G + G.T), u
+
+
+def _systematic_part(G: np.ndarray, u: np.ndarray) -> tuple[float, int]:
+    """u^T G^+ u and the rank of G: the SSR inside the inputs' residual subspace, its dimension.
+
+    Directions the fit absorbs (a shift or turn of the whole layout) have G ~ 0 and are not
+    counted; the threshold is relative to G's largest eigenvalue.
+    """
+    if G.size == 0:
+        return 0.0, 0
+    # scale each input to unit response first: fx in px and k1 unitless differ by 1e6
+    d = np.sqrt(np.clip(np.diag(G), 0.0, None))
+    keep = d > 0
+    if not np.any(keep):
+        return 0.0, 0
+    Gs = G[np.ix_(keep, keep)] / np.outer(d[keep], d[keep])
+    us = u[keep] / d[keep]
+    ev, V = np.linalg.eigh(Gs)
+    good = ev > 1e-9 * ev.max()
+    c = V[:, good].T @ us
+    return float(np.sum(c**2 / ev[good])), int(good.sum())
 
 
 def _intrinsics_jacobian(camera: Camera, P: np.ndarray, n: int) -> np.ndarray:
@@ -209,6 +281,7 @@ def tip_budget(
     P_T, Ainv = _projector(blk, T)
     items = [BudgetItem("image noise", noise_label, np.asarray(noise_cov, dtype=np.float64))]
     K, N = w.shape
+    systematic = []  # the columns of J_b of the inputs shared by every frame
     if layout_is_input and led_std is not None and np.any(led_std > 0):
         J_b = np.zeros((K, N, 2, 3 * N))
         JX = -lin.J_pq[..., tip_cols] if led_jacobian is None else led_jacobian
@@ -226,7 +299,8 @@ def tip_budget(
         Gs = np.where(fin, Gq * np.where(fin, s, 0.0), np.where(G == 0.0, 0.0, np.inf))
         e = _expected_ssr(lin, w, J_b, blk, Ainv, P_T, s**2)
         words = _std_words(led_std, "mm per LED coordinate")
-        items.append(BudgetItem("LED layout", words, Gs @ Gs.T, e))
+        items.append(BudgetItem("LED layout", words, Gs @ Gs.T, e, systematic=True))
+        systematic.append(J_b[..., fin & (s > 0)])
     std_i = camera.intrinsics_std
     if std_i is not None and np.any(std_i > 0):
         n = min(std_i.size, 4 + max(camera.dist_coeffs.size, 0), len(INTRINSIC_NAMES))
@@ -236,7 +310,8 @@ def tip_budget(
         e = _expected_ssr(lin, w, J_b, blk, Ainv, P_T, std_i[:n] ** 2)
         named = ", ".join(f"{INTRINSIC_NAMES[j]} {std_i[j]:.3g}" for j in range(n) if std_i[j])
         words = f"std {named} (px; unitless)"
-        items.append(BudgetItem("camera intrinsics", words, G @ G.T, e))
+        items.append(BudgetItem("camera intrinsics", words, G @ G.T, e, systematic=True))
+        systematic.append(J_b[..., np.isfinite(std_i[:n]) & (std_i[:n] > 0)])
     if pivot_play_mm > 0 and pivot_jacobian is not None:
         J_b = pivot_jacobian
         g = _reduced_gradient(lin, w, J_b, blk, Ainv)  # (K, n, 3)
@@ -246,16 +321,34 @@ def tip_budget(
         e = _expected_ssr(lin, w, J_b, blk, Ainv, P_T, var, per_frame=True)
         words = f"{pivot_play_mm:g} mm per axis, frame to frame"
         items.append(BudgetItem("pivot play", words, cov, e))
-    return Budget(tuple(items))
+    ssr = float(np.sum(w[..., None] * lin.residuals**2))
+    if not systematic:
+        return Budget(tuple(items), ssr)
+    G, u = _input_gram(lin, w, np.concatenate(systematic, axis=-1), blk, Ainv, P_T)
+    part, rank = _systematic_part(G, u)
+    return Budget(tuple(items), ssr, part, rank)
 
 
 def net_of_inputs(budget: Budget, ssr_px2: float, dof: int) -> tuple[Budget, float, str | None]:
     """The budget with its image-noise part fitted net of what the declared inputs explain.
 
     The fitted noise sigma^2 = SSR / dof holds the residuals that the declared inputs cause
-    too; counting them again in the total would overstate it. The image-noise part is scaled by
-    f = 1 - sum E[SSR_input] / SSR (floored at 0.05, with a warning: the declared uncertainties
-    then exceed what the residuals show).
+    too; counting them again in the total would overstate it. The image-noise variance is
+    refitted as (SSR - SSR_sys - sum E[SSR_frame inputs]) / (dof - rank_sys): SSR_sys is the
+    part of this fit's residuals inside the subspace the systematic inputs (layout, intrinsics)
+    can cause, whatever their error is in this session, and rank_sys its dimension; inputs new
+    in every frame (pivot play) are taken at their average. The image-noise part is scaled by
+    f, that variance over sigma^2 (floored at 0.05, with a warning when the declared inputs
+    would on average cause more residuals than the frames have: they are then overstated).
+
+    Parameters
+    ----------
+    budget : Budget
+        From :func:`tip_budget` (its image-noise part at the fit's sigma).
+    ssr_px2 : float
+        The fit's SSR, sigma^2 * dof, px^2.
+    dof : int
+        The fit's degrees of freedom.
 
     Returns
     -------
@@ -264,24 +357,36 @@ def net_of_inputs(budget: Budget, ssr_px2: float, dof: int) -> tuple[Budget, flo
         The variance factor applied to the image-noise part.
     warning : str or None
     """
-    explained = sum(it.expected_ssr_px2 for it in budget.items[1:])
-    if explained <= 0 or ssr_px2 <= 0:
+    expected = sum(it.expected_ssr_px2 for it in budget.items[1:])
+    if expected <= 0 or ssr_px2 <= 0:
         return budget, 1.0, None
-    f = 1.0 - explained / ssr_px2
+    # the fractions are taken of the budget's own SSR (the same residuals as its subspace)
+    total = budget.ssr_px2 if budget.ssr_px2 > 0 else ssr_px2
+    per_frame = sum(it.expected_ssr_px2 for it in budget.items[1:] if not it.systematic)
+    left = dof - budget.systematic_rank
+    if left > 0:
+        f = (1.0 - (budget.systematic_ssr_px2 + per_frame) / total) * dof / left
+    else:  # too few residuals to set the subspace aside: net of the average
+        f = 1.0 - expected / total
     warning = None
-    if f < 0.05:
+    if expected / total > 0.95 or f < 0.05:
         warning = (
-            f"the declared input uncertainties would cause {explained / ssr_px2:.1f}x the "
+            f"the declared input uncertainties would cause {expected / total:.1f}x the "
             "residuals these frames have: they are likely overstated"
         )
-        f = 0.05
+    f = max(f, 0.05)
     noise = budget.items[0]
     scaled = BudgetItem(
         noise.source,
         noise.input_std + f" (net of the declared inputs: x{np.sqrt(f):.2f})",
         noise.cov * f,
     )
-    return Budget((scaled,) + tuple(budget.items[1:])), f, warning
+    items = (scaled,) + tuple(budget.items[1:])
+    return (
+        Budget(items, budget.ssr_px2, budget.systematic_ssr_px2, budget.systematic_rank),
+        f,
+        warning,
+    )
 
 
 def budget_details(budget: Budget, observable: np.ndarray) -> dict:
