@@ -20,7 +20,7 @@ from ...stats import chi2_isf
 from ...target import Target
 from ..result import CalibrationResult
 from .adequacy import Adequacy, _adequacy, check_adequacy
-from .init import _choose_flips, _initialize, _too_few
+from .init import _choose_flips, _collective_flip, _initialize, _too_few
 from .options import MLOptions
 from .reject import _readmit, _reject
 from .solver import (
@@ -168,6 +168,12 @@ class _JointFit:
                 break
             sigma = new
 
+    def flip_together(self, loss: str) -> None:
+        """The ambiguous frames' other solutions, all at once (:func:`_collective_flip`)."""
+        c = np.inf if loss == "linear" else self.opt.scale * max(self.robust_sigma(), 1e-12)
+        if _collective_flip(self.camera, self.st, loss, c, self.opt):
+            self.refit(loss)
+
     def after_rejection(self) -> None:
         """Frames or points were removed: enough frames left? the gauge again."""
         n = int(self.st.active.sum())
@@ -186,6 +192,7 @@ class _JointFit:
         self.refit(loss)
         if _choose_flips(self.camera, self.st, initial=False):
             self.refit(loss)
+        self.flip_together(loss)
         for _ in range(int(self.opt.max_rounds)):
             if not self.reject_round(self.robust_sigma()):
                 break
@@ -213,8 +220,10 @@ class _JointFit:
         robust_frames = [int(k) for k in np.flatnonzero(~st.active)]
         robust_points = list(self.points)
         self.refit("linear")
-        if self.opt.loss == "linear" and _choose_flips(camera, st, initial=False):
-            self.refit("linear")
+        if self.opt.loss == "linear":
+            if _choose_flips(camera, st, initial=False):
+                self.refit("linear")
+            self.flip_together("linear")
         sigma_hat, dof = _sigma_hat(camera, st)
         if (robust_frames or robust_points) and _readmit(
             camera, st, sigma_hat, self.opt, self.rejected, self.points,

@@ -4,6 +4,9 @@ IPPE's two solutions under the pivot constraint."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 
 from ...camera import Camera
@@ -13,7 +16,15 @@ from ...model.prepare import PreparedFrame
 from ...target import Target
 from ...tracked.pivot import solve_pivot
 from .options import MLOptions
-from .solver import _fit_stats, _refine_rotations, _robust_sigma, _State
+from .solver import (
+    _fit_stats,
+    _lm,
+    _refine_rotations,
+    _residual_lengths,
+    _rho,
+    _robust_sigma,
+    _State,
+)
 
 # --- initialisation ---------------------------------------------------------------------------
 
@@ -97,6 +108,8 @@ def _initialize(
         uv=uv,
         names=names,
         cands=[[cc[0] for cc in c] for c in cands],
+        cand_t=[[cc[1] for cc in c] for c in cands],
+        cand_rms=[[cc[2] for cc in c] for c in cands],
         choice=np.zeros(len(names), dtype=int),
         R=Rs.copy(),
         p=p0,
@@ -163,6 +176,61 @@ def _choose_flips(camera: Camera, st: _State, initial: bool, mask=None) -> int:
         st.R[idx[swap]] = Rb[swap]
         st.choice[idx] = np.where(swap, other, st.choice[idx])
     return int(swap.sum())
+
+
+# A frame's free pose is ambiguous when its other IPPE solution fits nearly as well: within
+# this factor of the best one's RMS (a near-frontal frame far away, whose two solutions differ
+# by a few degrees of tilt that the perspective barely tells apart).
+_AMBIGUOUS_RMS_RATIO = 1.5
+
+
+def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOptions) -> bool:
+    """Try every ambiguous frame on its other IPPE solution at once; keep it if it fits better.
+
+    Far from the camera, a set of near-frontal frames can flip together: each one's other
+    solution, the pivot moved to suit them, is a second minimum of the joint cost, which a
+    frame-by-frame retry (:func:`_choose_flips`) cannot leave since one frame flipped alone
+    fits worse. Measured on the paper's experiment at 1900 mm with its layout 0.02 mm off, 1 %
+    of the fits stopped in it, 4-6 std from the truth, with a cost 9 sigma^2 above the other
+    minimum. The alternative starts from the ambiguous frames' other solutions, the others'
+    fitted rotations and their pivot, and replaces the fit if its cost (the same loss) is lower.
+    Returns True if it did.
+    """
+    act = np.flatnonzero(st.active)
+    amb = [
+        int(k)
+        for k in act
+        if len(st.cands[k]) > 1
+        and k < len(st.cand_rms)
+        and st.cand_rms[k][1] < _AMBIGUOUS_RMS_RATIO * max(st.cand_rms[k][0], 1e-12)
+    ]
+    if len(amb) < 2:
+        return False
+
+    def cost(state):
+        idx = np.flatnonzero(state.active)
+        _, s, ok = _residual_lengths(
+            camera, state.leds, state.p, state.q, state.R[idx], state.uv[idx], state.mask[idx]
+        )
+        return float(_rho(s, loss, c)[ok].sum())
+
+    alt = copy.deepcopy(st)
+    ts = alt.q - alt.R[act] @ alt.p  # the fitted frames' translations (pivot-consistent)
+    for k in amb:
+        near = int(np.argmax([np.trace(R.T @ st.R[k]) for R in st.cands[k][:2]]))
+        alt.R[k] = st.cands[k][1 - near]
+        alt.choice[k] = 1 - near
+        ts[int(np.flatnonzero(act == k)[0])] = st.cand_t[k][1 - near]
+    alt.p, alt.q = _robust_pivot(alt.R[act], ts)
+    alt.R[act], _ = _refine_rotations(
+        camera, alt.leds, alt.p, alt.q, alt.R[act], alt.uv[act], alt.mask[act]
+    )
+    _lm(camera, alt, loss, c, opt)
+    if not cost(alt) < cost(st):
+        return False
+    for f in dataclasses.fields(st):
+        setattr(st, f.name, getattr(alt, f.name))
+    return True
 
 
 def _too_few(n_usable: int, n_total: int, rejected: dict, opt: MLOptions):

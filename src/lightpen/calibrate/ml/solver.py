@@ -63,6 +63,8 @@ class _State:
     iterations: int = 0
     converged: bool = True
     lam: float = 1e-4  # Levenberg-Marquardt damping carried from one fit to the next
+    cand_t: list = field(default_factory=list)  # per frame: each candidate's translation, mm
+    cand_rms: list = field(default_factory=list)  # per frame: each candidate's free-pose RMS, px
 
 
 def _residual_lengths(camera, leds, p, q, R, uv, mask):
