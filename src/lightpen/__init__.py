@@ -42,6 +42,8 @@ _EXPORTS = {
     "RunSummary": "measuring",
     "load_tip_covariance": "measuring",
     "tip_in_camera": "measuring.tip",
+    "PivotPosesResult": "tracked.robust",
+    "load_feature": "features",
     "DetectOptions": "detect",
     "detect_images": "detect",
     "InputError": "errors",

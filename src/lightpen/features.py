@@ -48,13 +48,14 @@ arrays raise :class:`~lightpen.errors.InputError`.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from .errors import DegenerateError, InputError, check_array
-from .fileio import to_jsonable
+from .fileio import array_from_json, json_document, read_json, to_jsonable
 from .stats import chi2_sf
 
 __all__ = [
@@ -64,6 +65,8 @@ __all__ = [
     "PlaneFit",
     "CircleFit",
     "SphereFit",
+    "feature_from_json",
+    "load_feature",
     "distance",
     "fit_line",
     "fit_plane",
@@ -114,6 +117,20 @@ class Distance:
     vector: np.ndarray
     warnings: tuple = ()
 
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> Distance:
+        """The distance a ``lightpen features ... distance --out`` document holds."""
+        result = feature_from_json(doc, source)
+        if not isinstance(result, cls):
+            raise InputError(f"a {_kind(result)}, not a distance", source)
+        return result
+
+    @classmethod
+    def load(cls, path) -> Distance:
+        """Read the JSON of ``lightpen features ... distance --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
+
 
 @dataclass(frozen=True)
 class Fit:
@@ -144,6 +161,22 @@ class Fit:
     chi2_reduced: float
     uncertainty: str
     warnings: tuple
+
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> Fit:
+        """The fit a ``lightpen features --out`` document holds: ``Fit.from_json`` gives any
+        fitted feature, ``CircleFit.from_json`` (and so on) only that one."""
+        result = feature_from_json(doc, source)
+        if not isinstance(result, cls):
+            want = "fitted feature" if cls is Fit else _KINDS[cls]
+            raise InputError(f"a {_kind(result)}, not a {want}", source)
+        return result
+
+    @classmethod
+    def load(cls, path) -> Fit:
+        """Read the JSON of ``lightpen features --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
 
 
 @dataclass(frozen=True)
@@ -997,8 +1030,7 @@ def to_json(result) -> dict:
             "vector": result.vector,
         }
     else:
-        kind = {LineFit: "line", PlaneFit: "plane", CircleFit: "circle", SphereFit: "sphere"}
-        doc = {"feature": kind[type(result)], "points": list(result.names)}
+        doc = {"feature": _KINDS[type(result)], "points": list(result.names)}
         if isinstance(result, LineFit):
             doc |= {
                 "point": result.point,
@@ -1048,5 +1080,90 @@ def to_json(result) -> dict:
                 {"name": n, "residual": float(r)} for n, r in zip(result.names, result.residuals)
             ],
         }
+        if isinstance(result, CircleFit):
+            for entry, a, b in zip(
+                doc["residuals"], result.in_plane_residuals, result.out_of_plane_residuals
+            ):
+                entry |= {"in_plane": float(a), "out_of_plane": float(b)}
     doc["warnings"] = list(result.warnings)
     return to_jsonable({"format": "lightpen-feature", "version": 1, **doc})
+
+
+_KINDS: dict = {LineFit: "line", PlaneFit: "plane", CircleFit: "circle", SphereFit: "sphere"}
+
+
+def _kind(result) -> str:
+    return "distance" if isinstance(result, Distance) else _KINDS[type(result)]
+
+
+def feature_from_json(doc, source: str | None = None) -> Distance | Fit:
+    """The feature a :func:`to_json` document holds (``lightpen features --out``): a
+    :class:`Distance` or a :class:`LineFit`, :class:`PlaneFit`, :class:`CircleFit` or
+    :class:`SphereFit`; ``null`` numbers (a std without covariances) come back as NaN.
+
+    Parameters
+    ----------
+    doc : dict
+        A ``lightpen-feature`` document.
+    source : str, optional
+        The file it came from, for error messages.
+
+    Raises
+    ------
+    InputError
+        If ``doc`` is not a feature document.
+    """
+    with json_document(doc, "lightpen-feature", "lightpen feature", source):
+        kind = doc["feature"]
+
+        def vec(key, shape=(3,)):
+            return array_from_json(doc[key], key, shape, source, null=np.nan)
+
+        def num(key) -> float:
+            value = doc[key]
+            return np.nan if value is None else float(value)
+
+        names = tuple(str(n) for n in doc["points"])
+        warnings = tuple(str(w) for w in doc["warnings"])
+        if kind == "distance":
+            return Distance(names, num("distance"), num("std"), vec("vector"), warnings)
+        cls = {v: k for k, v in _KINDS.items()}.get(kind)
+        if cls is None:
+            raise InputError(f"unknown feature {kind!r}", source)
+        rows = doc["residuals"]
+        if not isinstance(rows, list):
+            raise TypeError
+        n = len(rows)
+
+        def per_point(key):
+            return array_from_json([r[key] for r in rows], key, (n,), source, null=np.nan)
+
+        common = dict(
+            names=names, residuals=per_point("residual"), rms=num("rms"), dof=int(doc["dof"]),
+            chi2_reduced=num("chi2_reduced"), uncertainty=str(doc["uncertainty"]),
+            warnings=warnings,
+        )  # fmt: skip
+        if cls is LineFit:
+            return LineFit(**common, point=vec("point"), direction=vec("direction"),
+                           point_cov=vec("point_cov", (3, 3)),
+                           direction_cov=vec("direction_cov", (3, 3)),
+                           direction_std_deg=num("direction_std_deg"))  # fmt: skip
+        if cls is PlaneFit:
+            return PlaneFit(**common, point=vec("point"), normal=vec("normal"),
+                            offset_std=num("offset_std"), normal_cov=vec("normal_cov", (3, 3)),
+                            normal_std_deg=num("normal_std_deg"))  # fmt: skip
+        if cls is CircleFit:
+            return CircleFit(**common, centre=vec("centre"), normal=vec("normal"),
+                             radius=num("radius"), centre_cov=vec("centre_cov", (3, 3)),
+                             normal_cov=vec("normal_cov", (3, 3)),
+                             normal_std_deg=num("normal_std_deg"), radius_std=num("radius_std"),
+                             in_plane_residuals=per_point("in_plane"),
+                             out_of_plane_residuals=per_point("out_of_plane"))  # fmt: skip
+        return SphereFit(**common, centre=vec("centre"), radius=num("radius"),
+                         cov=vec("cov", (4, 4)))  # fmt: skip
+
+
+def load_feature(path) -> Distance | Fit:
+    """Read the JSON of ``lightpen features --out`` (:func:`feature_from_json`)."""
+    path = os.fspath(path)
+    return feature_from_json(read_json(path), path)

@@ -108,6 +108,12 @@ class CalibrationResult:
         """
         with json_document(doc, "lightpen-calibration", "lightpen calibration result", source,
                            bad="rms_px must be a number"):  # fmt: skip
+            if doc["method"] == "pivot-poses":
+                raise InputError(
+                    "a pivot calibration from tracker poses (lightpen pivot --out); read it with "
+                    "PivotPosesResult.load",
+                    source,
+                )
             std = array_from_json(doc["tip_std"], "tip_std", (3,), source)
             cov = array_from_json(doc["tip_cov"], "tip_cov", (3, 3), source)
             fit = doc.get("tip_unobserved_fit", doc["tip"])

@@ -47,7 +47,7 @@ def run(args) -> int:
     s = study.summary()
     print(format_table(s))
     if args.out:
-        write_json(args.out, s)
+        write_json(args.out, study.to_json())
         report_written([args.out])
     return 0
 

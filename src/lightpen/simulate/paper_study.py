@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..calibrate.ref8 import calibrate_ref8
 from ..calibrate.two_step import calibrate_two_step
+from ..errors import check_array
+from ..fileio import json_document, read_json, to_jsonable
 from .scene import paper_simulation_spec, simulate_session
 
 __all__ = ["PAPER_FIGURES", "PaperStudy", "run_paper_study"]
@@ -76,6 +79,46 @@ class PaperStudy:
             "paper": self.paper,
             "ours": ours,
         }
+
+    def to_json(self) -> dict:
+        """The file ``lightpen reproduce --out`` writes: :meth:`summary` and the per-run values
+        it comes from (``format: lightpen-paper-study``)."""
+        per_run = {name: getattr(self, name) for name in _PER_RUN}
+        doc = {"format": "lightpen-paper-study", "version": 1, **self.summary()}
+        return to_jsonable(doc | {"per_run": per_run})
+
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> PaperStudy:
+        """The study a :meth:`to_json` document holds.
+
+        Raises
+        ------
+        InputError
+            If ``doc`` is not a paper study.
+        """
+        with json_document(doc, "lightpen-paper-study", "lightpen paper study", source):
+            runs, per_run = int(doc["runs"]), doc["per_run"]
+            arrays = {
+                name: check_array(per_run[name], name, (runs, *shape), source)
+                for name, shape in _PER_RUN.items()
+            }
+            if not isinstance(doc["paper"], dict):
+                raise TypeError
+            return cls(
+                runs=runs, seed=int(doc["seed"]), n_group1=int(doc["images_group1"]),
+                ref8_z_flagged=int(doc["ours"]["ref8_runs_z_flagged"]), paper=dict(doc["paper"]),
+                **arrays,
+            )  # fmt: skip
+
+    @classmethod
+    def load(cls, path) -> PaperStudy:
+        """Read the JSON of ``lightpen reproduce --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
+
+
+_PER_RUN = {"repeatability": (3,), "dxdy": (2,), "dz_eq8": (), "dz_slope": (), "ty_ends": (2,),
+            "ref8": (3,)}  # fmt: skip
 
 
 def run_paper_study(runs: int = 20, seed: int = 0, n_group1: int = 11, progress=None) -> PaperStudy:

@@ -7,12 +7,14 @@ sits on the pivot point.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..camera import Camera
-from ..errors import InputError
+from ..errors import InputError, check_array
+from ..fileio import array_from_json, json_document, read_json
 from ..geometry import rot_y, rot_z
 from ..observations import Frame
 from ..protocol import PoseSpec, paper_base_rotation
@@ -151,6 +153,49 @@ class Truth:
                 )
             ],
         }
+
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> Truth:
+        """The truth a ``truth.json`` of ``lightpen simulate --out`` holds (format
+        ``lightpen-truth``; its other keys, the noise levels and a real pen's LEDs, are the
+        command's). An LED not seen (``null``) comes back as NaN.
+
+        Raises
+        ------
+        InputError
+            If ``doc`` is not such a truth file.
+        """
+        with json_document(doc, "lightpen-truth", "lightpen simulation truth", source):
+            frames = doc["frames"]
+            if not isinstance(frames, list):
+                raise TypeError
+            k = len(frames)
+            leds = {len(f["points_true"]) for f in frames} or {0}
+            if len(leds) != 1:
+                raise InputError("frames have different numbers of LEDs", source)
+            (n,) = leds
+            nan2 = [np.nan, np.nan]
+            points = [[nan2 if p is None else p for p in f["points_true"]] for f in frames]
+            return cls(
+                tip=check_array(doc["tip"], "tip", (3,), source),
+                pivot=check_array(doc["pivot"], "pivot", (3,), source),
+                rotations=check_array(
+                    [f["target2camera_R"] for f in frames], "target2camera_R", (k, 3, 3), source
+                ),
+                translations=check_array(
+                    [f["target2camera_t"] for f in frames], "target2camera_t", (k, 3), source
+                ),
+                gamma_deg=np.array([float(f["gamma_deg"]) for f in frames]),
+                beta_deg=np.array([float(f["beta_deg"]) for f in frames]),
+                points=array_from_json(points, "points_true", (k, n, 2), source, null=np.nan),
+                names=tuple(str(f["name"]) for f in frames),
+            )
+
+    @classmethod
+    def load(cls, path) -> Truth:
+        """Read the ``truth.json`` of ``lightpen simulate --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
 
 
 @dataclass(frozen=True)

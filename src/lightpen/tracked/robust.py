@@ -49,6 +49,7 @@ the pointer turned about a single axis only. Below ``min_spread_deg`` the calibr
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from itertools import combinations
 from math import comb
@@ -57,7 +58,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import DegenerateError, InputError, check_array
-from ..fileio import to_jsonable
+from ..fileio import array_from_json, json_document, read_json, to_jsonable
 from ..stats import Z95, chi2_cdf, chi2_ppf
 from .pivot import PivotSolution, solve_pivot
 
@@ -70,6 +71,7 @@ __all__ = [
     "MAHALANOBIS_THRESHOLD",
     "OrientationSpread",
     "RobustPivotResult",
+    "PivotPosesResult",
     "orientation_spread",
     "count_distinct_poses",
     "serial_correlation",
@@ -261,6 +263,150 @@ class RobustPivotResult:
         if extra:
             doc.update(extra)
         return to_jsonable(doc)
+
+
+@dataclass(frozen=True)
+class PivotPosesResult:
+    """A pivot calibration from tracker poses as its result file holds it (``lightpen pivot
+    --out``, method ``pivot-poses``): what :meth:`RobustPivotResult.to_json` writes, read back.
+
+    The file keeps the tip's and the pivot's own uncertainties, not their cross-covariance, so
+    this is not a :class:`RobustPivotResult`.
+
+    Parameters
+    ----------
+    tip, tip_std : ndarray of shape (3,)
+        Tip in the marker frame and its std per axis, mm (std ``inf`` if unobservable).
+    tip_cov : ndarray of shape (3, 3)
+        mm^2 (``inf`` where unobservable).
+    pivot, pivot_std : ndarray of shape (3,)
+        Pivot point in the tracker frame and its std, mm.
+    rms_mm : float
+        RMS residual length over the used poses, mm.
+    lines : tuple of int
+        The label of each pose (its line in the pose file, or its index).
+    residuals : ndarray of shape (N, 3)
+        ``R_k tip + t_k - pivot`` per pose, tracker frame, mm.
+    inliers : ndarray of shape (N,) of bool
+        The poses used in the final fit.
+    mahalanobis : ndarray of shape (N,)
+        Residual Mahalanobis distance per pose, NaN with a caller-given threshold.
+    method : str
+        ``ransac-lmeds``, ``ransac-msac`` or ``least-squares``.
+    trials : int
+    noise_cov : ndarray of shape (3, 3) or None
+        Robust covariance of the inliers' residuals, mm^2.
+    threshold_mm : float or None
+    serial_rho, std_inflation : float
+    spread : OrientationSpread
+    least_squares_tip, least_squares_pivot : ndarray of shape (3,)
+        Plain least squares over all poses, mm.
+    least_squares_rms_mm : float
+    warnings : tuple of str
+    source : str or None
+        The pose file the command read.
+    """
+
+    tip: np.ndarray
+    tip_std: np.ndarray
+    tip_cov: np.ndarray
+    pivot: np.ndarray
+    pivot_std: np.ndarray
+    rms_mm: float
+    lines: tuple
+    residuals: np.ndarray
+    inliers: np.ndarray
+    mahalanobis: np.ndarray
+    method: str
+    trials: int
+    noise_cov: np.ndarray | None
+    threshold_mm: float | None
+    serial_rho: float
+    std_inflation: float
+    spread: OrientationSpread
+    least_squares_tip: np.ndarray
+    least_squares_pivot: np.ndarray
+    least_squares_rms_mm: float
+    warnings: tuple = ()
+    source: str | None = None
+
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> PivotPosesResult:
+        """The result a ``pivot-poses`` calibration document holds.
+
+        Raises
+        ------
+        InputError
+            If ``doc`` is not one.
+        """
+        what = "lightpen calibration result"
+        with json_document(doc, "lightpen-calibration", what, source):
+            if doc["method"] != "pivot-poses":
+                raise InputError(
+                    f"a {doc['method']!r} calibration, not a pivot-poses one (lightpen pivot "
+                    "--out); read it with CalibrationResult.load",
+                    source,
+                )
+            rows = doc["residuals"]
+            if not isinstance(rows, list):
+                raise TypeError
+            n = len(rows)
+            robust, spread, lsq = (
+                doc["robust"],
+                doc["orientation_spread"],
+                doc["least_squares_all_poses"],
+            )
+            noise = robust["noise_cov_mm2"]
+            threshold = robust["threshold_mm"]
+            return cls(
+                tip=array_from_json(doc["tip"], "tip", (3,), source, null=np.nan),
+                tip_std=array_from_json(doc["tip_std"], "tip_std", (3,), source),
+                tip_cov=array_from_json(doc["tip_cov"], "tip_cov", (3, 3), source),
+                pivot=check_array(doc["pivot"], "pivot", (3,), source),
+                pivot_std=array_from_json(doc["pivot_std"], "pivot_std", (3,), source),
+                rms_mm=float(doc["rms_mm"]),
+                lines=tuple(int(r["line"]) for r in rows),
+                residuals=check_array([r["residual"] for r in rows], "residual", (n, 3), source)
+                if n
+                else np.zeros((0, 3)),
+                inliers=np.array([bool(r["used"]) for r in rows], dtype=bool),
+                mahalanobis=array_from_json(
+                    [r["mahalanobis"] for r in rows], "mahalanobis", (n,), source, null=np.nan
+                ),
+                method=str(robust["method"]),
+                trials=int(robust["trials"]),
+                noise_cov=None
+                if noise is None
+                else check_array(noise, "noise_cov_mm2", (3, 3), source),
+                threshold_mm=None if threshold is None else float(threshold),
+                serial_rho=float(doc["serial_correlation"]),
+                std_inflation=float(doc["std_inflation"]),
+                spread=OrientationSpread(
+                    min_deg=float(spread["min_deg"]),
+                    weakest_direction=check_array(
+                        spread["weakest_tip_direction"], "weakest_tip_direction", (3,), source
+                    ),
+                    principal_deg=check_array(
+                        spread["principal_deg"], "principal_deg", (3,), source
+                    ),
+                    principal_axes=check_array(
+                        spread["principal_axes"], "principal_axes", (3, 3), source
+                    ),
+                ),
+                least_squares_tip=array_from_json(lsq["tip"], "tip", (3,), source, null=np.nan),
+                least_squares_pivot=array_from_json(
+                    lsq["pivot"], "pivot", (3,), source, null=np.nan
+                ),
+                least_squares_rms_mm=float(lsq["rms_mm"]),
+                warnings=tuple(str(w) for w in doc["warnings"]),
+                source=None if doc.get("source") is None else str(doc["source"]),
+            )
+
+    @classmethod
+    def load(cls, path) -> PivotPosesResult:
+        """Read the result JSON of ``lightpen pivot --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
 
 
 def orientation_spread(rotations: np.ndarray) -> OrientationSpread:
