@@ -1,5 +1,6 @@
-"""Every details key a calibration method writes, and every key the library reads, is registered
-in :data:`lightpen.calibrate.details.DETAILS` (the report's labels come from there)."""
+"""Each method's details are a typed dataclass (:mod:`lightpen.calibrate.details`); every key a
+method writes and every key the library reads is one of its fields, and :data:`DETAILS` (the
+report's labels) is derived from those fields."""
 
 from __future__ import annotations
 
@@ -11,7 +12,14 @@ import numpy as np
 import pytest
 
 from lightpen.calibrate import METHODS, MLOptions, calibrate, calibrate_target
-from lightpen.calibrate.details import DETAILS
+from lightpen.calibrate.details import (
+    DETAILS,
+    LayoutDetails,
+    MLDetails,
+    PivotDetails,
+    Ref8Details,
+    TwoStepDetails,
+)
 from lightpen.errors import InputError
 from lightpen.simulate import preset, simulate_session
 
@@ -32,6 +40,49 @@ def test_every_key_a_method_writes_is_registered(session, method):
     r = calibrate(method, spec.camera, spec.target, frames)
     missing = sorted(set(r.details) - set(DETAILS))
     assert not missing, f"{method} writes unregistered details keys {missing}"
+    assert type(r.details) is TYPES[method]
+    # the JSON's keys are the fields, in field order (the bound last), every one present here
+    names = [f.name for f in dataclasses.fields(r.details)]
+    assert list(r.details) == names and list(r.to_json())[-len(names) :] == names
+    assert r.details.crlb_rule is not None  # calibrate() filled the session's bound
+
+
+TYPES = {"ml": MLDetails, "two-step": TwoStepDetails, "ref8": Ref8Details, "pivot": PivotDetails}
+
+
+def test_every_field_is_described_once():
+    """Every field of every method's details has its label, unit and place, and a name that
+    several methods share means one thing (the registry is built from the fields)."""
+    for cls in (*TYPES.values(), LayoutDetails):
+        for f in dataclasses.fields(cls):
+            assert DETAILS[f.name] == f.metadata["detail"], f.name
+            assert f.metadata["kind"] in ("array", "float", "int", "bool", "str", "json")
+            assert f.name in (cls.__doc__ or ""), f"{cls.__name__}.{f.name} is not documented"
+    assert set(DETAILS) == {f.name for c in (*TYPES.values(), LayoutDetails)
+                            for f in dataclasses.fields(c)}  # fmt: skip
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_methods_details_read_back_typed(session, method, tmp_path):
+    import json
+
+    from lightpen.calibrate import CalibrationResult
+
+    spec, s = session
+    r = calibrate(method, spec.camera, spec.target, s.frames)
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(r.to_json()))
+    back = CalibrationResult.load(path)
+    assert type(back.details) is type(r.details) and back.to_json() == r.to_json()
+    for f in dataclasses.fields(r.details):  # arrays come back as float64 arrays
+        if f.metadata["kind"] == "array":
+            np.testing.assert_array_equal(getattr(back.details, f.name), getattr(r.details, f.name))
+    doc = r.to_json()
+    name = next(f.name for f in dataclasses.fields(r.details) if f.metadata["kind"] == "float")
+    doc[name] = "big"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=rf"r\.json: {name} must be a number"):
+        CalibrationResult.load(path)
 
 
 def test_ml_variants_and_layout_keys_are_registered(session):
@@ -44,14 +95,28 @@ def test_ml_variants_and_layout_keys_are_registered(session):
     ]
     for r in results:
         assert not sorted(set(r.details) - set(DETAILS))
+    assert [type(r.details) for r in results] == [MLDetails, MLDetails, LayoutDetails]
+    layout = results[2]
+    from lightpen.calibrate import CalibrationResult
+
+    back = CalibrationResult.from_json(layout.to_json())
+    assert isinstance(back.details, LayoutDetails) and back.details.refine_target
+    assert back.to_json() == layout.to_json()
+    np.testing.assert_array_equal(back.details.leds, layout.details.leds)
 
 
 def test_every_key_the_library_reads_is_registered():
-    read = set()
+    """Reads by name (``getattr(details, "x", None)``, the code that takes any method's result)
+    name fields (typed attribute reads are checked by mypy), and no code reads by key."""
+    read, by_key = set(), []
     for path in SRC.rglob("*.py"):
-        read |= set(re.findall(r'details(?:\.get\(|\[)"([a-z0-9_]+)"', path.read_text()))
+        text = path.read_text()
+        read |= set(re.findall(r'getattr\((?:[a-z_.]*details|d), "([a-z0-9_]+)"', text))
+        if path.name != "details.py":  # whose docstring shows the mapping
+            by_key += re.findall(r'details(?:\.get\(|\[)"([a-z0-9_]+)"', text)
     assert read, "the scan found no reads: the pattern is wrong"
     assert not sorted(read - set(DETAILS)), "a details key is read that no method registers"
+    assert not by_key, f"details read by key: {by_key}"
 
 
 def test_shown_is_one_of_three_places():

@@ -222,17 +222,11 @@ def test_ml_style_details(sess, two_step):
     names = list(two_step.frames_used)
     frame_rms = {n: 0.05 + 0.001 * i for i, n in enumerate(names[:-1])}  # one frame missing
     crlb = np.array([0.011, 0.0042, 0.0133])
-    r = dataclasses.replace(
-        two_step,
-        method="ml",
-        details={
-            "frame_rms_px": frame_rms,
-            "crlb_tip_std": crlb,
-            "sigma_px": 0.0497,
-            "converged": True,
-            "rejected_points": [["g1-00", 3]],
-        },
-    )
+    from lightpen.calibrate import calibrate_ml
+
+    ml = calibrate_ml(cam, tgt, sess.frames).details  # its own bound, no crlb_rule
+    details = dataclasses.replace(ml, frame_rms_px=frame_rms, crlb_tip_std=crlb, sigma_px=0.0497)
+    r = dataclasses.replace(two_step, method="ml", details=details)
     page = calibration_report(r, cam, tgt, sess.frames)
     assert len(pngs(page)) == 5
     assert "(0.0110, 0.0042, 0.0133)" in page and "0.0497" in page

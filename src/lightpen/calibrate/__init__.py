@@ -19,6 +19,14 @@ from ..camera import Camera
 from ..errors import InputError, LightpenError
 from ..observations import Frame, frame_problem
 from ..target import Target
+from .details import (
+    Details,
+    LayoutDetails,
+    MLDetails,
+    PivotDetails,
+    Ref8Details,
+    TwoStepDetails,
+)
 from .layout import LayoutCalibration, LayoutOptions, calibrate_target
 from .ml import MLOptions, calibrate_ml
 from .pnp_pivot import calibrate_pivot
@@ -68,6 +76,12 @@ __all__ = [
     "LayoutCalibration",
     "METHODS",
     "METHOD_OPTIONS",
+    "Details",
+    "TwoStepDetails",
+    "Ref8Details",
+    "PivotDetails",
+    "MLDetails",
+    "LayoutDetails",
     "CalibrationMethod",
     "DEFAULT_METHOD",
     "BOUND_RULE",
@@ -127,8 +141,8 @@ def calibrate(
     Returns
     -------
     CalibrationResult
-        With ``details["crlb_tip_std"]`` (mm), ``details["crlb_sigma_px"]`` and
-        ``details["crlb_rule"]`` (:data:`BOUND_RULE`) from :func:`common_bound`; when ml cannot
+        With ``details.crlb_tip_std`` (mm), ``details.crlb_sigma_px`` and
+        ``details.crlb_rule`` (:data:`BOUND_RULE`) from :func:`common_bound`; when ml cannot
         fit the frames, ``crlb_rule`` says why and there is no bound.
     """
     if method not in METHODS:
@@ -143,8 +157,7 @@ def calibrate(
         )
     if method == "ml":  # its own bound is at its estimate with its fitted noise: the rule
         reference = result
-    details = {k: v for k, v in result.details.items() if not k.startswith("crlb_")}
-    details.update(common_bound(camera, target, frames, reference))
+    details = result.details.with_bound(**common_bound(camera, target, frames, reference))
     return dataclasses.replace(result, details=details)
 
 
@@ -187,12 +200,12 @@ def common_bound(camera, target, frames, reference: CalibrationResult | None = N
             reference = calibrate_ml(camera, target, frames)
         except LightpenError as exc:
             return {"crlb_rule": f"not evaluated: ml cannot fit these frames ({exc.message})"}
-    bound = reference.details.get("crlb_tip_std")
-    if bound is None:
+    d = reference.details
+    if not isinstance(d, MLDetails) or d.crlb_tip_std is None:
         return {"crlb_rule": "not evaluated: ml gave no bound"}
     return {
-        "crlb_tip_std": np.asarray(bound, dtype=np.float64),
-        "crlb_sigma_px": float(reference.details["sigma_px"]),
+        "crlb_tip_std": np.asarray(d.crlb_tip_std, dtype=np.float64),
+        "crlb_sigma_px": float(d.sigma_px),
         "crlb_frames": len(reference.frames_used),
         "crlb_rule": BOUND_RULE,
     }

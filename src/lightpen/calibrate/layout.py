@@ -50,6 +50,7 @@ from ..model.bundle import (
 from ..observations import Frame
 from ..stats import chi2_isf
 from ..target import Target
+from .details import LayoutDetails
 from .ml import MLFit, MLOptions, fit_ml
 from .ml.estimator import _result
 from .ml.solver import _GAUGE_DEG, _solve_damped
@@ -62,6 +63,8 @@ __all__ = [
     "layout_covariance",
     "layout_crlb",
 ]
+
+_LAYOUT_FIELDS = {f.name for f in dataclasses.fields(LayoutDetails)}
 
 
 @dataclass(frozen=True)
@@ -479,9 +482,10 @@ def calibrate_target(
         res_s = lin.residuals[sel]
         ok = w[sel] > 0
         rms = float(np.sqrt(np.mean(np.sum(res_s**2, axis=-1)[ok])))
-        details = dict(base.details)
-        details.update(
-            {
+        kept = {k: v for k, v in base.details.items() if k in _LAYOUT_FIELDS}  # ml's, in place
+        details = LayoutDetails(
+            **kept
+            | {
                 "sigma_px": sigma,
                 "rejected_points": [p for j, p in rejected_points if j == s],
                 "dof": dof,

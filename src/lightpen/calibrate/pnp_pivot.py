@@ -11,6 +11,7 @@ from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
 from ..tracked.pivot import solve_pivot
+from .details import PivotDetails
 from .result import CalibrationResult
 
 __all__ = ["calibrate_pivot", "frame_poses"]
@@ -160,5 +161,5 @@ def calibrate_pivot(
         frames_used=tuple(names),
         frames_rejected=rejected,
         warnings=tuple(warnings),
-        details={"pivot_rms_mm": sol.rms, "pivot_residuals_mm": sol.residuals},
+        details=PivotDetails(pivot_rms_mm=sol.rms, pivot_residuals_mm=sol.residuals),
     )

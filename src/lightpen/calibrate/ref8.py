@@ -10,7 +10,7 @@ z counts as observed only if the frames' normals spread over at least ``min_tilt
 (sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts). The
 normals come from the same noisy poses as T_k, so with little tilt the fit is an
 errors-in-variables regression, biased towards dz = 0, whose residual-based covariance is far
-too optimistic. The raw LM value stays in ``details["corrections"]``.
+too optimistic. The raw LM value stays in ``details.corrections``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from ..errors import DegenerateError
 from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
+from .details import Ref8Details
 from .result import CalibrationResult
 from .two_step import TwoStepOptions, check_planar, lm_cov_xyz, planar_poses, poor_fit_note
 
@@ -168,14 +169,14 @@ def calibrate_ref8(
             )
     T, poses = positions(sol.x, use)
     rms_px = float(np.sqrt(np.mean([p.rms**2 for p in poses])) * camera.pixel_scale())
-    details = {
-        "pose_method": opt.pose_method,
-        "corrections": [float(dx), float(dy), float(-dz)],
-        "positions": T,
-        "repeatability_mm": T.std(axis=0, ddof=1),
-        "tilt_span_deg": span,
-        "tilt_noise_share": ratio,
-    }
+    details = Ref8Details(
+        pose_method=opt.pose_method,
+        corrections=[float(dx), float(dy), float(-dz)],
+        positions=T,
+        repeatability_mm=T.std(axis=0, ddof=1),
+        tilt_span_deg=span,
+        tilt_noise_share=ratio,
+    )
     return CalibrationResult(
         method="ref8",
         tip=tip,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -10,6 +11,7 @@ import numpy as np
 from ..errors import InputError, check_array
 from ..fileio import array_from_json, json_document, read_json, to_jsonable
 from ..stats import Z95
+from .details import details_type
 
 __all__ = ["CalibrationResult", "Z95"]
 
@@ -36,8 +38,11 @@ class CalibrationResult:
     frames_rejected : dict of str to str
         Name of each rejected frame and why.
     warnings : tuple of str
-    details : dict
-        Method-specific extras (JSON-serializable).
+    details : Details
+        The method's own results (:mod:`lightpen.calibrate.details`: ``TwoStepDetails``,
+        ``Ref8Details``, ``PivotDetails``, ``MLDetails`` or ``LayoutDetails``), each a typed
+        frozen dataclass that is also a read-only mapping of its JSON keys; any mapping for a
+        result made by hand.
     """
 
     method: str
@@ -49,7 +54,7 @@ class CalibrationResult:
     frames_used: tuple = ()
     frames_rejected: dict = field(default_factory=dict)
     warnings: tuple = ()
-    details: dict = field(default_factory=dict)
+    details: Mapping = field(default_factory=dict)
 
     @property
     def observable(self) -> np.ndarray:
@@ -123,7 +128,12 @@ class CalibrationResult:
         reasons = doc.get("rejection_reasons") or {}
         if not isinstance(reasons, dict):
             raise InputError("rejection_reasons must be a mapping", source)
-        details = {k: v for k, v in doc.items() if k not in _FIELDS}
+        kind = details_type(str(method), doc)
+        details: Mapping = (
+            {k: v for k, v in doc.items() if k not in _FIELDS}
+            if kind is None
+            else kind.from_json(doc, source)
+        )
         return cls(
             method=str(method), tip=tip, tip_std=std, tip_cov=cov, pivot=pivot, rms_px=rms,
             frames_used=tuple(doc.get("frames_used") or ()), frames_rejected=dict(reasons),

@@ -35,6 +35,7 @@ from ..observations import Frame
 from ..pose import Pose, homography_pose, pnp_pose
 from ..stats import chi2_ppf
 from ..target import Target
+from .details import TwoStepDetails
 from .result import CalibrationResult
 
 __all__ = ["TwoStepOptions", "calibrate_two_step", "planar_poses", "in_plane_angles_deg"]
@@ -500,31 +501,31 @@ def calibrate_two_step(
             "the std of z comes from the scatter of the group 2 frames about the slope"
         )
 
-    details = {
-        "pose_method": opt.pose_method,
-        "dx": float(dx),
-        "dy": float(dy),
-        "dz": float(dz),
-        "dz_eq8": float(dz8),
-        "dz_eq8_frames": [g2[i1].name, g2[i2].name],
-        "step1_position": sol.x[2:],
-        "repeatability_mm": repeat,
-        "resolution_z_mm": float(resolution),
-        "sigma_z_eq9_mm": sigma_z9,
-        "sigma_beta_deg": opt.sigma_beta_deg,
-        "image_noise_px": float(np.sqrt(sigma2) * camera.pixel_scale()),
-        "image_noise_dof": noise_dof,
-        "std_z_widening": widen,
-        "std_z_image_noise_mm": float(np.sqrt(var_dz_noise)),
-        "std_z_residual_based_mm": float(np.sqrt(var_dz_residual)),
-        "std_xy_residual_based_mm": np.sqrt(np.abs(np.diag(cov1_residual)[:2])),
-        "group1": {
+    details = TwoStepDetails(
+        pose_method=opt.pose_method,
+        dx=float(dx),
+        dy=float(dy),
+        dz=float(dz),
+        dz_eq8=float(dz8),
+        dz_eq8_frames=[g2[i1].name, g2[i2].name],
+        step1_position=sol.x[2:],
+        repeatability_mm=repeat,
+        resolution_z_mm=float(resolution),
+        sigma_z_eq9_mm=sigma_z9,
+        sigma_beta_deg=opt.sigma_beta_deg,
+        image_noise_px=float(np.sqrt(sigma2) * camera.pixel_scale()),
+        image_noise_dof=noise_dof,
+        std_z_widening=widen,
+        std_z_image_noise_mm=float(np.sqrt(var_dz_noise)),
+        std_z_residual_based_mm=float(np.sqrt(var_dz_residual)),
+        std_xy_residual_based_mm=np.sqrt(np.abs(np.diag(cov1_residual)[:2])),
+        group1={
             "names": [f.name for f in g1],
             "T_before": T_before,
             "T_corrected": T1,
             "gamma_deg": in_plane_angles_deg(poses1),
         },
-        "group2": {
+        group2={
             "names": [f.name for f in g2],
             "T_corrected": T2,
             "T_y": Ty2,
@@ -533,7 +534,7 @@ def calibrate_two_step(
             "slope_intercept": [float(dz), float(c0)],
             "direction_y": u,
         },
-    }
+    )
     used = tuple(f.name for f in g1 + g2)
     for f in prepared:
         if f.group not in (1, 2):

@@ -8,6 +8,7 @@ import os
 import numpy as np
 
 from ..calibrate import DEFAULT_METHOD, METHODS, MLOptions, TwoStepOptions, calibrate
+from ..calibrate.details import LayoutDetails, TwoStepDetails
 from ..calibrate.layout import LayoutOptions, calibrate_target
 from ..camera import load_camera
 from ..errors import InputError, LightpenError
@@ -406,30 +407,30 @@ def summary(
     if perspective is not None:
         lines.append(f"detection  perspective correction: {perspective}")
     d = result.details
-    if result.method == "two-step":
+    if isinstance(d, TwoStepDetails):
         lines.append(
-            f"two-step   dx, dy = {d['dx']:.4f}, {d['dy']:.4f} mm; dz = {d['dz']:.4f} mm (slope), "
-            f"{d['dz_eq8']:.4f} mm (eq 8)"
+            f"two-step   dx, dy = {d.dx:.4f}, {d.dy:.4f} mm; dz = {d.dz:.4f} mm (slope), "
+            f"{d.dz_eq8:.4f} mm (eq 8)"
         )
         lines.append(
-            f"           repeatability {fmt_vec(d['repeatability_mm'])} mm; z resolution "
-            f"{d['resolution_z_mm']:.3f} mm; sigma_z (eq 9) {d['sigma_z_eq9_mm']:.3f} mm"
+            f"           repeatability {fmt_vec(d.repeatability_mm)} mm; z resolution "
+            f"{d.resolution_z_mm:.3f} mm; sigma_z (eq 9) {d.sigma_z_eq9_mm:.3f} mm"
         )
     lines += _budget_lines(d)
-    if d.get("refine_target"):
-        lines += _layout_lines(result, sessions, paths)
-    elif "crlb_tip_std" in d:
+    if isinstance(d, LayoutDetails):
+        lines += _layout_lines(d, sessions, paths)
+    elif (crlb := getattr(d, "crlb_tip_std", None)) is not None:
         lines.append(
-            f"bound      {fmt_vec(d['crlb_tip_std'])} mm  (Cramer-Rao std for these frames at "
-            f"the ml estimate, sigma {d['crlb_sigma_px']:.3f} px: the same for every method)"
+            f"bound      {fmt_vec(crlb)} mm  (Cramer-Rao std for these frames at "
+            f"the ml estimate, sigma {d.crlb_sigma_px:.3f} px: the same for every method)"
         )
         if result.method != "ml":
             lines.append(
                 "           no unbiased method does better; this method's std is its own claim, "
                 "not a sign that it reaches the bound"
             )
-    elif "crlb_rule" in d:
-        lines.append(f"bound      {d['crlb_rule']}")
+    elif (rule := getattr(d, "crlb_rule", None)) is not None:
+        lines.append(f"bound      {rule}")
     for w in result.warnings:
         lines.append(f"warning: {w}")
     if written is None:
@@ -439,11 +440,11 @@ def summary(
     return "\n".join(lines)
 
 
-def _budget_lines(d: dict) -> list[str]:
-    budget = d.get("budget")
+def _budget_lines(d) -> list[str]:
+    budget = getattr(d, "budget", None)
     if not budget or len(budget) < 2:
         return []
-    lines = [f"total std  {fmt_vec(d['tip_std_total'])} mm  (the budget below, summed)"]
+    lines = [f"total std  {fmt_vec(d.tip_std_total)} mm  (the budget below, summed)"]
     for item in budget:
         lines.append(f"  {item['source']:<18} {fmt_vec(item['tip_std'])} mm  ({item['input_std']})")
     return lines
@@ -458,23 +459,22 @@ def _um_range(v) -> str:
     return out + (f" ({int((~np.isfinite(v)).sum())} not determined)" if f.size < v.size else "")
 
 
-def _layout_lines(result, sessions, paths) -> list[str]:
-    d = result.details
-    change = np.linalg.norm(np.asarray(d["led_change_mm"]), axis=1)
+def _layout_lines(d: LayoutDetails, sessions, paths) -> list[str]:
+    change = np.linalg.norm(np.asarray(d.led_change_mm), axis=1)
     worst = int(np.argmax(change))
-    std = np.asarray(d["led_std"], dtype=float)
+    std = np.asarray(d.led_std, dtype=float)
     gauge = (
-        f"scale from LEDs {d['scale_bar'][0]}-{d['scale_bar'][1]} = {d['scale_bar'][2]:g} mm"
-        if d.get("scale_bar")
+        f"scale from LEDs {d.scale_bar[0]}-{d.scale_bar[1]} = {d.scale_bar[2]:g} mm"
+        if d.scale_bar
         else "centroid, orientation and scale of the target file's"
     )
     lines = [
         f"leds       refined ({gauge}): moved {1000 * np.sqrt(np.mean(change**2)):.1f} um RMS "
         f"from the file (LED {worst + 1} most, {1000 * change[worst]:.1f} um)",
         f"led std    in-plane {_um_range(std[:, :2])}, height {_um_range(std[:, 2])}",
-        f"bound      {fmt_vec(d['crlb_tip_std'])} mm  (Cramer-Rao std with the layout unknown, "
+        f"bound      {fmt_vec(d.crlb_tip_std)} mm  (Cramer-Rao std with the layout unknown, "
         "at this estimate)",
-        f"           {fmt_vec(d['crlb_tip_std_known_layout'])} mm  (the same if the layout were "
+        f"           {fmt_vec(d.crlb_tip_std_known_layout)} mm  (the same if the layout were "
         "exact)",
     ]
     if sessions and len(sessions) > 1:

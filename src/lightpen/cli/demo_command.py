@@ -170,7 +170,7 @@ def run(args) -> int:
         except DegenerateError as exc:
             print(f"{label:<20} failed: {exc.message}")
             continue
-        std = np.asarray(r.details.get("tip_std_total", r.tip_std), dtype=float)
+        std = np.asarray(getattr(r.details, "tip_std_total", r.tip_std), dtype=float)
         z = (r.tip - truth.tip) / std
         inside = " ".join(
             f"{a}:n/a" if not np.isfinite(v) else a if abs(v) <= Z95 else f"{a}:OUT"

@@ -14,7 +14,7 @@ import os
 import numpy as np
 
 from .. import __version__
-from ..calibrate.details import DETAILS
+from ..calibrate.details import DETAILS, LayoutDetails, TwoStepDetails
 from ..calibrate.result import CalibrationResult
 from ..camera import Camera
 from ..fileio import atomic_write_text
@@ -97,8 +97,8 @@ def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
         + ["mm"],
         ["pivot point, camera frame"] + [fmt_num(v, 3) for v in result.pivot] + ["mm"],
     ]
-    total = result.details.get("tip_std_total")
-    if total is not None and len(result.details.get("budget", ())) > 1:
+    total = getattr(result.details, "tip_std_total", None)
+    if total is not None and len(getattr(result.details, "budget", None) or ()) > 1:
         rows.insert(2, ["total std (the budget below)"] + [fmt_num(v) for v in total] + ["mm"])
         half = 1.959963984540054 * np.asarray(total, dtype=np.float64)
         rows.insert(
@@ -152,14 +152,14 @@ def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
     return blocks
 
 
-def budget_blocks(details: dict) -> list:
+def budget_blocks(details) -> list:
     """The uncertainty budget as a table: each source, its declared input and its part of the
-    tip's std, and the total (empty without a budget)."""
-    budget = details.get("budget")
+    tip's std, and the total (empty without a budget: a method other than ml)."""
+    budget = getattr(details, "budget", None)
     if not budget:
         return []
     rows = [[b["source"], b["input_std"]] + [fmt_num(v) for v in b["tip_std"]] for b in budget]
-    total = details.get("tip_std_total")
+    total = getattr(details, "tip_std_total", None)
     if total is not None:
         rows.append(["total", "sum of the variances"] + [fmt_num(v) for v in total])
     text = (
@@ -174,13 +174,13 @@ def budget_blocks(details: dict) -> list:
     ]
 
 
-def layout_blocks(details: dict) -> list:
+def layout_blocks(details) -> list:
     """The refined LED layout (``--refine-target``): each LED, its std and its change."""
-    if not details.get("refine_target") or details.get("leds") is None:
+    if not isinstance(details, LayoutDetails):
         return []
-    leds = np.asarray(details["leds"], dtype=np.float64)
-    std = np.asarray(details["led_std"], dtype=np.float64)
-    change = np.asarray(details["led_change_mm"], dtype=np.float64)
+    leds = np.asarray(details.leds, dtype=np.float64)
+    std = np.asarray(details.led_std, dtype=np.float64)
+    change = np.asarray(details.led_change_mm, dtype=np.float64)
     rows = [
         [str(i + 1)]
         + [fmt_num(v) for v in leds[i]]
@@ -256,13 +256,13 @@ def _coverage_text(res: FrameResiduals, result: CalibrationResult) -> str:
             else ""
         )
     std = ", ".join(fmt_num(v) for v in result.tip_std)
-    d = result.details
     bound = ""
-    if "crlb_tip_std" in d:
-        crlb = ", ".join(fmt_num(v) for v in d["crlb_tip_std"])
+    if (crlb_std := getattr(result.details, "crlb_tip_std", None)) is not None:
+        crlb = ", ".join(fmt_num(v) for v in crlb_std)
+        rule = getattr(result.details, "crlb_rule", None) or ""
         bound = (
             f" The Cramer-Rao bound for these frames, ({crlb}) mm, is evaluated once, "
-            f"{d.get('crlb_rule', '')}: it is the least std any unbiased method can reach with "
+            f"{rule}: it is the least std any unbiased method can reach with "
             "these frames, not a precision this method is shown to reach."
         )
         if result.method != "ml":
@@ -324,7 +324,7 @@ def calibration_report(
 
     fig = fig_tip_per_frame(result, truth_pivot)
     if fig is not None:
-        if "group1" in result.details:
+        if isinstance(result.details, TwoStepDetails):
             cap = (
                 "Paper Fig. 3 analogue: the tip centre in the camera frame from each group-1 image "
                 "(the paper's homography position T_k), with the nominal LED coordinates (before) "
@@ -359,8 +359,8 @@ def calibration_report(
         cap = (
             "Paper Figs. 6/7 analogue: T''_y (the group-2 tip position with the corrected LEDs, "
             "along the bar's image direction) against the tilt beta. Its least-squares slope on "
-            f"sin(beta) is dz = {fmt_num(d.get('dz', np.nan))} mm (eq 7); eq (8) with the two "
-            f"circled frames gives {fmt_num(d.get('dz_eq8', np.nan))} mm."
+            f"sin(beta) is dz = {fmt_num(getattr(d, 'dz', np.nan))} mm (eq 7); eq (8) with the "
+            f"two circled frames gives {fmt_num(getattr(d, 'dz_eq8', np.nan))} mm."
         )
     else:
         fig = fig_tilt_slope_poses(res, result)

@@ -14,6 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ..calibrate.details import Ref8Details, TwoStepDetails
 from ..calibrate.result import CalibrationResult
 from .residuals import FrameResiduals, frame_angles_deg
 
@@ -72,15 +73,13 @@ def fig_tip_per_frame(result: CalibrationResult, truth_pivot=None) -> Figure | N
         The true pivot point, drawn as a dashed line.
     """
     d = result.details
-    g1 = d.get("group1") if isinstance(d.get("group1"), dict) else None
-    if g1 is not None and "T_corrected" in g1:
-        after = np.asarray(g1["T_corrected"], dtype=np.float64).reshape(-1, 3)
-        before = g1.get("T_before")
-        before = None if before is None else np.asarray(before, dtype=np.float64).reshape(-1, 3)
+    if isinstance(d, TwoStepDetails):
+        after = np.asarray(d.group1["T_corrected"], dtype=np.float64).reshape(-1, 3)
+        before = np.asarray(d.group1["T_before"], dtype=np.float64).reshape(-1, 3)
         after_label = "after correction"
         title = "group 1"
-    elif "positions" in d:
-        after = np.asarray(d["positions"], dtype=np.float64).reshape(-1, 3)
+    elif isinstance(d, Ref8Details):
+        after = np.asarray(d.positions, dtype=np.float64).reshape(-1, 3)
         before = None
         after_label = "with the fitted corrections"
         title = "frames used"
@@ -113,9 +112,10 @@ def fig_tilt_slope(result: CalibrationResult) -> Figure | None:
     The line is T''_y = dz sin(beta) + c (eq 7 with the least-squares slope and intercept);
     the two frames of eq (8) are circled. None unless the result has group 2 details.
     """
-    g2 = result.details.get("group2")
-    if not isinstance(g2, dict) or not {"T_y", "beta_deg", "slope_intercept"} <= set(g2):
+    d = result.details
+    if not isinstance(d, TwoStepDetails):
         return None
+    g2 = d.group2
     beta = np.asarray(g2["beta_deg"], dtype=np.float64)
     Ty = np.asarray(g2["T_y"], dtype=np.float64)
     slope, intercept = (float(v) for v in g2["slope_intercept"])
@@ -126,10 +126,9 @@ def fig_tilt_slope(result: CalibrationResult) -> Figure | None:
     ax.plot(grid, slope * np.sin(np.deg2rad(grid)) + intercept, "-", color="C0",
             label=f"fit $T''_y = dz\\,\\sin\\beta + c$, dz = {slope:.3f} mm")  # fmt: skip
     names = list(g2.get("names", []))
-    pair = [names.index(n) for n in result.details.get("dz_eq8_frames", []) if n in names]
+    pair = [names.index(n) for n in d.dz_eq8_frames if n in names]
     if len(pair) == 2:
-        dz8 = result.details.get("dz_eq8")
-        lab = "eq (8) pair" + (f", dz = {float(dz8):.3f} mm" if dz8 is not None else "")
+        lab = f"eq (8) pair, dz = {float(d.dz_eq8):.3f} mm"
         ax.plot(beta[pair], Ty[pair], "o", ms=13, mfc="none", mec="C3", label=lab)
     ax.set_xlabel(r"tilt $\beta$ (deg)")
     ax.set_ylabel("$T''_y$ (mm)")
@@ -144,7 +143,7 @@ def fig_residuals(res: FrameResiduals, result: CalibrationResult) -> Figure | No
     """Per-frame RMS reprojection error (bars) and every residual vector (scatter).
 
     Bars: the pose implied by the result (t = pivot - R tip) and the frame's own PnP pose; ML's
-    own per-frame RMS (``details["frame_rms_px"]``) as markers when present. Scatter: residual
+    own per-frame RMS (``details.frame_rms_px``) as markers when present. Scatter: residual
     vectors (projected minus detected, px) of the implied pose, or of PnP when it is not defined.
     """
     if not res.fits:
@@ -161,7 +160,7 @@ def fig_residuals(res: FrameResiduals, result: CalibrationResult) -> Figure | No
         ax.bar(k + 0.2, free, 0.4, color="0.75", label="frame's own PnP pose")
     else:
         ax.bar(k, free, 0.6, color="0.6", label="frame's own PnP pose")
-    frame_rms = result.details.get("frame_rms_px")
+    frame_rms = getattr(result.details, "frame_rms_px", None)
     if isinstance(frame_rms, dict):
         idx = [i for i, n in enumerate(names) if n in frame_rms]
         if idx:
@@ -209,7 +208,7 @@ def fig_coverage(res: FrameResiduals, result: CalibrationResult, truth_tip=None)
     (a) rotation about the target's z axis against the tilt about its y axis, (b) tilt about the
     target's x axis (the bar) against the tilt about y, per frame and group
     (:func:`lightpen.report.residuals.frame_angles_deg` of ``res.rotations``); (c) the
-    result's tip standard deviation per axis, with ``details["crlb_tip_std"]`` (Cramer-Rao
+    result's tip standard deviation per axis, with ``details.crlb_tip_std`` (Cramer-Rao
     bound) and the error against the truth when given.
     An axis without a finite standard deviation is marked "not observable".
     """
@@ -237,9 +236,9 @@ def fig_coverage(res: FrameResiduals, result: CalibrationResult, truth_tip=None)
 
     std = np.asarray(result.tip_std, dtype=np.float64)
     series = [(f"{result.method}'s own std", std, "C0")]
-    crlb = result.details.get("crlb_tip_std")
+    crlb = getattr(result.details, "crlb_tip_std", None)
     if crlb is not None and np.asarray(crlb).shape == (3,):
-        at = " (at the ml estimate)" if "crlb_rule" in result.details else ""
+        at = " (at the ml estimate)" if getattr(result.details, "crlb_rule", None) else ""
         series.append((f"Cramer-Rao bound{at}", np.asarray(crlb, dtype=np.float64), "C2"))
     if truth_tip is not None:
         err = np.abs(np.asarray(result.tip, dtype=np.float64) - np.asarray(truth_tip, float))

@@ -186,7 +186,7 @@ def _estimate(camera: Camera, target: Target, frames, poses, pivot, sigma, optio
     if len(frames) >= 3:
         try:
             r = calibrate("ml", camera, target, frames)
-            crlb_std = r.details.get("crlb_tip_std")
+            crlb_std = getattr(r.details, "crlb_tip_std", None)
             out["estimate"] = {
                 "tip": _vec(np.where(r.observable, r.tip, np.nan)),
                 "tip_std": _vec(r.tip_std),
@@ -198,7 +198,7 @@ def _estimate(camera: Camera, target: Target, frames, poses, pivot, sigma, optio
             }
             if np.all(r.observable):
                 tip, pivot = r.tip, r.pivot
-                sigma = float(r.details.get("sigma_px", sigma) or sigma)
+                sigma = float(getattr(r.details, "sigma_px", sigma) or sigma)
         except LightpenError as exc:
             out["error"] = exc.message
     else:
@@ -560,7 +560,7 @@ class Console:
             "frames": len(frames),
             "tip": _vec(np.where(result.observable, result.tip, np.nan)),
             "tip_std": _vec(result.tip_std),
-            "crlb_tip_std": _vec(result.details.get("crlb_tip_std")),
+            "crlb_tip_std": _vec(getattr(result.details, "crlb_tip_std", None)),
             "rms_px": _num(result.rms_px),
             "frames_rejected": len(result.frames_rejected),
             "warnings": list(result.warnings),

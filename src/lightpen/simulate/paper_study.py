@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..calibrate.details import Ref8Details, TwoStepDetails
 from ..calibrate.ref8 import calibrate_ref8
 from ..calibrate.two_step import calibrate_two_step
 from ..errors import check_array
@@ -144,15 +145,17 @@ def run_paper_study(runs: int = 20, seed: int = 0, n_group1: int = 11, progress=
         session = simulate_session(spec, rng)
         res = calibrate_two_step(spec.camera, spec.target, session.frames)
         d = res.details
-        rep.append(d["repeatability_mm"])
-        dxdy.append([d["dx"], d["dy"]])
-        dz8.append(d["dz_eq8"])
-        dzs.append(d["dz"])
-        g2 = d["group2"]
+        assert isinstance(d, TwoStepDetails)  # what calibrate_two_step returns
+        rep.append(d.repeatability_mm)
+        dxdy.append([d.dx, d.dy])
+        dz8.append(d.dz_eq8)
+        dzs.append(d.dz)
+        g2 = d.group2
         i0, i1 = int(np.argmin(g2["sin_beta"])), int(np.argmax(g2["sin_beta"]))
         ty.append([g2["T_y"][i0], g2["T_y"][i1]])
         ref = calibrate_ref8(spec.camera, spec.target, session.frames)
-        r8.append(ref.details["corrections"])  # the raw LM values, also where z is flagged
+        assert isinstance(ref.details, Ref8Details)
+        r8.append(ref.details.corrections)  # the raw LM values, also where z is flagged
         flagged += int(any(w.startswith("z of the tip") for w in ref.warnings))
         if progress is not None:
             progress(len(rep), runs)

@@ -18,6 +18,7 @@ from ...model.prepare import prepare_frames
 from ...observations import Frame
 from ...stats import chi2_isf
 from ...target import Target
+from ..details import MLDetails
 from ..result import CalibrationResult
 from .adequacy import Adequacy, _adequacy, check_adequacy
 from .init import _choose_flips, _initialize, _too_few
@@ -289,29 +290,29 @@ def _result(camera, target, fit: MLFit, opt: MLOptions) -> CalibrationResult:
     if f_noise != 1.0:  # tip_std is the image-noise part: net of the declared inputs
         tip_cov = tip_cov * f_noise
         tip_std = np.sqrt(np.diag(tip_cov))
-    details = {
-        "pivot_std": pivot_std,
-        "pivot_cov": cov6[3:, 3:],
-        "sigma_px": sigma,
-        "sigma_image_px": sigma * np.sqrt(f_noise),
-        "model_misfit": None
+    details = MLDetails(
+        pivot_std=pivot_std,
+        pivot_cov=cov6[3:, 3:],
+        sigma_px=sigma,
+        sigma_image_px=sigma * np.sqrt(f_noise),
+        model_misfit=None
         if fit.adequacy is None
         else {"ratio": fit.adequacy.ratio, "p_value": fit.adequacy.p_value, "std_factor": misfit},
-        "dof": dof,
-        "iterations": st.iterations,
-        "converged": st.converged,
-        "crlb_tip_std": np.sqrt(np.diag(bound)),
-        "frame_rms_px": dict(fit.frame_rms),
-        "rejected_points": [points[key] for key in sorted(points)],
-        "rotation_spread_deg": spread_axes,
-        "loss": opt.loss,
-        "point_threshold_sigma": float(
+        dof=dof,
+        iterations=st.iterations,
+        converged=st.converged,
+        crlb_tip_std=np.sqrt(np.diag(bound)),
+        frame_rms_px=dict(fit.frame_rms),
+        rejected_points=[points[key] for key in sorted(points)],
+        rotation_spread_deg=spread_axes,
+        loss=opt.loss,
+        point_threshold_sigma=float(
             opt.point_threshold or np.sqrt(chi2_isf(opt.false_rejection_rate / max(M, 1), 2))
         ),
-        "n_points": M,
-        "n_frames": K,
+        n_points=M,
+        n_frames=K,
         **budget_details(budget, np.isfinite(tip_std)),
-    }
+    )
     return CalibrationResult(
         method="ml",
         tip=st.p.copy(),
