@@ -103,10 +103,10 @@ class Camera:
             out[:, 0] = (pts[:, 0, 0] - K[0, 2] - K[0, 1] * out[:, 1]) / K[0, 0]
             return out
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-        out = cv2.undistortPoints(
+        und = cv2.undistortPoints(
             pts, self.camera_matrix, self.dist_coeffs, None, None, criteria=criteria
         )
-        return out.reshape(-1, 2)
+        return und.reshape(-1, 2)
 
     def project(self, points_in_camera: np.ndarray, jacobian: bool = False):
         """Project camera-frame points to raw pixel coordinates, with distortion.

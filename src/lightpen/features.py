@@ -368,12 +368,13 @@ def distance(
     u = vec / d
     warnings = []
     covs = [_cov_or_none(c, n) for c, n in zip((cov_a, cov_b), names)]
-    if any(c is None for c in covs):
+    ca, cb = covs
+    if ca is None or cb is None:
         std = float("nan")
         missing = [n for c, n in zip(covs, names) if c is None]
         warnings.append(f"no covariance for point {', '.join(missing)}: the std is unknown")
     else:
-        std = float(np.sqrt(max(u @ (covs[0] + covs[1]) @ u, 0.0)))
+        std = float(np.sqrt(max(u @ (ca + cb) @ u, 0.0)))
         if d < 3.0 * std:
             warnings.append(
                 f"the distance ({d:.4g} mm) is under 3 std ({std:.4g} mm): it is biased upwards "
@@ -728,7 +729,7 @@ def _solve(model, state0, P, C, warnings: list, refine: bool = True) -> _Solutio
         warnings.append("a point's covariance is zero across the feature: fitting without them")
     n, m = r.shape
     dof = n * m - p
-    if use_cov:
+    if W is not None:  # use_cov
         L = np.linalg.cholesky(W)
         Jw = np.einsum("nji,njk->nik", L, J).reshape(n * m, p)
         rw = _whiten(r, W)
@@ -1071,19 +1072,19 @@ def to_json(result) -> dict:
                 "diameter_std": result.diameter_std,
                 "cov": result.cov,
             }
+        result_rows = [
+            {"name": n, "residual": float(r)} for n, r in zip(result.names, result.residuals)
+        ]
         doc |= {
             "rms": result.rms,
             "dof": result.dof,
             "chi2_reduced": result.chi2_reduced,
             "uncertainty": result.uncertainty,
-            "residuals": [
-                {"name": n, "residual": float(r)} for n, r in zip(result.names, result.residuals)
-            ],
+            "residuals": result_rows,
         }
         if isinstance(result, CircleFit):
-            for entry, a, b in zip(
-                doc["residuals"], result.in_plane_residuals, result.out_of_plane_residuals
-            ):
+            rows = result_rows
+            for entry, a, b in zip(rows, result.in_plane_residuals, result.out_of_plane_residuals):
                 entry |= {"in_plane": float(a), "out_of_plane": float(b)}
     doc["warnings"] = list(result.warnings)
     return to_jsonable({"format": "lightpen-feature", "version": 1, **doc})

@@ -230,13 +230,13 @@ def _min_spacing(points: np.ndarray, board: Board) -> float:
 
 
 def _blob_detector(shape: tuple, board: Board):
-    params = cv2.SimpleBlobDetector_Params()
+    params = cv2.SimpleBlobDetector_Params()  # type: ignore[attr-defined]  # not in cv2's stubs
     params.minArea = 10.0
     # OpenCV's default maxArea (5000 px) misses large circles in big images: allow up to one
     # grid cell's share of the image.
     params.maxArea = float(shape[0] * shape[1]) / board.n_points
     params.filterByArea = True
-    return cv2.SimpleBlobDetector_create(params)
+    return cv2.SimpleBlobDetector_create(params)  # type: ignore[attr-defined]  # not in stubs
 
 
 def detect_board(image: np.ndarray, board: Board) -> np.ndarray | None:
@@ -363,7 +363,8 @@ def calibrate_intrinsics(
     flags, n_coef = MODELS[model]
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
     try:
-        out = cv2.calibrateCameraExtended(
+        # OpenCV allocates K and the distortion when given None; its stubs do not allow None
+        out = cv2.calibrateCameraExtended(  # type: ignore[call-overload]
             [obj] * len(views),
             [v.astype(np.float32).reshape(-1, 1, 2) for v in views],
             (int(width), int(height)),
@@ -388,14 +389,15 @@ def calibrate_intrinsics(
     camera = Camera(K, dist, int(width), int(height), std_kept)
     R = np.stack([cv2.Rodrigues(np.asarray(r, dtype=np.float64))[0] for r in rvecs])
     t = np.stack([np.asarray(x, dtype=np.float64).ravel() for x in tvecs])
-    view_rms, sq, count = [], 0.0, 0
+    rms_per_view: list[float] = []
+    sq, count = 0.0, 0
     for v, rv, tv in zip(views, rvecs, tvecs):
         proj, _ = cv2.projectPoints(obj.astype(np.float64), rv, tv, K, dist)
         e2 = np.sum((proj.reshape(-1, 2) - v) ** 2, axis=1)
-        view_rms.append(float(np.sqrt(np.mean(e2))))
+        rms_per_view.append(float(np.sqrt(np.mean(e2))))
         sq += float(np.sum(e2))
         count += len(e2)
-    view_rms = np.array(view_rms)
+    view_rms = np.array(rms_per_view)
     rms = float(np.sqrt(sq / count))
     coverage = board_coverage(views, width, height)
     warnings = list(coverage.warnings)
@@ -503,4 +505,5 @@ def calibrate_from_images(
             + (f"any of the {len(files)} images" if len(files) > 1 else "the image")
             + " (check --board, --rows, --cols: a chessboard counts inner corners)"
         )
+    assert size is not None  # set by the first image, and one was found
     return calibrate_intrinsics(found, board, size[0], size[1], names, model, skipped)

@@ -151,7 +151,7 @@ def frames_to_json(frames: list[Frame]) -> dict:
     out = []
     for f in frames:
         pts = [None if not np.all(np.isfinite(p)) else [float(p[0]), float(p[1])] for p in f.points]
-        d = {"name": f.name}
+        d: dict[str, object] = {"name": f.name}
         if f.group is not None:
             d["group"] = int(f.group)
         d["points"] = pts

@@ -149,7 +149,7 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     if not data:
         raise InputError("no points: the file has a header but no data rows", path)
     names, pts, covs, lines = [], [], [], []
-    extra = {h: [] for h in extra_cols}
+    extra: dict[str, list] = {h: [] for h in extra_cols}
     for n, row in data:
         if len(row) != len(header):
             raise InputError(

@@ -10,6 +10,7 @@ any subset of at least 4 seen LEDs:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -172,7 +173,8 @@ def pnp_candidates(
     obj = np.ascontiguousarray(leds, dtype=np.float64).reshape(-1, 1, 3)
     img = np.ascontiguousarray(xn * pixel_scale, dtype=np.float64).reshape(-1, 1, 2)
     K = np.diag([pixel_scale, pixel_scale, 1.0])
-    rvecs, tvecs = (), ()
+    rvecs: Sequence = ()
+    tvecs: Sequence = ()
     flags = [cv2.SOLVEPNP_IPPE] if _is_coplanar(leds) else []
     for flag in flags + [cv2.SOLVEPNP_SQPNP]:
         try:

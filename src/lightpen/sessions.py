@@ -147,7 +147,8 @@ def detect_session(
     """
     from .detect import detect_images
 
-    frames, rejected, seen = [], {}, {}
+    frames, rejected = [], {}
+    seen: dict = {}
     for part, g in session_parts(list(paths), group):
         f, r = detect_images(part, target, camera, options, g, progress, overlay)
         for fr in f:

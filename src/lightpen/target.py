@@ -149,7 +149,7 @@ def builtin_target(name: str = "paper-table1") -> Target:
     """A target shipped inside the package; ``paper-table1`` is the paper's Table 1."""
     if name not in BUILTIN_TARGETS:
         raise InputError(f"unknown built-in target {name!r}; known: {', '.join(BUILTIN_TARGETS)}")
-    text = resources.files("lightpen").joinpath("data", f"{name}.yaml").read_text("utf-8")
+    text = (resources.files("lightpen") / "data" / f"{name}.yaml").read_text("utf-8")
     return _parse(text, f"<built-in {name}>")
 
 

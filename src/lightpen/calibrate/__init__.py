@@ -157,6 +157,8 @@ def calibrate(
         )
     if method == "ml":  # its own bound is at its estimate with its fitted noise: the rule
         reference = result
+    if not isinstance(result.details, Details):
+        raise TypeError(f"method {method!r} returned untyped details: {type(result.details)}")
     details = result.details.with_bound(**common_bound(camera, target, frames, reference))
     return dataclasses.replace(result, details=details)
 

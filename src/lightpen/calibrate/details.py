@@ -493,8 +493,9 @@ def details_type(method: str, doc: Mapping) -> type[Details] | None:
 
 def _registry() -> dict[str, Detail]:
     out: dict[str, Detail] = {}
-    for cls in (*_BY_METHOD.values(), LayoutDetails):
-        for f in dataclasses.fields(cls):
+    classes: tuple[type[Details], ...] = (*_BY_METHOD.values(), LayoutDetails)
+    for cls in classes:
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is one
             d = f.metadata["detail"]
             if out.setdefault(f.name, d) != d:
                 raise AssertionError(f"details field {f.name} is described two ways")

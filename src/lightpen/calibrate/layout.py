@@ -133,7 +133,9 @@ class LayoutCalibration:
     @property
     def led_std(self) -> np.ndarray:
         """ndarray of shape (N, 3): standard deviation of each LED coordinate, mm."""
-        return self.target.led_std
+        std = self.target.led_std
+        assert std is not None  # the refined target carries its std
+        return std
 
 
 # --- parameter vector: (tips, pivots, LEDs), packed and unpacked here only ---------------------
@@ -219,7 +221,7 @@ def _gauge_rows(lay: _Layout, leds, nominal, scale_bar, held) -> np.ndarray:
     C = np.zeros((len(rows), lay.size))
     for k, r in enumerate(rows):
         C[k, lay.leds] = r.ravel()
-    extra = []
+    extra: list[np.ndarray] = []
     for sl, G in held:  # tip directions without any information: held at the nominal tip
         for g in G.T:
             row = np.zeros(lay.size)

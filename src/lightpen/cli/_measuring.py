@@ -23,7 +23,7 @@ __all__ = ["check_run_numbers", "open_source", "output_mode", "still_config"]
 def still_config(args) -> StillConfig:
     """The :class:`StillConfig` of ``--window`` (0: the whole still period), ``--max-std``,
     ``--min-frames`` and ``--motion-mm``; an error names the option."""
-    options = {
+    options: dict[str | None, str | None] = {
         "window": "--window",
         "max_std_mm": "--max-std",
         "min_frames": "--min-frames",

@@ -396,7 +396,7 @@ def summary(
         f"rms        {result.rms_px:.3f} px",
         f"frames     {len(result.frames_used)} used, {len(result.frames_rejected)} rejected",
     ]
-    by_reason = {}
+    by_reason: dict[str, list[str]] = {}
     for name, why in result.frames_rejected.items():
         by_reason.setdefault(why, []).append(name)
     for why, names in by_reason.items():

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from ..errors import InputError, LightpenError
-from ..features import FITS, MIN_POINTS, Distance, distance, to_json
+from ..features import FITS, MIN_POINTS, Distance, Fit, distance, to_json
 from ..fileio import write_json
 from ..points_io import read_points_csv
 from . import COMMANDS
@@ -120,7 +120,9 @@ def run(args) -> int:
         if i == j:
             raise InputError(f"I and J are the same point ({pts.names[i]})", "J")
         ci, cj = (None, None) if args.ignore_cov else (pts.covariances[i], pts.covariances[j])
-        result = distance(pts.points[i], pts.points[j], ci, cj, (pts.names[i], pts.names[j]))
+        result: Distance | Fit = distance(
+            pts.points[i], pts.points[j], ci, cj, (pts.names[i], pts.names[j])
+        )
     else:
         idx = select_points(pts, args.rows, args.points)
         if len(idx) < MIN_POINTS[args.feature]:

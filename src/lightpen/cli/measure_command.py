@@ -245,7 +245,7 @@ def run(args) -> int:
             stack.callback(source.close)
         _check_names(kind, args, files, source)
         existing = frame_names_in(args.out, args.points) if mode == "append" else set()
-        files = stack.enter_context(RunFiles(args.out, args.points, mode, tip_cov))
+        run_files = stack.enter_context(RunFiles(args.out, args.points, mode, tip_cov))
         overlays = stack.enter_context(StagedOverlays(args.overlay))
         live = kind in ("--video", "--live", "--genicam")
         if kind == "--observations":
@@ -277,7 +277,7 @@ def run(args) -> int:
             rec = record_run(
                 outcomes,
                 averager,
-                files,
+                run_files,
                 keep_frames=bool(args.report),
                 on_frame=frame,
                 on_point=point,
@@ -359,7 +359,7 @@ def _source_name(kind: str, args) -> str:
 
 
 def _grouped(reasons: dict) -> list[str]:
-    by = {}
+    by: dict[str, list[str]] = {}
     for name, why in reasons.items():
         by.setdefault(why, []).append(name)
     out = []

@@ -53,7 +53,7 @@ class Progress:
         self.interval = interval
         self.clock = clock or time.monotonic
         self.start = self.clock()
-        self.last = None
+        self.last: float | None = None
         self.shown = False
 
     def __call__(self, done: int, total: int, note: str = "") -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -101,7 +102,7 @@ def run(args) -> int:
         outside = leds_outside_image(session)
         if outside:
             n_leds = sum(len(v) for v in outside.values())
-            per_group = {}
+            per_group: dict[object, list] = {}
             for f in session.frames:
                 if f.name in outside:
                     per_group.setdefault(f.group, []).append(f.name)
@@ -191,7 +192,7 @@ def render_options(realistic: bool = False, pixel_noise: float | None = None):
     LED centre, pixel response non-uniformity and 0.04 px jitter."""
     from ..simulate.render import RenderOptions
 
-    extra = {}
+    extra: dict[str, Any] = {}  # RenderOptions' float fields
     if realistic:
         extra = {"prnu": 0.01, "centre_shift_mm": 0.02, "centre_jitter_px": 0.04}
     if pixel_noise is not None:

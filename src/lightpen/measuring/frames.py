@@ -107,8 +107,8 @@ def measure_images(
     draw = OverlayWriter(overlay, target, camera) if overlay else None
     for item in frames:
         outcome, result = measure_source_frame(item, detector, sigma_px)
-        if draw is not None and result is not None:
-            draw(item.name, item.image, result)
+        if draw is not None and result is not None and item.image is not None:
+            draw(item.name, item.image, result)  # a result comes only from an image
         yield outcome
 
 
@@ -130,6 +130,8 @@ def measure_source_frame(
     result = detector(item.image)
     if not result.ok:
         return FrameOutcome(item.name, None, result.reason or "LEDs not identified"), result
+    if detector.camera is None:
+        raise ValueError("the detector has no camera: measuring needs one")
     frame = Frame(item.name, result.points.copy())
     return measure_frame(detector.camera, detector.target, frame, sigma_px), result
 

@@ -47,6 +47,8 @@ def frame_covariance(outcome: FrameOutcome, tip_cov: np.ndarray | None = None) -
         the frame's rotation.
     """
     m = outcome.tip
+    if m is None:
+        raise ValueError(f"frame {outcome.name!r} was not measured: it has no covariance")
     if tip_cov is None:
         return m.cov
     return m.cov + m.pose.R @ tip_cov @ m.pose.R.T
@@ -99,9 +101,9 @@ class RunFiles:
 
     def frame(self, outcome: FrameOutcome) -> None:
         """Append a measured frame's row (a frame without a tip writes nothing)."""
-        if self._frames is None or not outcome.ok:
-            return
         m = outcome.tip
+        if self._frames is None or m is None:  # not outcome.ok
+            return
         self._frames.write(
             outcome.name,
             m.tip_in_camera,

@@ -39,7 +39,8 @@ def run_steps(outcomes: Iterable[FrameOutcome], averager: StillAverager) -> Iter
     can still call ``averager.finish()`` for the open window.
     """
     for outcome in outcomes:
-        points = averager.add(outcome.name, outcome.tip) if outcome.ok else ()
+        tip = outcome.tip
+        points = averager.add(outcome.name, tip) if tip is not None else ()  # outcome.ok
         yield Step(outcome, points)
     yield Step(None, averager.finish())
 
@@ -88,7 +89,8 @@ def measure_points(
     prefix : str
     """
     averager = StillAverager(config, tip_cov, prefix)
-    frames, points = [], []
+    frames: list[FrameOutcome] = []
+    points: list = []
     for step in run_steps(outcomes, averager):
         if step.outcome is not None:
             frames.append(step.outcome)
@@ -169,7 +171,7 @@ def record_run(
     """
     points: list = []
     frames: list | None = [] if keep_frames else None
-    rejected: dict[str, str] = {}
+    rejected: dict[str, str | None] = {}
     n_frames = n_measured = 0
     interrupted = False
 

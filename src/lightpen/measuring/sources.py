@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -348,7 +348,7 @@ class GenICamCamera(_Source):
         self.timeout_s = float(timeout_s)
         self.frames_read = 0
         self._h = Harvester()
-        self._ia = None
+        self._ia: Any = None  # a harvesters ImageAcquirer (untyped)
         try:
             self._h.add_file(cti_file)
             self._h.update()

@@ -474,7 +474,7 @@ class StillAverager:
         if reason is None:
             return []
         out = self._end(reason)
-        if cfg.hold and out:
+        if cfg.hold and out and self._last_A is not None:  # a point: _end set its A
             self._held = (out[-1].point, self._last_A)
         return out
 

@@ -215,8 +215,10 @@ def crlb_for_frames(
         camera, leds, tip, np.broadcast_to(pivot, (len(starts), 3)), np.array(starts), uv,
         seen.astype(float), free_pivot=False,
     )  # fmt: skip
-    owner = np.array(owner)
-    best = [int(np.flatnonzero(owner == k)[np.argmin(cost[owner == k])]) for k in np.unique(owner)]
+    owners = np.array(owner)
+    best = [
+        int(np.flatnonzero(owners == k)[np.argmin(cost[owners == k])]) for k in np.unique(owners)
+    ]
     R, seen, cost = R[best], seen[best], cost[best]
     if sigma_px is None:
         dof = 2 * int(seen.sum()) - 3 * len(best) - 6

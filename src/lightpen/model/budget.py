@@ -85,7 +85,7 @@ class Budget:
         ]
 
 
-def _projector(blk, T: np.ndarray) -> np.ndarray:
+def _projector(blk, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """T (T^T S T)^+ T^T: the shared unknowns' response to a unit gradient, in the gauge."""
     Ainv = np.linalg.pinv(blk.A, hermitian=True)
     S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B)

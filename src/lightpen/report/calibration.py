@@ -435,11 +435,11 @@ def calibration_report(
                 "coverage",
             )
         )
-    worst = sorted(
+    ranked = sorted(
         ((f.name, float(np.sqrt(np.mean(np.sum(f.free_residuals**2, axis=1))))) for f in res.fits),
         key=lambda nr: -nr[1],
     )
-    thumbs = overlay_thumbnails(overlays, dict(result.frames_rejected), worst)
+    thumbs = overlay_thumbnails(overlays, dict(result.frames_rejected), ranked)
     if thumbs is not None:
         body.append(thumbs)
     n_given = len({f.name for f in frames} | set(result.frames_rejected))  # images too

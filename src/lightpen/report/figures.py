@@ -182,8 +182,8 @@ def fig_residuals(res: FrameResiduals, result: CalibrationResult) -> Figure | No
             groups.append(f.group)
     lim = 0.0
     for g in groups:
-        r = [f.pivot_residuals if res.constrained else f.free_residuals for f in res.fits]
-        r = np.concatenate([x for x, f in zip(r, res.fits) if f.group == g]).reshape(-1, 2)
+        per_frame = [f.pivot_residuals if res.constrained else f.free_residuals for f in res.fits]
+        r = np.concatenate([x for x, f in zip(per_frame, res.fits) if f.group == g]).reshape(-1, 2)
         st = _group_style(g)
         ax2.plot(r[:, 0], r[:, 1], st["marker"], color=st["color"], ms=3, alpha=0.7,
                  ls="none", label=st["label"])  # fmt: skip

@@ -231,7 +231,7 @@ def _points_section(result: MeasureResult, config: StillConfig, tip_cov, flagged
     rows = []
     for p in points:
         r = p.scatter_ratio
-        ratio = "-" if not np.isfinite(r) else f"{r:.2f}"
+        ratio: str | H.Raw = "-" if not np.isfinite(r) else f"{r:.2f}"
         if p.name in flagged:
             ratio = H.Raw(f'<span class="bad">{H.esc(ratio)}</span>')
         rows.append(

@@ -126,7 +126,9 @@ def _rms(r: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) if r.size else float("nan")
 
 
-def _refine(camera, leds, uv, R0, tip, pivot, free: bool):
+def _refine(
+    camera, leds, uv, R0, tip, pivot, free: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One frame's pose by :func:`lightpen.model.bundle.refine_frames` (the shared solver).
 
     free: the 6-parameter pose (R, t) with t = q, tip at the origin; else the rotation alone with
@@ -140,7 +142,7 @@ def _refine(camera, leds, uv, R0, tip, pivot, free: bool):
     return R[0], q[0] - R[0] @ tip, lin.residuals[0]
 
 
-def _free_pose(camera, leds, uv, R0, t0):
+def _free_pose(camera, leds, uv, R0, t0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(R, t) minimising |project(R X + t) - uv|^2, from the start (R0, t0)."""
     return _refine(camera, leds, uv, R0, np.zeros(3), np.asarray(t0, dtype=np.float64), True)
 

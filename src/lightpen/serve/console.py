@@ -257,7 +257,7 @@ class Console:
         source,
         options: ConsoleOptions | None = None,
         files: RunFiles | None = None,
-        calibration_dir: str | None = None,
+        calibration_dir: str | os.PathLike | None = None,
         publish=None,
     ):
         self.camera = camera
@@ -275,7 +275,7 @@ class Console:
         self._commands: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
         self._worker = _Worker()
-        self._job = None
+        self._job: object | None = None  # the job submitted, until it reports
         self.mode = "measure"
         self.session = PivotSession(self.options.min_step_deg, self.options.max_session_frames)
         self.points: list = []
@@ -284,9 +284,13 @@ class Console:
         self.source_ended = False
         self.error: str | None = None
         self.message = "measuring: rest the tip on a point"
-        self._last = None  # (outcome, detection) of the last frame
+        self._last: tuple | None = None  # (item, outcome, detection) of the last frame
         self._arrivals: deque = deque(maxlen=30)
-        self.latency_ms = {"processing": None, "pushed": None, "page": None}
+        self.latency_ms: dict[str, float | None] = {
+            "processing": None,
+            "pushed": None,
+            "page": None,
+        }
         self._jpeg: bytes | None = None
         self._jpeg_seq = -1
         self._jpeg_time = 0.0
@@ -318,7 +322,7 @@ class Console:
         """Close the open window into a point now (the page's "take point")."""
         self._commands.put(("take", None))
 
-    def set_mode(self, mode: str) -> None:
+    def set_mode(self, mode: str | None) -> None:
         """``measure`` or ``calibrate``."""
         if mode not in ("measure", "calibrate"):
             raise InputError(f"unknown mode {mode!r}; known: measure, calibrate", "mode")
@@ -498,16 +502,16 @@ class Console:
             self.seq += 1
             self._arrivals.append(arrival)
             self._last = (item, outcome, detection)
-            if outcome.ok:
+            m = outcome.tip
+            if m is not None:  # outcome.ok
                 self.frames_measured += 1
                 if self.files is not None:
                     self.files.frame(outcome)
                 if self.mode == "measure":
-                    self._record(self._averager.add(outcome.name, outcome.tip))
+                    self._record(self._averager.add(outcome.name, m))
                 elif self._skip_next:
                     self._skip_next = False
-                else:
-                    m = outcome.tip
+                elif detection is not None:  # always, for a measured frame
                     self.session.offer(
                         outcome.name, detection.points, m.pose.R, m.tip_in_camera, m.sigma_px
                     )

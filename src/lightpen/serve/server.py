@@ -52,7 +52,7 @@ _CONTENT = {
 
 
 def _static(name: str) -> bytes:
-    return resources.files("lightpen.serve").joinpath("static", name).read_bytes()
+    return (resources.files("lightpen.serve") / "static" / name).read_bytes()
 
 
 class _Hub:
@@ -279,7 +279,8 @@ class ConsoleServer:
                 await site.start()
             except OSError as exc:
                 raise _bind_error(exc, self.host, self.port) from None
-            sock = site._server.sockets[0] if site._server and site._server.sockets else None
+            sockets = getattr(site._server, "sockets", None)  # asyncio.Server's; not in the ABC
+            sock = sockets[0] if sockets else None
             if sock is not None:
                 self.port = int(sock.getsockname()[1])
             names = {self.host.lower(), *LOOPBACK_HOSTS, "[::1]"}

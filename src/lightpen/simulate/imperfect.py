@@ -164,8 +164,8 @@ def imperfect_spec(spec, imperfections: Imperfections, rng=None):
     real_cam = perturbed_camera(camera, imp.focal_error, imp.centre_error_px, imp.k1_error, rng)
     if imp.declare:
         if imp.led_error_mm > 0 or imp.height_mm > 0:
-            std = [imp.led_error_mm, imp.led_error_mm, imp.height_mm]
-            target = dataclasses.replace(target, led_std=std)
+            led_std = [imp.led_error_mm, imp.led_error_mm, imp.height_mm]
+            target = dataclasses.replace(target, led_std=led_std)
         if imp.focal_error > 0 or imp.centre_error_px > 0 or imp.k1_error > 0:
             K = camera.camera_matrix
             std = np.array(

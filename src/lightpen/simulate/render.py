@@ -381,7 +381,7 @@ def render_frame(
 def _distractors(uv, maps, level, options: RenderOptions, W, H, rng) -> list:
     """Reflections beside LEDs and second lights, clear of the LEDs' spots and of each other
     (a distractor with no free place after 20 draws is left out)."""
-    out = []
+    out: list = []
     if len(uv) == 0:
         return out
     radius = np.sqrt(np.abs(np.linalg.det(maps))).mean()  # mean LED radius in the image, px

@@ -240,7 +240,7 @@ def simulate_session(spec: SceneSpec, rng=None) -> Session:
     noisy[~seen] = np.nan
     true_pts = uv.copy()
     true_pts[~seen] = np.nan
-    counters = {}
+    counters: dict[object, int] = {}
     names = []
     for ps in spec.poses:
         key = f"g{ps.group}" if ps.group else "f"

@@ -63,5 +63,5 @@ def detected_spots(
             q = rng.uniform([0, 0], frame_size)
         if np.hypot(*(known - q).T).min() > min_gap_px:
             spots.append(q[None])
-    spots = np.vstack(spots)
-    return spots[rng.permutation(len(spots))], seen
+    stacked = np.vstack(spots)
+    return stacked[rng.permutation(len(stacked))], seen

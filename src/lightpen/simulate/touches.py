@@ -146,12 +146,12 @@ def simulate_touches(spec: TouchSpec, rng=None) -> TouchSession:
         for _ in range(int(spec.still_frames)):
             tips.append(q)
             touched.append(i)
-    tips = np.array(tips)
-    k = len(tips)
+    tip_array = np.array(tips)
+    k = len(tip_array)
     gam = np.deg2rad(rng.uniform(*spec.gamma_deg, k))
     bet = np.deg2rad(rng.uniform(*spec.beta_deg, k))
     Rs = np.array([spec.base_rotation @ rot_z(g) @ rot_y(b) for g, b in zip(gam, bet)])
-    ts = tips - np.einsum("kij,j->ki", Rs, spec.target.tip)
+    ts = tip_array - np.einsum("kij,j->ki", Rs, spec.target.tip)
     P = np.einsum("kij,nj->kni", Rs, spec.target.leds) + ts[:, None, :]
     if np.any(P[..., 2] <= 0):
         raise InputError("an LED is behind the camera in this run", "touch")
@@ -163,7 +163,7 @@ def simulate_touches(spec: TouchSpec, rng=None) -> TouchSession:
     noisy = true_pts + spec.pixel_noise * rng.standard_normal(uv.shape)
     names = [f"f{j:03d}-" + (f"p{touched[j] + 1}" if touched[j] >= 0 else "move") for j in range(k)]
     frames = [Frame(n, noisy[j]) for j, n in enumerate(names)]
-    return TouchSession(spec, frames, np.array(touched), tips, Rs, ts, true_pts)
+    return TouchSession(spec, frames, np.array(touched), tip_array, Rs, ts, true_pts)
 
 
 def camera_around(spec: TouchSpec, focal_px: float, rng=None, margin_px: float = 25.0) -> Camera:

@@ -325,7 +325,8 @@ def _read_folder(path: str, fmt: str) -> PoseSet:
     )
     if not names:
         raise InputError("the folder holds no pose files", path)
-    rotations, translations, labels, formats = [], [], [], set()
+    rotations, translations, labels = [], [], []
+    formats: set[str] = set()
     for name in names:
         file = os.path.join(path, name)
         if _looks_like_sequence(file):

@@ -66,10 +66,10 @@ def _initialize(
         _too_few(len(names), n_total, rejected, opt)  # (rejected holds prepared frames too)
     # A frame that fits far worse than the others may hold one point that is not its LED (a
     # reflection): retry leaving each LED out and keep that pose if it fits 3 times better.
-    rms = np.array(rms)
-    med = float(np.median(rms))
+    rms_arr = np.array(rms)
+    med = float(np.median(rms_arr))
     suspects = []
-    for k in np.flatnonzero(rms > 5.0 * med):
+    for k in np.flatnonzero(rms_arr > 5.0 * med):
         pf = kept[k]
         if pf.index.size <= 4:
             continue
@@ -84,7 +84,7 @@ def _initialize(
             jobs.append([(R, t, uv_j) for R, t, _ in cands[k]] + _pnp(leds, pf, j))
         trials = refine_pose_candidates(camera, leds, jobs)
         scored = [(c[0][2], j) for c, j in zip(trials, drops) if c]
-        if scored and min(scored)[0] < rms[k] / 3.0:
+        if scored and min(scored)[0] < rms_arr[k] / 3.0:
             j = min(scored)[1]
             cands[k] = trials[drops.index(j)]
             suspects.append((k, int(pf.index[j])))

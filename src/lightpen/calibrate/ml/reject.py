@@ -66,7 +66,7 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     return idx, s, np.sqrt(z2), flagged, reasons
 
 
-def _point_record(st: _State, k: int, i: int, s: float, z: float) -> dict:
+def _point_record(st: _State, k: int, i: int | np.integer, s: float, z: float) -> dict:
     return {"frame": st.names[k], "led": int(i) + 1, "residual_px": s, "residual_sigma": z}
 
 
