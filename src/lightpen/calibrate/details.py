@@ -75,12 +75,13 @@ def _detail(label: str, unit: str = "", shown: str = "table", kind: str = "json"
     return field(default=None if optional else dataclasses.MISSING, metadata=meta)
 
 
+@dataclass(frozen=True)
 class Details(Mapping):
     """Base of every method's details: a read-only mapping of the fields present, in the
     result file's order."""
 
     def _present(self) -> Iterator[tuple[str, object]]:
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]  # subclasses are dataclasses
+        for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if value is None and f.metadata.get("optional"):
                 continue
@@ -104,8 +105,8 @@ class Details(Mapping):
 
     def with_bound(self, **bound):
         """A copy with the session's bound (``crlb_*`` fields; those not given are absent)."""
-        keys = [f.name for f in dataclasses.fields(_Bound)]  # type: ignore[arg-type]
-        return dataclasses.replace(self, **{k: bound.get(k) for k in keys})  # type: ignore
+        keys = [f.name for f in dataclasses.fields(_Bound)]
+        return dataclasses.replace(self, **{k: bound.get(k) for k in keys})
 
     @classmethod
     def from_json(cls, doc: Mapping, source: str | None = None):
@@ -117,7 +118,7 @@ class Details(Mapping):
             For a field that is missing (and not optional) or of the wrong type.
         """
         values = {}
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        for f in dataclasses.fields(cls):
             if f.name not in doc:
                 if f.metadata.get("optional"):
                     continue
@@ -495,7 +496,7 @@ def _registry() -> dict[str, Detail]:
     out: dict[str, Detail] = {}
     classes: tuple[type[Details], ...] = (*_BY_METHOD.values(), LayoutDetails)
     for cls in classes:
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # every subclass is one
+        for f in dataclasses.fields(cls):
             d = f.metadata["detail"]
             if out.setdefault(f.name, d) != d:
                 raise AssertionError(f"details field {f.name} is described two ways")
