@@ -11,9 +11,11 @@ cameras), :mod:`~lightpen.measuring.frames` (detection and the tip per frame),
 touching known points are the simulator's (:mod:`lightpen.simulate.touches`).
 """
 
+import warnings
+
 from .calibration import load_tip_covariance
 from .frames import (
-    FrameOutcome,
+    FrameMeasurement,
     measure_frame,
     measure_images,
     measure_observations,
@@ -39,7 +41,7 @@ __all__ = [
     "MEASUREMENT_VERSION",
     "POINT_COLUMNS",
     "AveragedPoint",
-    "FrameOutcome",
+    "FrameMeasurement",
     "GenICamCamera",
     "ImageFiles",
     "LiveCamera",
@@ -70,3 +72,16 @@ __all__ = [
     "run_steps",
     "to_grey",
 ]
+
+
+# deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
+_RENAMED = {"FrameOutcome": "FrameMeasurement"}
+
+
+def __getattr__(name: str):
+    if name in _RENAMED:
+        warnings.warn(
+            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -4,11 +4,12 @@
 tracking mode, windows each frame with the last one) over a frame source and measures every
 identified frame with :func:`lightpen.measuring.tip.tip_in_camera`; :func:`measure_observations`
 does the same from already detected LED points (an observations file). Both yield one
-:class:`FrameOutcome` per frame, measured or with the reason it could not be.
+:class:`FrameMeasurement` per frame, measured or with the reason it could not be.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -22,7 +23,7 @@ from .sources import SourceFrame
 from .tip import TipMeasurement, tip_in_camera
 
 __all__ = [
-    "FrameOutcome",
+    "FrameMeasurement",
     "measure_frame",
     "measure_source_frame",
     "measure_images",
@@ -31,7 +32,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class FrameOutcome:
+class FrameMeasurement:
     """One frame of a measuring run.
 
     Parameters
@@ -55,7 +56,7 @@ class FrameOutcome:
 
 def measure_frame(
     camera: Camera, target: Target, frame: Frame, sigma_px: float | None = None
-) -> FrameOutcome:
+) -> FrameMeasurement:
     """Measure the tip in one frame of identified LED points.
 
     Parameters
@@ -69,13 +70,13 @@ def measure_frame(
     """
     problem = frame_problem(camera, frame)
     if problem is not None:
-        return FrameOutcome(frame.name, None, problem)
+        return FrameMeasurement(frame.name, None, problem)
     try:
-        return FrameOutcome(frame.name, tip_in_camera(camera, target, frame, sigma_px))
+        return FrameMeasurement(frame.name, tip_in_camera(camera, target, frame, sigma_px))
     except DegenerateError as exc:
         reason = exc.message
         prefix = f"frame {frame.name!r}: "
-        return FrameOutcome(frame.name, None, reason.removeprefix(prefix))
+        return FrameMeasurement(frame.name, None, reason.removeprefix(prefix))
 
 
 def measure_images(
@@ -85,7 +86,7 @@ def measure_images(
     options: DetectOptions | None = None,
     sigma_px: float | None = None,
     overlay: str | None = None,
-) -> Iterator[FrameOutcome]:
+) -> Iterator[FrameMeasurement]:
     """Detect and measure every frame of a source, in order.
 
     Parameters
@@ -101,7 +102,7 @@ def measure_images(
 
     Yields
     ------
-    FrameOutcome
+    FrameMeasurement
     """
     detector = FrameDetector(target, camera, options)
     draw = OverlayWriter(overlay, target, camera) if overlay else None
@@ -114,22 +115,22 @@ def measure_images(
 
 def measure_source_frame(
     item: SourceFrame, detector: FrameDetector, sigma_px: float | None = None
-) -> tuple[FrameOutcome, FrameResult | None]:
+) -> tuple[FrameMeasurement, FrameResult | None]:
     """Detect and measure one frame of a sequence with ``detector`` (its camera and target).
 
     Returns
     -------
-    outcome : FrameOutcome
+    outcome : FrameMeasurement
     detection : FrameResult or None
         What detection made of the frame (spots, identities), for a live display; None for a
         frame without an image.
     """
     if item.image is None:
         detector.reset()
-        return FrameOutcome(item.name, None, item.reason or "no image"), None
+        return FrameMeasurement(item.name, None, item.reason or "no image"), None
     result = detector(item.image)
     if not result.ok:
-        return FrameOutcome(item.name, None, result.reason or "LEDs not identified"), result
+        return FrameMeasurement(item.name, None, result.reason or "LEDs not identified"), result
     if detector.camera is None:
         raise ValueError("the detector has no camera: measuring needs one")
     frame = Frame(item.name, result.points.copy())
@@ -138,7 +139,20 @@ def measure_source_frame(
 
 def measure_observations(
     frames: Iterable[Frame], camera: Camera, target: Target, sigma_px: float | None = None
-) -> Iterator[FrameOutcome]:
+) -> Iterator[FrameMeasurement]:
     """Measure every frame of detected LED points (e.g. from an observations file), in order."""
     for frame in frames:
         yield measure_frame(camera, target, frame, sigma_px)
+
+
+# deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
+_RENAMED = {"FrameOutcome": "FrameMeasurement"}
+
+
+def __getattr__(name: str):
+    if name in _RENAMED:
+        warnings.warn(
+            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..points_io import PointsCsvWriter, read_points_csv
-from .frames import FrameOutcome
+from .frames import FrameMeasurement
 from .still import AveragedPoint
 
 __all__ = [
@@ -35,12 +35,12 @@ FRAME_COLUMNS = ("rms_px", "n_leds", "sigma_px")
 POINT_COLUMNS = ("frames", "first_frame", "last_frame", "scatter_ratio", "closed_by")
 
 
-def frame_covariance(outcome: FrameOutcome, tip_cov: np.ndarray | None = None) -> np.ndarray:
+def frame_covariance(outcome: FrameMeasurement, tip_cov: np.ndarray | None = None) -> np.ndarray:
     """A measured frame's tip covariance, mm^2, with the calibration's share if given.
 
     Parameters
     ----------
-    outcome : FrameOutcome
+    outcome : FrameMeasurement
         A measured frame (``outcome.ok``).
     tip_cov : ndarray of shape (3, 3), optional
         Covariance of the calibrated tip (target frame), mm^2, turned into the camera frame by
@@ -99,7 +99,7 @@ class RunFiles:
             self.created.append(path)
         return writer
 
-    def frame(self, outcome: FrameOutcome) -> None:
+    def frame(self, outcome: FrameMeasurement) -> None:
         """Append a measured frame's row (a frame without a tip writes nothing)."""
         m = outcome.tip
         if self._frames is None or m is None:  # not outcome.ok
@@ -201,8 +201,8 @@ _RUN = re.compile(r".*-r(\d+)")
 
 
 def resume_names(
-    outcomes: Iterable[FrameOutcome], existing: set, generated: bool
-) -> Iterator[FrameOutcome]:
+    outcomes: Iterable[FrameMeasurement], existing: set, generated: bool
+) -> Iterator[FrameMeasurement]:
     """Frames renamed so that a run appended to files holding ``existing`` never repeats a name.
 
     Generated names (``video-00012``, ``genicam-000003``; ``generated=True``) continue their
@@ -211,7 +211,7 @@ def resume_names(
 
     Parameters
     ----------
-    outcomes : iterable of FrameOutcome
+    outcomes : iterable of FrameMeasurement
     existing : set of str
         E.g. :func:`frame_names_in` of the files the run appends to.
     generated : bool

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
-from .frames import FrameOutcome
+from .frames import FrameMeasurement
 from .still import StillAverager, StillConfig
 
 __all__ = ["Step", "MeasureResult", "RunRecord", "run_steps", "record_run", "measure_points"]
@@ -22,17 +22,17 @@ class Step:
 
     Parameters
     ----------
-    outcome : FrameOutcome or None
+    outcome : FrameMeasurement or None
         The frame; None for the final step (end of the run).
     points : tuple of AveragedPoint
         Points this step closed.
     """
 
-    outcome: FrameOutcome | None
+    outcome: FrameMeasurement | None
     points: tuple
 
 
-def run_steps(outcomes: Iterable[FrameOutcome], averager: StillAverager) -> Iterator[Step]:
+def run_steps(outcomes: Iterable[FrameMeasurement], averager: StillAverager) -> Iterator[Step]:
     """Feed measured frames to ``averager``; one step per frame, then a final one.
 
     An exception from ``outcomes`` (a failing camera, an interruption) propagates; the caller
@@ -52,7 +52,7 @@ class MeasureResult:
     Parameters
     ----------
     points : tuple of AveragedPoint
-    frames : tuple of FrameOutcome
+    frames : tuple of FrameMeasurement
         Every frame, in order.
     rejected : dict of str to str
         Frames that gave no tip, with the reason.
@@ -72,7 +72,7 @@ class MeasureResult:
 
 
 def measure_points(
-    outcomes: Iterable[FrameOutcome],
+    outcomes: Iterable[FrameMeasurement],
     config: StillConfig | None = None,
     tip_cov=None,
     prefix: str = "p",
@@ -81,7 +81,7 @@ def measure_points(
 
     Parameters
     ----------
-    outcomes : iterable of FrameOutcome
+    outcomes : iterable of FrameMeasurement
         E.g. from :func:`~lightpen.measuring.frames.measure_images`.
     config : StillConfig, optional
     tip_cov : ndarray of shape (3, 3), optional
@@ -89,7 +89,7 @@ def measure_points(
     prefix : str
     """
     averager = StillAverager(config, tip_cov, prefix)
-    frames: list[FrameOutcome] = []
+    frames: list[FrameMeasurement] = []
     points: list = []
     for step in run_steps(outcomes, averager):
         if step.outcome is not None:
@@ -107,7 +107,7 @@ class RunRecord:
     ----------
     points : tuple of AveragedPoint
         In the order taken.
-    frames : tuple of FrameOutcome or None
+    frames : tuple of FrameMeasurement or None
         Every frame in order, if they were kept (``keep_frames``), else None.
     rejected : dict of str to str
         Frames that gave no tip, with the reason, in order.
@@ -135,12 +135,12 @@ class RunRecord:
 
 
 def record_run(
-    outcomes: Iterable[FrameOutcome],
+    outcomes: Iterable[FrameMeasurement],
     averager: StillAverager,
     files=None,
     *,
     keep_frames: bool = False,
-    on_frame: Callable[[FrameOutcome, int], None] | None = None,
+    on_frame: Callable[[FrameMeasurement, int], None] | None = None,
     on_point: Callable | None = None,
 ) -> RunRecord:
     """Run measured frames through ``averager``, each frame and point written as it comes.
@@ -152,7 +152,7 @@ def record_run(
 
     Parameters
     ----------
-    outcomes : iterable of FrameOutcome
+    outcomes : iterable of FrameMeasurement
         E.g. from :func:`~lightpen.measuring.frames.measure_images`; read lazily.
     averager : StillAverager
         Closes the frames into points (its ``skipped`` is the record's).

@@ -178,7 +178,7 @@ class AveragedPoint:
 
 
 @dataclass
-class _Frames:
+class _Window:
     """The frames of a window as stacked arrays (unit covariances and their inverses)."""
 
     names: list = field(default_factory=list)
@@ -245,7 +245,7 @@ def _combine(P: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, float]:
     return 0.5 * (C + C.T), float(np.sqrt(max(lam.max(), 0.0)))
 
 
-def _average(frames: _Frames, name: str, closed_by: str, tip_cov) -> AveragedPoint:
+def _average(frames: _Window, name: str, closed_by: str, tip_cov) -> AveragedPoint:
     A, mean = frames.info()
     Ainv = np.linalg.inv(A)
     s2 = frames.s2dof / frames.dof
@@ -311,7 +311,7 @@ def average_measurements(
         raise InputError("no frames to average")
     if len(names) != len(measurements):
         raise InputError(f"{len(names)} names for {len(measurements)} measurements")
-    frames = _Frames()
+    frames = _Window()
     for nm, m in zip(names, measurements):
         frames.add(_item(str(nm), m))
     return _average(frames, point_name, closed_by, _check_tip_cov(tip_cov))
@@ -358,7 +358,7 @@ class StillAverager:
         self.next_index = int(first_index)
         self.skipped: dict[str, str] = {}
         self.points: list[AveragedPoint] = []
-        self._window = _Frames()
+        self._window = _Window()
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # (mean, A) of the last point
         self._pending: _Item | None = None
         self._last_A: np.ndarray | None = None  # A of the window that closed last
@@ -394,7 +394,7 @@ class StillAverager:
         """
         if not len(self._window):
             return ()
-        w, self._window = self._window, _Frames()
+        w, self._window = self._window, _Window()
         A, _ = w.info()
         self._last_A = A
         point = _average(w, f"{self.prefix}{self.next_index}", "manual", self.tip_cov)
@@ -480,7 +480,7 @@ class StillAverager:
 
     def _end(self, closed_by: str) -> list:
         """Close the window: a point if it is long enough, else list its frames as skipped."""
-        w, self._window = self._window, _Frames()
+        w, self._window = self._window, _Window()
         self._held = None
         self._last_A = None
         if not len(w):

@@ -6,9 +6,11 @@ calibration; ``write_calibration_report(path, ...)`` writes it atomically.
 measuring run (``write_measurement_report(path, ...)`` writes it).
 """
 
+import warnings
+
 from .calibration import calibration_report, write_calibration_report
 from .measurement import RunInfo, measurement_report, write_measurement_report
-from .residuals import FrameFit, FrameResiduals, frame_angles_deg, frame_residuals
+from .residuals import FrameFit, SessionResiduals, frame_angles_deg, frame_residuals
 
 __all__ = [
     "calibration_report",
@@ -19,5 +21,18 @@ __all__ = [
     "frame_residuals",
     "frame_angles_deg",
     "FrameFit",
-    "FrameResiduals",
+    "SessionResiduals",
 ]
+
+
+# deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
+_RENAMED = {"FrameResiduals": "SessionResiduals"}
+
+
+def __getattr__(name: str):
+    if name in _RENAMED:
+        warnings.warn(
+            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

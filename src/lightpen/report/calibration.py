@@ -30,7 +30,7 @@ from .pose_figures import (
     frame_tips,
     tilt_slope,
 )
-from .residuals import FrameResiduals, frame_angles_deg, frame_residuals
+from .residuals import SessionResiduals, frame_angles_deg, frame_residuals
 from .thumbnails import overlay_thumbnails
 
 __all__ = ["calibration_report", "write_calibration_report", "fmt_num", "truth_tip_pivot"]
@@ -224,7 +224,7 @@ def _warnings(result: CalibrationResult) -> list:
     return out
 
 
-def _residual_table(res: FrameResiduals) -> H.Raw:
+def _residual_table(res: SessionResiduals) -> H.Raw:
     rows = []
     for f in res.fits:
         rows.append(
@@ -244,7 +244,7 @@ def _residual_table(res: FrameResiduals) -> H.Raw:
     return H.Raw(f"<details><summary>Per-frame table</summary>{tab.html}</details>")
 
 
-def _coverage_text(res: FrameResiduals, result: CalibrationResult) -> str:
+def _coverage_text(res: SessionResiduals, result: CalibrationResult) -> str:
     ang = frame_angles_deg(res.rotations)
     spans = {k: float(np.ptp(v)) for k, v in ang.items()}
     if res.implied_fits:
@@ -287,7 +287,7 @@ def calibration_report(
     target: Target,
     frames: list[Frame],
     truth=None,
-    residuals: FrameResiduals | None = None,
+    residuals: SessionResiduals | None = None,
     overlays: str | None = None,
 ) -> str:
     """The HTML report of a calibration.
@@ -304,7 +304,7 @@ def calibration_report(
     truth : optional
         Ground truth of a simulation: a :class:`lightpen.simulate.Truth`, a mapping with
         ``tip`` (and ``pivot``), or a tip array of shape (3,). Adds error rows and lines.
-    residuals : FrameResiduals, optional
+    residuals : SessionResiduals, optional
         :func:`frame_residuals` of this result and these frames, when already computed.
     overlays : str, optional
         The folder of detection overlays (``--overlay``): thumbnails of the rejected frames and

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 
 from ..calibrate.details import Ref8Details, TwoStepDetails
 from ..calibrate.result import CalibrationResult
-from .residuals import FrameResiduals, frame_angles_deg
+from .residuals import SessionResiduals, frame_angles_deg
 
 __all__ = [
     "DPI",
@@ -139,7 +139,7 @@ def fig_tilt_slope(result: CalibrationResult) -> Figure | None:
     return fig
 
 
-def fig_residuals(res: FrameResiduals, result: CalibrationResult) -> Figure | None:
+def fig_residuals(res: SessionResiduals, result: CalibrationResult) -> Figure | None:
     """Per-frame RMS reprojection error (bars) and every residual vector (scatter).
 
     Bars: the pose implied by the result (t = pivot - R tip) and the frame's own PnP pose; ML's
@@ -202,7 +202,7 @@ def fig_residuals(res: FrameResiduals, result: CalibrationResult) -> Figure | No
     return fig
 
 
-def fig_coverage(res: FrameResiduals, result: CalibrationResult, truth_tip=None) -> Figure | None:
+def fig_coverage(res: SessionResiduals, result: CalibrationResult, truth_tip=None) -> Figure | None:
     """Pose coverage (frame orientations) and the tip precision the result predicts.
 
     (a) rotation about the target's z axis against the tilt about its y axis, (b) tilt about the

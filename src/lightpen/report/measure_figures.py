@@ -24,7 +24,7 @@ from .figures import _figure, _plain
 __all__ = [
     "KIND_STYLE",
     "PLANES",
-    "FrameKinds",
+    "RunFrames",
     "frame_kinds",
     "ellipse_magnification",
     "fig_tip_trace",
@@ -48,7 +48,7 @@ _MAX_POINT_LABELS = 40  # past this many points, names over the windows would ov
 
 
 @dataclass(frozen=True)
-class FrameKinds:
+class RunFrames:
     """Each frame's place in the run, in frame order.
 
     Parameters
@@ -92,7 +92,7 @@ def _skip_kind(reason: str) -> str:
     return "other"
 
 
-def frame_kinds(result: MeasureResult) -> FrameKinds:
+def frame_kinds(result: MeasureResult) -> RunFrames:
     """Classify every frame of a run: in a point, moving, outlier, held, other, rejected."""
     in_point = {name: p.name for p in result.points for name in p.frames}
     kinds, owner = [], []
@@ -109,10 +109,10 @@ def frame_kinds(result: MeasureResult) -> FrameKinds:
         else:
             kinds.append(_skip_kind(str(result.skipped.get(f.name, ""))))
     names = tuple(f.name for f in result.frames)
-    return FrameKinds(names, tuple(kinds), tuple(owner), tips, std, rms)
+    return RunFrames(names, tuple(kinds), tuple(owner), tips, std, rms)
 
 
-def _windows(result: MeasureResult, fk: FrameKinds) -> list[tuple]:
+def _windows(result: MeasureResult, fk: RunFrames) -> list[tuple]:
     """(point, first index, last index) of every point's frames."""
     where = fk.index()
     out = []
@@ -132,7 +132,7 @@ def _shade_windows(ax, windows, label_points: bool) -> None:
                     ha="center", va="bottom", fontsize=8)  # fmt: skip
 
 
-def _rug_rejected(ax, fk: FrameKinds) -> None:
+def _rug_rejected(ax, fk: RunFrames) -> None:
     rej = np.flatnonzero(fk.mask("rejected"))
     if rej.size:
         label, colour, marker = KIND_STYLE["rejected"]

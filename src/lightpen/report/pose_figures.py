@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 
 from ..calibrate.result import CalibrationResult
 from .figures import _figure, _group_style, _plain
-from .residuals import FrameResiduals, frame_angles_deg
+from .residuals import SessionResiduals, frame_angles_deg
 
 __all__ = [
     "frame_tips",
@@ -37,12 +37,12 @@ __all__ = [
 _AXES = "xyz"
 
 
-def frame_tips(res: FrameResiduals, tip) -> np.ndarray:
+def frame_tips(res: SessionResiduals, tip) -> np.ndarray:
     """T_k = R_k tip + t_k with each frame's own PnP pose.
 
     Parameters
     ----------
-    res : FrameResiduals
+    res : SessionResiduals
     tip : array_like of shape (3,)
         Target frame, mm.
 
@@ -60,13 +60,13 @@ def _finite(v) -> bool:
 
 
 def fig_tip_per_frame_poses(
-    res: FrameResiduals, result: CalibrationResult, nominal_tip, truth_pivot=None
+    res: SessionResiduals, result: CalibrationResult, nominal_tip, truth_pivot=None
 ) -> Figure | None:
     """The tip per frame before (nominal tip) and after (calibrated tip) calibration.
 
     Parameters
     ----------
-    res : FrameResiduals
+    res : SessionResiduals
     result : CalibrationResult
         Needs a finite tip.
     nominal_tip : array_like of shape (3,)
@@ -106,7 +106,7 @@ def fig_tip_per_frame_poses(
     return fig
 
 
-def tilt_slope(res: FrameResiduals, result: CalibrationResult):
+def tilt_slope(res: SessionResiduals, result: CalibrationResult):
     """The feet F_k's camera y against sin(beta) and its least-squares line.
 
     Returns
@@ -134,7 +134,7 @@ def tilt_slope(res: FrameResiduals, result: CalibrationResult):
     return beta, F[:, 1], float(slope), float(intercept), groups
 
 
-def fig_tilt_slope_poses(res: FrameResiduals, result: CalibrationResult) -> Figure | None:
+def fig_tilt_slope_poses(res: SessionResiduals, result: CalibrationResult) -> Figure | None:
     """The paper's Figs. 6/7 for any method: the foot's camera y against the tilt.
 
     Returns
@@ -170,7 +170,7 @@ def fig_tilt_slope_poses(res: FrameResiduals, result: CalibrationResult) -> Figu
     return fig
 
 
-def fig_pivot_agreement(res: FrameResiduals, result: CalibrationResult) -> Figure | None:
+def fig_pivot_agreement(res: SessionResiduals, result: CalibrationResult) -> Figure | None:
     """How well each frame agrees with the common tip and pivot.
 
     Returns

@@ -21,6 +21,7 @@ mirror solutions); the one that reprojects best is kept.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from ..observations import Frame
 from ..pose import MIN_LEDS, pnp_candidates
 from ..target import Target
 
-__all__ = ["FrameFit", "FrameResiduals", "frame_residuals", "frame_angles_deg"]
+__all__ = ["FrameFit", "SessionResiduals", "frame_residuals", "frame_angles_deg"]
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class FrameFit:
 
 
 @dataclass(frozen=True)
-class FrameResiduals:
+class SessionResiduals:
     """Residuals of every frame the result used.
 
     Parameters
@@ -155,7 +156,7 @@ def _pivot_rotation(camera, leds, uv, tip, pivot, R0):
 
 def frame_residuals(
     result: CalibrationResult, camera: Camera, target: Target, frames: list[Frame]
-) -> FrameResiduals:
+) -> SessionResiduals:
     """Free and pivot-constrained reprojection residuals of the frames the result used.
 
     Parameters
@@ -169,7 +170,7 @@ def frame_residuals(
 
     Returns
     -------
-    FrameResiduals
+    SessionResiduals
     """
     by_name = {f.name: f for f in frames}
     notes = []
@@ -207,7 +208,7 @@ def frame_residuals(
                 key=lambda x: _rms(x[1]),
             )
         fits.append(FrameFit(name, f.group, idx, uv, *free, pR, p_res))
-    return FrameResiduals(tuple(fits), constrained, tuple(notes))
+    return SessionResiduals(tuple(fits), constrained, tuple(notes))
 
 
 def frame_angles_deg(rotations: np.ndarray) -> dict:
@@ -240,3 +241,16 @@ def frame_angles_deg(rotations: np.ndarray) -> dict:
         "tilt_y": np.rad2deg(np.arcsin(np.clip(R[:, 2, 0], -1.0, 1.0))),
         "tilt_x": np.rad2deg(np.arcsin(np.clip(R[:, 2, 1], -1.0, 1.0))),
     }
+
+
+# deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
+_RENAMED = {"FrameResiduals": "SessionResiduals"}
+
+
+def __getattr__(name: str):
+    if name in _RENAMED:
+        warnings.warn(
+            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
