@@ -48,13 +48,14 @@ arrays raise :class:`~lightpen.errors.InputError`.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from .errors import DegenerateError, InputError, check_array
-from .fileio import to_jsonable
+from .fileio import array_from_json, json_document, read_json, to_jsonable
 from .stats import chi2_sf
 
 __all__ = [
@@ -64,6 +65,8 @@ __all__ = [
     "PlaneFit",
     "CircleFit",
     "SphereFit",
+    "feature_from_json",
+    "load_feature",
     "distance",
     "fit_line",
     "fit_plane",
@@ -114,6 +117,20 @@ class Distance:
     vector: np.ndarray
     warnings: tuple = ()
 
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> Distance:
+        """The distance a ``lightpen features ... distance --out`` document holds."""
+        result = feature_from_json(doc, source)
+        if not isinstance(result, cls):
+            raise InputError(f"a {_kind(result)}, not a distance", source)
+        return result
+
+    @classmethod
+    def load(cls, path) -> Distance:
+        """Read the JSON of ``lightpen features ... distance --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
+
 
 @dataclass(frozen=True)
 class Fit:
@@ -144,6 +161,22 @@ class Fit:
     chi2_reduced: float
     uncertainty: str
     warnings: tuple
+
+    @classmethod
+    def from_json(cls, doc: dict, source: str | None = None) -> Fit:
+        """The fit a ``lightpen features --out`` document holds: ``Fit.from_json`` gives any
+        fitted feature, ``CircleFit.from_json`` (and so on) only that one."""
+        result = feature_from_json(doc, source)
+        if not isinstance(result, cls):
+            want = "fitted feature" if cls is Fit else _KINDS[cls]
+            raise InputError(f"a {_kind(result)}, not a {want}", source)
+        return result
+
+    @classmethod
+    def load(cls, path) -> Fit:
+        """Read the JSON of ``lightpen features --out``."""
+        path = os.fspath(path)
+        return cls.from_json(read_json(path), path)
 
 
 @dataclass(frozen=True)
@@ -335,12 +368,13 @@ def distance(
     u = vec / d
     warnings = []
     covs = [_cov_or_none(c, n) for c, n in zip((cov_a, cov_b), names)]
-    if any(c is None for c in covs):
+    ca, cb = covs
+    if ca is None or cb is None:
         std = float("nan")
         missing = [n for c, n in zip(covs, names) if c is None]
         warnings.append(f"no covariance for point {', '.join(missing)}: the std is unknown")
     else:
-        std = float(np.sqrt(max(u @ (covs[0] + covs[1]) @ u, 0.0)))
+        std = float(np.sqrt(max(u @ (ca + cb) @ u, 0.0)))
         if d < 3.0 * std:
             warnings.append(
                 f"the distance ({d:.4g} mm) is under 3 std ({std:.4g} mm): it is biased upwards "
@@ -695,7 +729,7 @@ def _solve(model, state0, P, C, warnings: list, refine: bool = True) -> _Solutio
         warnings.append("a point's covariance is zero across the feature: fitting without them")
     n, m = r.shape
     dof = n * m - p
-    if use_cov:
+    if W is not None:  # use_cov
         L = np.linalg.cholesky(W)
         Jw = np.einsum("nji,njk->nik", L, J).reshape(n * m, p)
         rw = _whiten(r, W)
@@ -997,8 +1031,7 @@ def to_json(result) -> dict:
             "vector": result.vector,
         }
     else:
-        kind = {LineFit: "line", PlaneFit: "plane", CircleFit: "circle", SphereFit: "sphere"}
-        doc = {"feature": kind[type(result)], "points": list(result.names)}
+        doc = {"feature": _KINDS[type(result)], "points": list(result.names)}
         if isinstance(result, LineFit):
             doc |= {
                 "point": result.point,
@@ -1039,14 +1072,99 @@ def to_json(result) -> dict:
                 "diameter_std": result.diameter_std,
                 "cov": result.cov,
             }
+        result_rows = [
+            {"name": n, "residual": float(r)} for n, r in zip(result.names, result.residuals)
+        ]
         doc |= {
             "rms": result.rms,
             "dof": result.dof,
             "chi2_reduced": result.chi2_reduced,
             "uncertainty": result.uncertainty,
-            "residuals": [
-                {"name": n, "residual": float(r)} for n, r in zip(result.names, result.residuals)
-            ],
+            "residuals": result_rows,
         }
+        if isinstance(result, CircleFit):
+            rows = result_rows
+            for entry, a, b in zip(rows, result.in_plane_residuals, result.out_of_plane_residuals):
+                entry |= {"in_plane": float(a), "out_of_plane": float(b)}
     doc["warnings"] = list(result.warnings)
     return to_jsonable({"format": "lightpen-feature", "version": 1, **doc})
+
+
+_KINDS: dict = {LineFit: "line", PlaneFit: "plane", CircleFit: "circle", SphereFit: "sphere"}
+
+
+def _kind(result) -> str:
+    return "distance" if isinstance(result, Distance) else _KINDS[type(result)]
+
+
+def feature_from_json(doc, source: str | None = None) -> Distance | Fit:
+    """The feature a :func:`to_json` document holds (``lightpen features --out``): a
+    :class:`Distance` or a :class:`LineFit`, :class:`PlaneFit`, :class:`CircleFit` or
+    :class:`SphereFit`; ``null`` numbers (a std without covariances) come back as NaN.
+
+    Parameters
+    ----------
+    doc : dict
+        A ``lightpen-feature`` document.
+    source : str, optional
+        The file it came from, for error messages.
+
+    Raises
+    ------
+    InputError
+        If ``doc`` is not a feature document.
+    """
+    with json_document(doc, "lightpen-feature", "lightpen feature", source):
+        kind = doc["feature"]
+
+        def vec(key, shape=(3,)):
+            return array_from_json(doc[key], key, shape, source, null=np.nan)
+
+        def num(key) -> float:
+            value = doc[key]
+            return np.nan if value is None else float(value)
+
+        names = tuple(str(n) for n in doc["points"])
+        warnings = tuple(str(w) for w in doc["warnings"])
+        if kind == "distance":
+            return Distance(names, num("distance"), num("std"), vec("vector"), warnings)
+        cls = {v: k for k, v in _KINDS.items()}.get(kind)
+        if cls is None:
+            raise InputError(f"unknown feature {kind!r}", source)
+        rows = doc["residuals"]
+        if not isinstance(rows, list):
+            raise TypeError
+        n = len(rows)
+
+        def per_point(key):
+            return array_from_json([r[key] for r in rows], key, (n,), source, null=np.nan)
+
+        common = dict(
+            names=names, residuals=per_point("residual"), rms=num("rms"), dof=int(doc["dof"]),
+            chi2_reduced=num("chi2_reduced"), uncertainty=str(doc["uncertainty"]),
+            warnings=warnings,
+        )  # fmt: skip
+        if cls is LineFit:
+            return LineFit(**common, point=vec("point"), direction=vec("direction"),
+                           point_cov=vec("point_cov", (3, 3)),
+                           direction_cov=vec("direction_cov", (3, 3)),
+                           direction_std_deg=num("direction_std_deg"))  # fmt: skip
+        if cls is PlaneFit:
+            return PlaneFit(**common, point=vec("point"), normal=vec("normal"),
+                            offset_std=num("offset_std"), normal_cov=vec("normal_cov", (3, 3)),
+                            normal_std_deg=num("normal_std_deg"))  # fmt: skip
+        if cls is CircleFit:
+            return CircleFit(**common, centre=vec("centre"), normal=vec("normal"),
+                             radius=num("radius"), centre_cov=vec("centre_cov", (3, 3)),
+                             normal_cov=vec("normal_cov", (3, 3)),
+                             normal_std_deg=num("normal_std_deg"), radius_std=num("radius_std"),
+                             in_plane_residuals=per_point("in_plane"),
+                             out_of_plane_residuals=per_point("out_of_plane"))  # fmt: skip
+        return SphereFit(**common, centre=vec("centre"), radius=num("radius"),
+                         cov=vec("cov", (4, 4)))  # fmt: skip
+
+
+def load_feature(path) -> Distance | Fit:
+    """Read the JSON of ``lightpen features --out`` (:func:`feature_from_json`)."""
+    path = os.fspath(path)
+    return feature_from_json(read_json(path), path)

@@ -50,6 +50,7 @@ from ..model.bundle import (
 from ..observations import Frame
 from ..stats import chi2_isf
 from ..target import Target
+from .details import LayoutDetails
 from .ml import MLFit, MLOptions, fit_ml
 from .ml.estimator import _result
 from .ml.solver import _GAUGE_DEG, _solve_damped
@@ -62,6 +63,8 @@ __all__ = [
     "layout_covariance",
     "layout_crlb",
 ]
+
+_LAYOUT_FIELDS = {f.name for f in dataclasses.fields(LayoutDetails)}
 
 
 @dataclass(frozen=True)
@@ -130,7 +133,9 @@ class LayoutCalibration:
     @property
     def led_std(self) -> np.ndarray:
         """ndarray of shape (N, 3): standard deviation of each LED coordinate, mm."""
-        return self.target.led_std
+        std = self.target.led_std
+        assert std is not None  # the refined target carries its std
+        return std
 
 
 # --- parameter vector: (tips, pivots, LEDs), packed and unpacked here only ---------------------
@@ -216,7 +221,7 @@ def _gauge_rows(lay: _Layout, leds, nominal, scale_bar, held) -> np.ndarray:
     C = np.zeros((len(rows), lay.size))
     for k, r in enumerate(rows):
         C[k, lay.leds] = r.ravel()
-    extra = []
+    extra: list[np.ndarray] = []
     for sl, G in held:  # tip directions without any information: held at the nominal tip
         for g in G.T:
             row = np.zeros(lay.size)
@@ -479,9 +484,10 @@ def calibrate_target(
         res_s = lin.residuals[sel]
         ok = w[sel] > 0
         rms = float(np.sqrt(np.mean(np.sum(res_s**2, axis=-1)[ok])))
-        details = dict(base.details)
-        details.update(
-            {
+        kept = {k: v for k, v in base.details.items() if k in _LAYOUT_FIELDS}  # ml's, in place
+        details = LayoutDetails(
+            **kept
+            | {
                 "sigma_px": sigma,
                 "rejected_points": [p for j, p in rejected_points if j == s],
                 "dof": dof,
