@@ -282,3 +282,48 @@ def test_robust_loss_without_rejection_resists_outliers():
     e_robust = np.max(np.abs(robust.tip - s.truth.tip) / clean.tip_std)
     assert e_robust < e_plain / 3
     assert np.all(np.isfinite(robust.tip_std))
+
+
+def _far_session_with_a_collective_flip():
+    # The paper's experiment at 1900 mm, 0.1 px, a distorted lens and the LED layout 0.02 mm off
+    # its file (benchmarks/layout_selfcal.py's second setup): a seeded session whose group-1
+    # frames, each with two IPPE solutions a few degrees of tilt apart that fit about equally,
+    # settled together on their other solutions when fitted frame by frame.
+    from lightpen.simulate.imperfect import perturbed_layout
+
+    rng = np.random.default_rng(np.random.SeedSequence(41).spawn(371)[370])
+    spec = preset("paper-experiment", rng)
+    cam = paper_camera(dist=[-0.8, 3.0, 0.005, -0.005, -5.0])
+    spec = dataclasses.replace(spec, camera=cam, pixel_noise=0.1)
+    real = perturbed_layout(spec.target.leds, 0.02, rng=rng)
+    spec = dataclasses.replace(spec, true_leds=real)
+    return spec, simulate_session(spec, rng)
+
+
+def test_frames_that_flip_together_reach_the_lower_minimum():
+    import copy
+
+    from lightpen.calibrate.ml.estimator import _JointFit, fit_ml
+    from lightpen.calibrate.ml.solver import _residual_lengths
+
+    spec, s = _far_session_with_a_collective_flip()
+    target = dataclasses.replace(spec.target, led_std=0.02)
+
+    def ssr(st):
+        k = np.flatnonzero(st.active)
+        _, sl, ok = _residual_lengths(
+            spec.camera, st.leds, st.p, st.q, st.R[k], st.uv[k], st.mask[k]
+        )
+        return float(np.sum(sl[ok] ** 2))
+
+    opt = MLOptions()
+    fit = fit_ml(spec.camera, target, s.frames, opt)
+    from_truth = copy.deepcopy(fit.st)
+    from_truth.R = s.truth.rotations.copy()
+    from_truth.p, from_truth.q = s.truth.tip.copy(), s.truth.pivot.copy()
+    _JointFit(spec.camera, from_truth, opt, target.tip, len(s.frames), {}).refit("linear")
+    # the fit is the minimum the truth's start finds (before: 0.22 px^2, 9 sigma^2, above it)
+    assert ssr(fit.st) <= ssr(from_truth) * (1 + 1e-9)
+    r = calibrate_ml(spec.camera, target, s.frames)
+    # and its x within 3 of its total std (before: -0.30 mm, 6.4 std; now 0.13 mm, 2.5 std)
+    assert abs(r.tip[0] - s.truth.tip[0]) < 3 * r.details.tip_std_total[0]
