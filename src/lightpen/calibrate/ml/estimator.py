@@ -21,7 +21,7 @@ from ...target import Target
 from ..details import MLDetails
 from ..result import CalibrationResult
 from .adequacy import Adequacy, _adequacy, check_adequacy
-from .init import _choose_flips, _collective_flip, _initialize, _too_few
+from .init import _ambiguous_frames, _choose_flips, _collective_flip, _initialize, _too_few
 from .options import MLOptions
 from .reject import _readmit, _reject
 from .solver import (
@@ -171,6 +171,8 @@ class _JointFit:
 
     def flip_together(self, loss: str) -> None:
         """The ambiguous frames' other solutions, all at once (:func:`_collective_flip`)."""
+        if not _ambiguous_frames(self.st):
+            return
         c = np.inf if loss == "linear" else self.opt.scale * max(self.robust_sigma(), 1e-12)
         if _collective_flip(self.camera, self.st, loss, c, self.opt):
             self.refit(loss)

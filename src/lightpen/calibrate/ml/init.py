@@ -182,6 +182,27 @@ def _choose_flips(camera: Camera, st: _State, initial: bool, mask=None) -> int:
 # this factor of the best one's RMS (a near-frontal frame far away, whose two solutions differ
 # by a few degrees of tilt that the perspective barely tells apart).
 _AMBIGUOUS_RMS_RATIO = 1.5
+# The alternative is followed this far before it is compared (it is polished only if it wins):
+# on the seeded far session of tests/test_ml.py it is below the fit after 8 iterations.
+_FLIP_TRIAL_ITERATIONS = 10
+# Tried only when the ambiguous frames are at least this share of the frames: fewer cannot move
+# the pivot the others hold (6 of 1000 random poses at 1500 mm).
+_COLLECTIVE_SHARE = 0.25
+
+
+def _ambiguous_frames(st: _State) -> list[int]:
+    """The active frames whose other IPPE solution fits nearly as well as the best, when they
+    are enough to move the pivot (else the other frames pin it, and the frame-by-frame retry of
+    :func:`_choose_flips` is the test)."""
+    act = np.flatnonzero(st.active)
+    amb = [
+        int(k)
+        for k in act
+        if len(st.cands[k]) > 1
+        and k < len(st.cand_rms)
+        and st.cand_rms[k][1] < _AMBIGUOUS_RMS_RATIO * max(st.cand_rms[k][0], 1e-12)
+    ]
+    return amb if len(amb) >= max(2, _COLLECTIVE_SHARE * act.size) else []
 
 
 def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOptions) -> bool:
@@ -193,17 +214,11 @@ def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOpt
     fits worse. Measured on the paper's experiment at 1900 mm with its layout 0.02 mm off, 1 %
     of the fits stopped in it, 4-6 std from the truth, with a cost 9 sigma^2 above the other
     minimum. The alternative starts from the ambiguous frames' other solutions, the others'
-    fitted rotations and their pivot, and replaces the fit if its cost (the same loss) is lower.
-    Returns True if it did.
+    fitted rotations and their pivot, is followed for a few iterations, and replaces the fit if
+    its cost (the same loss) is then lower; the caller refits. Returns True if it did.
     """
     act = np.flatnonzero(st.active)
-    amb = [
-        int(k)
-        for k in act
-        if len(st.cands[k]) > 1
-        and k < len(st.cand_rms)
-        and st.cand_rms[k][1] < _AMBIGUOUS_RMS_RATIO * max(st.cand_rms[k][0], 1e-12)
-    ]
+    amb = _ambiguous_frames(st)
     if len(amb) < 2:
         return False
 
@@ -225,7 +240,7 @@ def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOpt
     alt.R[act], _ = _refine_rotations(
         camera, alt.leds, alt.p, alt.q, alt.R[act], alt.uv[act], alt.mask[act]
     )
-    _lm(camera, alt, loss, c, opt)
+    _lm(camera, alt, loss, c, dataclasses.replace(opt, max_iterations=_FLIP_TRIAL_ITERATIONS))
     if not cost(alt) < cost(st):
         return False
     for f in dataclasses.fields(st):
