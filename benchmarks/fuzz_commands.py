@@ -11,7 +11,10 @@ the full disk run as child processes.
 A case passes when it exits 0 with its outputs whole, or (for input it must refuse) exits 2
 with exactly one line on stderr that names the file or option at fault; and in every case: no
 traceback, no input file and no existing output changed unless it was replaced on purpose
-(``--force`` on a run that succeeded), no temporary or partial output left behind.
+(``--force`` on a run that succeeded), no temporary or partial output left behind. A failed run
+writes nothing but the ``--overlay`` folder it was asked for: whole PNG pictures of the frames
+it detected, named at the end of its error line, replacing existing pictures only with
+``--force`` (or ``measure --append``).
 
 Prints: cases, exit-2-or-correct, tracebacks, inputs changed, partial outputs, with the failing
 cases listed.
@@ -329,6 +332,32 @@ def generate(ws: dict, n: int, rng: np.random.Generator) -> list[Case]:
                           (folder,), (), (), old))  # fmt: skip
         cases.append(Case(f"output folder is a file / {name}", base + ["--out", afile], "refuse",
                           (afile,), (), (), {afile: "a file"}))  # fmt: skip
+    # --overlay on runs that fail after detecting frames: the overlays are kept, nothing else
+    ov = out("ov")
+    spots = os.path.join(root, "in", "spots")
+    blank = cv2.imencode(".png", np.zeros((720, 512), np.uint8))[1].tobytes()
+    spot_frames = {os.path.join(spots, f"s{k}.png"): blank for k in range(3)}
+    one_off = dict(fc.hostile_targets(np.random.default_rng(0))).get("one-off-line")
+    bad_target = os.path.join(root, "in", "target-one-off-line.yaml")
+    old_png = os.path.join(ov, "g1-00.png")
+    precious = cv2.imencode(".png", np.full((4, 4), 7, np.uint8))[1].tobytes()
+    overlay_cases = [
+        ("detect, no usable frame", detect()[:1] + [spots] + detect()[2:], spot_frames, "refuse"),
+        ("measure, no usable frame", ["measure", spots, "--camera", cam, "--target", cal,
+                                      "--out", out("f.csv")], spot_frames, "refuse"),
+        ("calibrate two-step, one group", calibrate(observations=os.path.join(s, "group1"),
+                                                    method="two-step"), {}, "refuse"),
+        ("calibrate, too few frames", calibrate(observations=spots), spot_frames, "refuse"),
+        ("existing picture, no --force", detect(), {old_png: precious}, "refuse"),
+        ("existing picture, --force", detect() + ["--force"], {old_png: precious}, "ok"),
+    ]  # fmt: skip
+    if one_off is not None:
+        overlay_cases.append(("detect, a target that fits no frame", detect(target=bad_target),
+                              {bad_target: one_off}, "either"))  # fmt: skip
+    for label, argv, files, expect in overlay_cases:
+        replaced = (old_png,) if "--force" in argv else ()
+        cases.append(Case(f"overlay / {label}", argv + ["--overlay", ov], expect, (), outs,
+                          replaced, dict(files)))  # fmt: skip
     # a full disk (the file-size limit of a child process) and kills
     for name, (argv, option, ext) in writers.items():
         if name in ("reproduce", "camera-calibrate"):
@@ -495,7 +524,7 @@ def judge(case: Case, root: str) -> dict:
             ok = False
     after = _digest(root)
     may_change = set(case.outputs) if rc == 0 or killed else set()
-    may_change |= set(case.replaced) if rc == 0 else set()
+    may_change |= set(case.replaced) if rc == 0 or _overlay_folder(case) else set()
     changed = [
         p
         for p, h in before.items()
@@ -508,6 +537,14 @@ def judge(case: Case, root: str) -> dict:
                   and p not in case.files and not _allowed_on_error(case, p)]  # fmt: skip
     if leftovers:
         problems.append("partial output: " + ", ".join(leftovers[:3]))
+    ov = _overlay_folder(case)
+    if ov and rc == 2 and not killed:
+        kept = [p for p in after if _overlay_picture(p, ov) and after[p] != before.get(p)]
+        broken = [p for p in kept if not _whole_png(p)]
+        if broken:
+            problems.append("partial overlay: " + ", ".join(broken[:3]))
+        if kept and f"overlays of {len(kept)} frame" not in (lines[0] if lines else ""):
+            problems.append(f"{len(kept)} overlays kept, not named in the error line")
     # clean up what the case wrote, so that the next one starts from the workspace
     for p in list(after):
         if (p not in before or p in case.files) and not p.endswith("fifo"):
@@ -538,7 +575,27 @@ def _under(path: str, outputs, rc) -> bool:
 
 def _allowed_on_error(case: Case, path: str) -> bool:
     # calibrate that cannot observe an axis writes its result without it, then exits 2
-    return case.argv[0] == "calibrate" and path.endswith("r.json")
+    if case.argv[0] == "calibrate" and path.endswith("r.json"):
+        return True
+    # a failed run keeps the overlays of the frames it detected (checked whole in judge)
+    return _overlay_picture(path, _overlay_folder(case))
+
+
+def _overlay_folder(case: Case) -> str | None:
+    argv = [str(a) for a in case.argv]
+    return argv[argv.index("--overlay") + 1] if "--overlay" in argv[:-1] else None
+
+
+def _overlay_picture(path: str, folder: str | None) -> bool:
+    return bool(folder) and os.path.dirname(path) == folder and path.endswith(".png")
+
+
+def _whole_png(path: str) -> bool:
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if not data.endswith(b"IEND\xaeB`\x82"):
+        return False
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) is not None
 
 
 def _remove(path: str) -> None:

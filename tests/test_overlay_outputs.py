@@ -1,7 +1,7 @@
 """``--overlay DIR`` and ``simulate --measure`` under the output rule (issue 12).
 
 Never over an input, never colliding with another output, never over existing pictures without
---force, written whole once the run succeeds or not at all.
+--force, written whole, also when the run fails (the pictures of the frames it detected).
 """
 
 from __future__ import annotations
@@ -102,21 +102,100 @@ def test_existing_overlays_need_force(scene, tmp_path, capsys):
     assert not [p for p in os.listdir(ov) if p.startswith(".lightpen-")]
 
 
-def test_a_failed_run_leaves_no_overlays(scene, tmp_path, capsys):
-    # detect: no usable frame (a blank image)
-    blank = tmp_path / "blank"
-    blank.mkdir()
-    cv2.imwrite(str(blank / "b.png"), np.zeros((64, 64), np.uint8))
-    ov = tmp_path / "ov"
-    _refused([*_detect(scene, blank), "--out", tmp_path / "o.json", "--overlay", ov], capsys,
-             "no usable frame")  # fmt: skip
-    # calibrate: two-step on frames without groups (one folder of in-plane rotations)
+def _three_spots() -> np.ndarray:
+    """A frame of the scene's camera (512 x 720 px) with three LED-like spots and nothing
+    else: detected, never identified."""
+    yy, xx = np.mgrid[0:720, 0:512]
+    image = np.full((720, 512), 12.0)
+    for x, y in ((60.0, 150.0), (270.0, 320.0), (450.0, 590.0)):
+        image += 200.0 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 2.5**2))
+    return np.clip(np.round(image), 0, 255).astype(np.uint8)
+
+
+def _whole_png(path) -> np.ndarray:
+    data = path.read_bytes()
+    assert data.endswith(b"IEND\xaeB`\x82"), path  # not cut short
+    picture = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert picture is not None, path
+    return picture
+
+
+def test_a_failed_run_keeps_its_overlays(scene, tmp_path, capsys):
+    from lightpen.camera import load_camera
+    from lightpen.detect import DetectOptions, detect_frame
+    from lightpen.detect.overlay import COLOURS, spot_radius
+    from lightpen.target import load_target
+
+    from .overlay_checks import circle_share, led_marked
+
+    target, camera = (
+        load_target(str(scene / "target.yaml")),
+        load_camera(str(scene / "camera.yaml")),
+    )
+    spots = tmp_path / "spots"
+    spots.mkdir()
+    image = _three_spots()
+    cv2.imwrite(str(spots / "s.png"), image)
+    cv2.imwrite(str(spots / "blank.png"), np.zeros_like(image))
+    before = _digest(spots)
+    seen = detect_frame(image, target, camera, DetectOptions(centring="disc"))
+    assert not seen.ok and len(seen.spots.xy) == 3
+
+    def rejections_drawn(folder):
+        # whole pictures of both frames; the three spots circled as unidentified, no pose drawn
+        assert sorted(p.name for p in folder.iterdir()) == ["blank.png", "s.png"]
+        _whole_png(folder / "blank.png")
+        picture = _whole_png(folder / "s.png")
+        assert picture.shape[0] > image.shape[0]  # the banner with the reason below the frame
+        assert picture[image.shape[0] :].max() > 200  # its text, light on the dark banner
+        for (x, y), area in zip(seen.spots.xy, seen.spots.area):
+            assert circle_share(picture, x, y, spot_radius(area, 512 / 800), COLOURS["extra"]) > 0.8
+        assert not np.any(np.all(picture == COLOURS["model"], axis=2))
+
+    # detect: no usable frame; the overlays are kept and named, no observations written
+    ov = tmp_path / "ov-detect"
+    line = _refused([*_detect(scene, spots), "--out", tmp_path / "o.json", "--overlay", ov],
+                    capsys, "no usable frame", f"; overlays of 2 frames in {ov}")  # fmt: skip
+    assert line.endswith(f"overlays of 2 frames in {ov}")
+    rejections_drawn(ov)
+    # measure: the same frames, no point measured; no frames or points files written
+    ov = tmp_path / "ov-measure"
+    meas = ["measure", spots, "--camera", scene / "camera.yaml", "--target",
+            scene / "target.yaml", "--out", tmp_path / "f.csv", "--points", tmp_path / "p.csv",
+            "--overlay", ov]  # fmt: skip
+    _refused(meas, capsys, "no usable frame", f"; overlays of 2 frames in {ov}")
+    rejections_drawn(ov)
+    # calibrate: two-step refuses frames without groups (one folder of in-plane rotations);
+    # each frame's overlay shows its identified LEDs
+    ov = tmp_path / "ov-calibrate"
     cal = ["calibrate", "--camera", scene / "camera.yaml", "--target", scene / "target.yaml",
            "--observations", scene / "group1", "--method", "two-step", "--out",
            tmp_path / "r.json", "--overlay", ov]  # fmt: skip
-    _refused(cal, capsys, "group 1")
-    assert not ov.exists() and not (tmp_path / "r.json").exists()
-    assert sorted(os.listdir(tmp_path)) == ["blank"]  # nothing hidden left behind either
+    names = sorted(p.stem for p in (scene / "group1").glob("*.png"))
+    _refused(cal, capsys, "group 1", f"; overlays of {len(names)} frames in {ov}")
+    assert sorted(p.stem for p in ov.iterdir()) == names
+    for name in names[:3]:
+        frame = cv2.imread(str(scene / "group1" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        result = detect_frame(frame, target, camera, DetectOptions(centring="disc"))
+        picture = _whole_png(ov / f"{name}.png")
+        assert result.ok
+        for k in result.identification.index:
+            if k >= 0:
+                assert led_marked(picture, *result.spots.xy[k])
+    # nothing else written, nothing hidden left behind, the inputs as they were
+    assert sorted(os.listdir(tmp_path)) == ["ov-calibrate", "ov-detect", "ov-measure", "spots"]
+    assert _digest(spots) == before
+
+
+def test_a_failed_run_with_nothing_drawn_leaves_no_overlay_folder(scene, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "x.png").write_bytes(b"")  # unreadable: rejected before any picture is drawn
+    ov = tmp_path / "ov"
+    line = _refused([*_detect(scene, empty), "--out", tmp_path / "o.json", "--overlay", ov],
+                    capsys, "no usable frame")  # fmt: skip
+    assert "overlays" not in line
+    assert sorted(os.listdir(tmp_path)) == ["empty"]
 
 
 def test_simulate_measure_never_replaces_its_input_and_writes_whole(tmp_path, capsys, monkeypatch):

@@ -269,12 +269,17 @@ def check_overlay_folder(folder, inputs: list, outputs: dict, force: bool = Fals
 
 
 class StagedOverlays:
-    """``--overlay DIR`` written whole or not at all.
+    """``--overlay DIR`` written whole, also when the run fails.
 
     The library draws into :attr:`path`, a hidden folder beside (or in) DIR; :meth:`commit`
-    moves the pictures into DIR once the run has succeeded (replacing those of the same name:
-    :func:`check_overlay_folder` has checked ``--force``). Leaving the ``with`` block without
-    a commit removes them, so a failed run leaves DIR as it was.
+    moves the pictures into DIR (replacing those of the same name: :func:`check_overlay_folder`
+    has checked ``--force`` before any work). A run that fails with a :class:`LightpenError`
+    after frames were drawn (no usable frame, a calibration refused) still gets its pictures,
+    the debugging aid it needs most: leaving the ``with`` block with such an error moves them
+    into DIR and ends the error's one line with ``; overlays of N frames in DIR``
+    (:meth:`keep`). Any other way out (an interruption, an unexpected error) removes them, as
+    does a run that drew nothing. Each picture is whole: the overlay writer removes a picture
+    it could not write.
 
     Parameters
     ----------
@@ -291,21 +296,58 @@ class StagedOverlays:
             self.path, _ = _make_stage(self.folder)
         return self
 
-    def commit(self) -> None:
-        """Move the drawn pictures into the folder (once; later calls do nothing)."""
+    def commit(self) -> int:
+        """Move the drawn pictures into the folder (once; later calls do nothing).
+
+        Returns
+        -------
+        int
+            How many pictures were moved.
+        """
+        moved = 0
         if self.path and os.path.isdir(self.path):
-            _move_stage(self.path, self.folder)
-            if os.path.isdir(self.path):  # the emptied staging folder inside DIR
+            moved = sum(n.lower().endswith(".png") for n in os.listdir(self.path))
+            if moved:
+                _move_stage(self.path, self.folder)
+            if os.path.isdir(self.path):  # the emptied (or empty) staging folder
                 shutil.rmtree(self.path, ignore_errors=True)
+        self.path = None
+        return moved
+
+    def keep(self) -> str:
+        """On a failed run: move the pictures into the folder and say so.
+
+        Returns
+        -------
+        str
+            ``"; overlays of N frames in DIR"`` to end the error's line with, or ``""``
+            when nothing was drawn (or the pictures could not be moved: they are removed).
+        """
+        try:
+            moved = self.commit()
+        except LightpenError:
+            self.discard()
+            return ""
+        if not moved:
+            return ""
+        return f"; overlays of {plural(moved, 'frame')} in {self.folder}"
+
+    def discard(self) -> None:
+        """Remove the staged pictures (once; later calls do nothing)."""
+        if self.path and os.path.isdir(self.path):
+            shutil.rmtree(self.path, ignore_errors=True)
         self.path = None
 
     def __exit__(self, kind, exc, tb):
-        if self.path and os.path.isdir(self.path):
-            shutil.rmtree(self.path, ignore_errors=True)
-        if isinstance(exc, LightpenError) and self.path:
-            renamed = _rename_source(exc, self.path, self.folder)
-            if renamed is not exc:
-                raise renamed from None
+        if not isinstance(exc, LightpenError) or self.path is None:
+            self.discard()
+            return False
+        renamed = _rename_source(exc, self.path, self.folder)
+        note = self.keep()
+        if note:
+            raise type(exc)(renamed.message + note, renamed.source) from None
+        if renamed is not exc:
+            raise renamed from None
         return False
 
 

@@ -102,7 +102,7 @@ def add_parser(sub) -> None:
         "--overlay",
         metavar="DIR",
         help="image folders: write one PNG per frame with its spots, LED numbers and the "
-        "fitted pose's reprojection and residuals",
+        "fitted pose's reprojection and residuals (also when the calibration is refused)",
     )
     add_force_argument(p)
     add_led_diameter_arguments(
@@ -226,7 +226,7 @@ def run(args) -> int:
     target = load_target(args.target)
     if layout_options is not None:
         return _run_refine(args, camera, target, layout_options)
-    with StagedOverlays(args.overlay) as overlays:  # in place only if the calibration works
+    with StagedOverlays(args.overlay) as overlays:  # kept on a refusal too, named in its line
         frames, not_detected = load_session(args, target, camera, overlay=overlays.path)
         truth_path, truth = session_truth(args)
         try:
@@ -292,7 +292,7 @@ def _run_refine(args, camera, target, options: LayoutOptions) -> int:
     """``--refine-target``: the layout and each session's tip from one or more sessions."""
     paths = args.observations or [args.group1]
     sessions, not_detected = [], []
-    with StagedOverlays(args.overlay) as overlays:  # in place only if the calibration works
+    with StagedOverlays(args.overlay) as overlays:  # kept on a refusal too, named in its line
         for path in paths:
             if args.observations:
                 frames, missed = load_session(args, target, camera, path, overlays.path)

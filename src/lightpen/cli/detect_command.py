@@ -74,7 +74,7 @@ def add_parser(sub) -> None:
         "--overlay",
         metavar="DIR",
         help="write one PNG per frame: its spots (kept or dropped, with the reason), LED "
-        "numbers, the fitted pose's reprojection and residuals",
+        "numbers, the fitted pose's reprojection and residuals (also when the run fails)",
     )
     add_force_argument(p)
     p.set_defaults(func=run)

@@ -102,7 +102,7 @@ def add_parser(sub) -> None:
         "--overlay",
         metavar="DIR",
         help="write one PNG per frame with its spots, LED numbers and the fitted pose's "
-        "reprojection and residuals (not with --observations)",
+        "reprojection and residuals (also when the run fails; not with --observations)",
     )
     mode = out.add_mutually_exclusive_group()
     mode.add_argument("--force", action="store_true", help="replace existing outputs")
@@ -283,8 +283,10 @@ def run(args) -> int:
                 on_point=point,
             )
         line.clear()
-        if rec.n_measured:  # nothing measured: record_run left the outputs as they were
+        if rec.n_measured:
             overlays.commit()
+        else:  # nothing measured: record_run left the outputs as they were; the overlays show why
+            shown = overlays.keep()
     if rec.n_measured == 0:
         where = _source_name(kind, args)
         if rec.n_frames == 0:
@@ -292,7 +294,7 @@ def run(args) -> int:
                 "interrupted before the first frame" if rec.interrupted else "no frames", where
             )
         name, why = next(iter(rec.rejected.items()))
-        raise InputError(f"no usable frame in {rec.n_frames} (first: {name}: {why})", where)
+        raise InputError(f"no usable frame in {rec.n_frames} (first: {name}: {why}){shown}", where)
     if not rec.points:
         warnings.append(f"no point taken: no still period of {config.min_frames} frames or more")
     if args.json:

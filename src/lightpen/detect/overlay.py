@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import textwrap
 
@@ -173,7 +174,13 @@ class OverlayWriter:
         """Draw and write one frame's overlay; returns its path."""
         path = os.path.join(self.folder, f"{name}.png")
         picture = draw_overlay(image, result, self.target, self.camera, name)
-        if not cv2.imwrite(path, picture):
+        try:
+            written = cv2.imwrite(path, picture)
+        except cv2.error:
+            written = False
+        if not written:
+            with contextlib.suppress(OSError):  # never a half picture left behind
+                os.remove(path)
             raise InputError("cannot write the overlay image", path)
         self.written.append(path)
         return path
