@@ -22,6 +22,8 @@ mode, and its per-call cost exceeds a spot's whole fit).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
@@ -411,7 +413,7 @@ def disc_model(X: np.ndarray, Y: np.ndarray, Z: np.ndarray):
         _, terms = _disc_residual(np.asarray(p, dtype=np.float64)[None], XY1, Zb, W, work)
         with np.errstate(divide="ignore", invalid="ignore"):  # |v| = 0: set to 0 in there
             J = _disc_jacobian(terms, W, work)[:, 0]
-        return (J * terms[-1][0][:, None]).T
+        return (J * terms.D[0][:, None]).T
 
     return fun, jac
 
@@ -420,37 +422,112 @@ _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
 class _DiscWork:
-    """Buffers of one batched disc fit of up to K spots of n pixels, reused by every
-    evaluation: a fresh (K, n) array costs NumPy about as much again as the operation that
-    fills it. Each (K, n) term is a contiguous block (NumPy is twice as fast on those as on
-    rows of a (K, m, n) array); a fit with fewer spots left uses the first rows of each."""
+    """Named buffers of one batched disc fit of up to K spots of n pixels, reused by every
+    evaluation (a fresh (K, n) array costs NumPy about as much again as the operation that
+    fills it, and fewer buffers stay in the caches). Each per-pixel term is a contiguous
+    (K, n) block (NumPy is twice as fast on those as on rows of a (K, m, n) array); the terms
+    that one evaluation hands to the Jacobian are kept in two blocks of such rows, ``uwv`` and
+    ``edge``, so that dropping the spots that have converged moves them in two copies
+    (:meth:`keep`); a fit with fewer spots left uses the first rows of each. Every buffer holds
+    one quantity, except ``scratch``, an intermediate within one step.
+
+    Symbols as :func:`disc_model`: u = pixel - c, w = M u, v = M^T w, rho = |w|,
+    G = |v| / rho (= |grad rho|), dist = (1 - rho) / G, z = dist / s.
+    """
 
     def __init__(self, K: int, n: int):
-        self.T = np.empty((6, K, n))  # ux, uy, wx, wy, vx, vy
-        self.S = np.empty((7, K, n))  # rho, |v|, G, dist, z, Phi(z), residual
-        self.Q = np.empty((4, K, n))  # Jacobian scratch, then beta w, gamma v
+        # The model's per-pixel terms (_disc_residual).
+        self.uwv = np.empty((6, K, n))  # ux, uy, wx, wy, vx, vy: filled by one matrix product
+        self.edge = np.empty((6, K, n))  # rho, |v|, G, dist, z, Phi(z) (see _DiscTerms)
+        self.r = np.empty((K, n))  # the residual
+        self.scratch = np.empty((K, n))  # an intermediate within one step, never kept
+        # The Jacobian's per-pixel terms (_disc_jacobian), up to the spot-wide factors.
+        # alpha = gauss / G (gauss the normal density at z), beta = alpha (2 rho - 1) / rho^2,
+        # gamma = alpha dist / (|v| rho); then [beta w; gamma v] (rows beta wx, beta wy,
+        # gamma vx, gamma vy) and k = beta w + M gamma v = [I, M] [beta w; gamma v].
+        self.alpha_beta_gamma = np.empty((3, K, n))
+        self.bw_gv = np.empty((4, K, n))
+        self.k = np.empty((2, K, n))
         self.J = np.empty((8, K, n))  # row 3 (d/db): the weights, set by the caller
+        # Per-spot matrices and factors.
         self.E = np.tile(np.eye(2, 3), (K, 1, 1))  # [I, -c]
         self.L = np.tile(np.eye(6, 2), (K, 1, 1))  # [I; M; M^T M]
         self.Ek = np.tile(np.eye(2, 4), (K, 1, 1))  # [I, M]
         self.Mt = np.zeros((K, 2, 2))  # -M^T
-        self.D = np.ones((K, 8))
+        self.D = np.ones((K, 8))  # the Jacobian's spot-wide factors per parameter
+
+    def keep(self, terms: _DiscTerms, r: np.ndarray, keep: np.ndarray):
+        """The terms and residuals ``r`` of the spots ``keep`` (bool) moved to the front of the
+        buffers: (terms, r) of the spots still being fitted."""
+        m = int(np.count_nonzero(keep))
+        self.uwv[:, :m] = terms.uwv[:, keep]
+        self.edge[:, :m] = terms.edge[:, keep]
+        self.r[:m] = r[keep]
+        t = terms
+        moved = _DiscTerms(self.uwv[:, :m], self.edge[:, :m], t.m11[keep], t.m12[keep],
+                           t.m22[keep], t.D[keep])  # fmt: skip
+        return moved, self.r[:m]
+
+
+class _DiscTerms(NamedTuple):
+    """What :func:`_disc_jacobian` reuses of one evaluation of K spots' models: the per-pixel
+    terms, ``uwv`` (6, K, n) and ``edge`` (6, K, n) (named below), the ellipse's M entries
+    (K,) and the Jacobian's spot-wide factors ``D`` (K, 8) (see :class:`_DiscWork`)."""
+
+    uwv: np.ndarray
+    edge: np.ndarray
+    m11: np.ndarray
+    m12: np.ndarray
+    m22: np.ndarray
+    D: np.ndarray
+
+    @property
+    def rho(self) -> np.ndarray:
+        return self.edge[0]
+
+    @property
+    def nv(self) -> np.ndarray:
+        """|v|."""
+        return self.edge[1]
+
+    @property
+    def G(self) -> np.ndarray:
+        return self.edge[2]
+
+    @property
+    def dist(self) -> np.ndarray:
+        return self.edge[3]
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.edge[4]
+
+    @property
+    def phi(self) -> np.ndarray:
+        """Phi(z)."""
+        return self.edge[5]
+
+    def take(self, which: np.ndarray) -> _DiscTerms:
+        """The terms of the spots ``which`` (a copy)."""
+        return _DiscTerms(self.uwv[:, which], self.edge[:, which], *(t[which] for t in self[2:]))
 
 
 def _disc_residual(p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray, work):
     """Residuals of K spots' disc models, shape (K, n) (zero where ``W`` is), and the terms
-    their Jacobian reuses, in the first K rows of ``work``'s buffers (:class:`_DiscWork`).
+    their Jacobian reuses (:class:`_DiscTerms`), in the first K rows of ``work``'s buffers.
 
     ``p`` (K, 8) as :func:`disc_model`; ``XY1`` (K, 3, n): each spot's pixel columns, rows and
     ones; ``Z``, ``W`` (K, n): pixel values and weights (1, or 0 in the padding). The six
     terms linear in the pixel position (u, w = M u and v = M^T w) come from one matrix
     product with ``XY1``; the normal CDF is computed once, for the residual and the Jacobian.
-    The terms end with the factors, shape (K, 8), turning :func:`_disc_jacobian`'s rows into
-    the Jacobian's.
+    The terms end with the factors ``D``, shape (K, 8), turning :func:`_disc_jacobian`'s rows
+    into the Jacobian's.
     """
     K = len(p)
-    T, S = work.T[:, :K], work.S[:, :K]
-    rho, nv, G, dist, z, phi, r = S
+    uwv, edge = work.uwv[:, :K], work.edge[:, :K]
+    wx, wy, vx, vy = uwv[2], uwv[3], uwv[4], uwv[5]
+    rho, nv, G, dist, z, phi = edge
+    r, square = work.r[:K], work.scratch[:K]
     e = np.exp(p[:, 4:8])  # m11, (exp m12: unused), m22, s
     m11, m12, m22, s = e[:, 0], p[:, 5], e[:, 2], e[:, 3]
     # [u; w; v] = [I; M; M^T M] [I, -c] [x; y; 1].
@@ -458,14 +535,14 @@ def _disc_residual(p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray,
     np.negative(p[:, :2], out=E[:, :, 2])
     L[:, 2, 0], L[:, 2, 1], L[:, 3, 1] = m11, m12, m22
     np.matmul(L[:, 2:4].transpose(0, 2, 1), L[:, 2:4], out=L[:, 4:6])
-    np.matmul(L @ E, XY1, out=T.transpose(1, 0, 2))
-    np.multiply(T[2], T[2], out=rho)
-    rho += np.multiply(T[3], T[3], out=G)
+    np.matmul(L @ E, XY1, out=uwv.transpose(1, 0, 2))
+    np.multiply(wx, wx, out=rho)
+    rho += np.multiply(wy, wy, out=square)
     np.sqrt(rho, out=rho)
     rho += 1e-12
-    np.multiply(T[4], T[4], out=nv)
-    nv += np.multiply(T[5], T[5], out=G)
-    np.sqrt(nv, out=nv)  # |v|
+    np.multiply(vx, vx, out=nv)
+    nv += np.multiply(vy, vy, out=square)
+    np.sqrt(nv, out=nv)
     np.divide(nv, rho, out=G)
     G += 1e-12
     np.subtract(1.0, rho, out=dist)
@@ -483,63 +560,62 @@ def _disc_residual(p: np.ndarray, XY1: np.ndarray, Z: np.ndarray, W: np.ndarray,
     D[:, 1], D[:, 5], D[:, 7] = cs, cs, c
     np.multiply(cs, m11, out=D[:, 4])
     np.multiply(cs, m22, out=D[:, 6])
-    return r, (T, S, m11, m12, m22, D)
+    return r, _DiscTerms(uwv, edge, m11, m12, m22, D)
 
 
-def _disc_jacobian(terms, W: np.ndarray, work) -> np.ndarray:
+def _disc_jacobian(terms: _DiscTerms, W: np.ndarray, work) -> np.ndarray:
     """The disc models' Jacobians (see :func:`disc_model`) up to the factor per row and spot
-    in ``terms[-1]``, shape (8, K, n): a contiguous (K, n) block per parameter, zero in the
-    padding, in ``work.J`` (whose row 3 must hold ``W`` already). Overwrites ``terms``'
-    rho and v (spent by then).
+    in ``terms.D``, shape (8, K, n): a contiguous (K, n) block per parameter, zero in the
+    padding, in ``work.J`` (whose row 3 must hold ``W`` already); ``terms`` is left as it was.
 
     Spot-wide factors (amplitude, blur, m11, m22) are left to the 8 x 8 normal equations, and
     the sums over per-pixel terms with per-spot coefficients are done by small matrix
     products: fewer passes over the pixels. To be called under ``np.errstate(divide="ignore",
     invalid="ignore")`` (at ``v = 0`` a 0 / 0 is then set to 0).
     """
-    T, S, m11, m12, m22, _ = terms
-    rho, nv, G, dist, z, phi, _ = S
-    K = len(m11)
-    J, R = work.J[:, :K], work.Q[:, :K]
-    q, inv, beta, gamma = R  # R's rows once q, inv, beta are spent (fewer buffers)
-    np.multiply(z, -0.5, out=q)
-    q *= z
-    np.exp(q, out=q)
-    q *= W  # gauss, zero in the padding
-    np.multiply(q, z, out=J[7])
-    np.multiply(phi, W, out=J[2])
-    q /= G  # alpha (up to the spot's factor)
+    t = terms
+    ux, uy, wx, wy, vx, vy = t.uwv
+    K = len(t.m11)
+    J = work.J[:, :K]
+    alpha, beta, gamma = work.alpha_beta_gamma[:, :K]
+    bw_gv, k, scratch = work.bw_gv[:, :K], work.k[:, :K], work.scratch[:K]
+    # alpha in two steps: the normal density at z (zero in the padding), then over G.
+    gauss = np.multiply(t.z, -0.5, out=alpha)
+    gauss *= t.z
+    np.exp(gauss, out=gauss)
+    gauss *= W
+    np.multiply(gauss, t.z, out=J[7])
+    np.multiply(t.phi, W, out=J[2])
+    alpha /= t.G
     # beta = alpha (1 - dist G / rho) / rho = alpha (2 rho - 1) / rho^2, as dist G = 1 - rho.
-    np.reciprocal(rho, out=inv)
-    np.subtract(2.0, inv, out=beta)
-    beta *= inv
-    beta *= q
+    inv_rho = np.reciprocal(t.rho, out=scratch)
+    np.subtract(2.0, inv_rho, out=beta)
+    beta *= inv_rho
+    beta *= alpha
     # gamma = alpha dist / (|v| rho); at the ellipse's very centre v = 0 (and the profile is
     # flat there): no gradient.
-    np.multiply(q, dist, out=gamma)
-    gamma /= np.multiply(nv, rho, out=inv)
-    if not nv.all():
-        gamma[nv == 0] = 0.0
-    np.multiply(beta, T[2], out=R[0])  # beta w
-    np.multiply(beta, T[3], out=R[1])
-    np.multiply(gamma, T[4], out=R[2])  # gamma v
-    gamma *= T[5]  # R[3]
-    # k = beta w + M gamma v = [I, M] R (in the rows of v, spent); d/dc = -M^T k.
-    k = T[4:6]
+    np.multiply(alpha, t.dist, out=gamma)
+    gamma /= np.multiply(t.nv, t.rho, out=scratch)  # |v| rho
+    if not t.nv.all():
+        gamma[t.nv == 0] = 0.0
+    np.multiply(beta, wx, out=bw_gv[0])
+    np.multiply(beta, wy, out=bw_gv[1])
+    np.multiply(gamma, vx, out=bw_gv[2])
+    np.multiply(gamma, vy, out=bw_gv[3])
+    # k = beta w + M gamma v = [I, M] [beta w; gamma v]; d/dc = -M^T k.
     Ek, Mt = work.Ek[:K], work.Mt[:K]
-    Ek[:, 0, 2], Ek[:, 0, 3], Ek[:, 1, 3] = m11, m12, m22
+    Ek[:, 0, 2], Ek[:, 0, 3], Ek[:, 1, 3] = t.m11, t.m12, t.m22
     np.negative(Ek[:, :, 2:].transpose(0, 2, 1), out=Mt)
-    np.matmul(Ek, R.transpose(1, 0, 2), out=k.transpose(1, 0, 2))
+    np.matmul(Ek, bw_gv.transpose(1, 0, 2), out=k.transpose(1, 0, 2))
     np.matmul(Mt, k.transpose(1, 0, 2), out=J[:2].transpose(1, 0, 2))
     # d/dm11 = m11 (ux k1 + gamma vx wx), d/dm12 = uy k1 + gamma vy wx,
     # d/dm22 = m22 (uy k2 + gamma vy wy); m11 and m22 left to the factors.
-    tmp = rho  # spent
-    np.multiply(T[0], k[0], out=J[4])
-    J[4] += np.multiply(R[2], T[2], out=tmp)
-    np.multiply(T[1], k[0], out=J[5])
-    J[5] += np.multiply(R[3], T[2], out=tmp)
-    np.multiply(T[1], k[1], out=J[6])
-    J[6] += np.multiply(R[3], T[3], out=tmp)
+    np.multiply(ux, k[0], out=J[4])
+    J[4] += np.multiply(bw_gv[2], wx, out=scratch)
+    np.multiply(uy, k[0], out=J[5])
+    J[5] += np.multiply(bw_gv[3], wx, out=scratch)
+    np.multiply(uy, k[1], out=J[6])
+    J[6] += np.multiply(bw_gv[3], wy, out=scratch)
     return J
 
 
@@ -596,14 +672,13 @@ def _disc_levenberg_marquardt(
         while len(live):
             if need.all():
                 J = _disc_jacobian(terms, W, work)
-                A, g, scale = _normal_equations(J, r, terms[-1])
+                A, g, scale = _normal_equations(J, r, terms.D)
             elif need.any():  # after a rejected step (rare): the others only
-                T, S = terms[0][:, need], terms[1][:, need]
-                tn = (T, S) + tuple(t[need] for t in terms[2:])
-                sub = _DiscWork(len(T[0]), n)
+                tn = terms.take(need)
+                sub = _DiscWork(len(tn.m11), n)
                 sub.J[3] = W[need]
                 J = _disc_jacobian(tn, W[need], sub)
-                A[need], g[need], scale[need] = _normal_equations(J, r[need], tn[-1])
+                A[need], g[need], scale[need] = _normal_equations(J, r[need], tn.D)
             M = A.copy()
             M.reshape(-1, 64)[:, ::9] *= 1.0 + lam[:, None]
             step, solved = _solve_normal(M, g)
@@ -641,11 +716,7 @@ def _disc_levenberg_marquardt(
                 A, g, scale, nfev, lam = A[keep], g[keep], scale[keep], nfev[keep], lam[keep]
                 need = need[keep]
                 work.J[3, :m] = W
-                # The kept spots' terms, moved to the front of the buffers.
-                T, S = terms[0], terms[1]
-                work.T[:, :m], work.S[:, :m] = T[:, keep], S[:, keep]
-                terms = (work.T[:, :m], work.S[:, :m]) + tuple(t[keep] for t in terms[2:])
-                r = work.S[6, :m]
+                terms, r = work.keep(terms, r, keep)
     return p_out, converged
 
 
