@@ -130,6 +130,22 @@ class _Geometry:
         self._obj = np.ascontiguousarray(self.leds, dtype=np.float64).reshape(-1, 1, 3)
         self._bits = np.left_shift(1, np.arange(self.n, dtype=np.int64))
         self.layout = target_layout(target)
+        self._distorted = camera is not None and camera.has_distortion
+
+    def normalize(self, P: np.ndarray) -> np.ndarray:
+        """Spots ``P`` (M, 2), raw pixels (M >= 1), in identification coordinates: the
+        camera's normalized image coordinates (:meth:`lightpen.camera.Camera.normalize`, its
+        formula without distortion written out here: a frame's identification is a few hundred
+        microseconds, of which the general method's checks took 20), or ``P`` itself."""
+        if self.camera is None:
+            return P
+        if self._distorted:
+            return self.camera.normalize(P)
+        K = self.camera.camera_matrix
+        out = np.empty((len(P), 2))
+        out[:, 1] = (P[:, 1] - K[1, 2]) / K[1, 1]
+        out[:, 0] = (P[:, 0] - K[0, 2] - K[0, 1] * out[:, 1]) / K[0, 0]
+        return out
 
     def determined(self, idx) -> bool:
         """The LEDs ``idx`` determine the model (pose with a camera, homography without)."""
@@ -211,7 +227,9 @@ _GEOMETRIES: list = []  # the last few (target, camera, options, key, geometry),
 def _geometry(target: Target, camera: Camera | None, options: DetectOptions) -> _Geometry:
     """The verification model of ``target`` seen by ``camera``, reused for the same objects
     (held here, so their identities stay theirs) while their arrays are unchanged."""
-    key = target.leds.tobytes() + (b"" if camera is None else camera.camera_matrix.tobytes())
+    key = target.leds.tobytes()
+    if camera is not None:
+        key += camera.camera_matrix.tobytes() + camera.dist_coeffs.tobytes()
     for t, c, o, k, geo in reversed(_GEOMETRIES):
         if t is target and c is camera and o is options and k == key:
             return geo
@@ -431,7 +449,7 @@ def identify(
         return rejected("a non-planar target needs a camera file to be identified")
     if camera is None and geo.n == 4:
         return rejected(_not_redundant(geo, _Verified(np.full(4, -1), math.nan, math.nan, None)))
-    Q = camera.normalize(P) if camera is not None else P
+    Q = geo.normalize(P)
 
     def accepted(v: _Verified, seeded: bool, poses=None, note=None) -> Identification:
         pts = np.full((n, 2), np.nan)
