@@ -28,3 +28,34 @@ def test_jit_compiles_without_a_cache_folder(monkeypatch):
     g = _jit.jit(f)
     assert calls == [True, False]
     assert g(np.ones(3)) == np.inf
+
+
+def test_one_compiled_version_of_each_loop_serves_a_frame():
+    # numba compiles a function once per combination of argument types; each combination costs
+    # seconds on a fresh install. A frame detected and identified (both centrings, 8-bit) must
+    # use one version of every compiled loop of detection, and the short median must give the
+    # middle order statistics exactly (it replaced a sort to spare that sort's compilation).
+    import importlib
+
+    from lightpen.detect import DetectOptions, detect_frame
+    from lightpen.simulate.render import RenderOptions, render_session
+
+    from .render_scenes import small_session
+
+    s = small_session(seed=5)
+    (_, image, _), *_ = render_session(s, RenderOptions(), rng=6)
+    for options in (DetectOptions(), DetectOptions(centring="disc")):
+        assert detect_frame(image, s.spec.target, s.spec.camera, options).ok
+    several = {}
+    for name in ("spots", "hypotheses", "posefit", "centroid"):
+        module = importlib.import_module(f"lightpen.detect.{name}")
+        for attr, f in vars(module).items():
+            if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) > 1:
+                several[f"{name}.{attr}"] = f.signatures
+    assert several == {}
+    from lightpen.detect.centroid import short_median
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 8, 57, 64):
+        for values in (rng.integers(0, 3, n), rng.normal(size=n)):
+            assert short_median(values.astype(np.float64)) == np.median(values)

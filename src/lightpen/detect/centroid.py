@@ -76,6 +76,48 @@ def grow_rows(kernel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @jit
+def short_median(values):
+    """Median of a short array (a hundred values or so): the middle value(s) of a copy by
+    selection with a three-way partition (values equal to the pivot set aside at once), which
+    keeps its speed on the many equal values of 8-bit tiles, where numba's selection and sort
+    slow down many times. Exact: the same order statistics as a sort (and cheaper to compile:
+    no sort is compiled for it)."""
+    v = values.copy()
+    n = len(v)
+    k = (n - 1) // 2
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = v[(lo + hi) // 2]
+        # Dutch national flag: [lo, lt) < pivot, [lt, i) == pivot, (gt, hi] > pivot.
+        lt, i, gt = lo, lo, hi
+        while i <= gt:
+            x = v[i]
+            if x < pivot:
+                v[i], v[lt] = v[lt], x
+                lt += 1
+                i += 1
+            elif x > pivot:
+                v[i], v[gt] = v[gt], x
+                gt -= 1
+            else:
+                i += 1
+        if k < lt:
+            hi = lt - 1
+        elif k > gt:
+            lo = gt + 1
+        else:
+            break
+    a = v[k]
+    if n % 2:
+        return 0.5 * (a + a)
+    b = v[k + 1]  # the next order statistic: the smallest value after position k
+    for j in range(k + 2, n):
+        if v[j] < b:
+            b = v[j]
+    return 0.5 * (a + b)
+
+
+@jit
 def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
     """Background-subtracted centroid, flux and second moments of one spot, in one pass.
 
@@ -123,7 +165,7 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
     """
     h, w = patch.shape
     n = 2 * (h + w) - 4
-    ring = np.empty(n, np.int64)
+    ring = np.empty(n)
     k = 0
     for x in range(w):
         ring[k] = patch[0, x]
@@ -133,8 +175,7 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
         ring[k] = patch[y, 0]
         ring[k + 1] = patch[y, w - 1]
         k += 2
-    ring.sort()
-    background = 0.5 * (ring[(n - 1) // 2] + ring[n // 2])
+    background = short_median(ring)
     # The region: each run of the spot's pixels in a row, grown by every row of the element.
     region = np.zeros((h, w), np.uint8)
     r = (len(grow_lo) - 1) // 2

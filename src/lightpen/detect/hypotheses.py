@@ -556,7 +556,8 @@ def _line_sets(Q, tol, min_count):
                         inl[p, k] = True
                         counts[p] += 1
             p += 1
-    order = np.argsort(-counts, kind="mergesort")
+    # (as float64: the one argsort compiled for this module, exact for these counts)
+    order = np.argsort(-counts.astype(np.float64), kind="mergesort")
     refit = np.zeros((n_pairs, m), np.bool_)
     out = np.zeros((n_pairs, m), np.bool_)
     n_refit = n_out = 0
@@ -565,7 +566,7 @@ def _line_sets(Q, tol, min_count):
             break  # sorted: no later pair has enough inliers
         if _has_row(refit, n_refit, inl[p]):
             continue
-        refit[n_refit] = inl[p]
+        _set_row(refit, n_refit, inl[p])
         n_refit += 1
         cx, cy, a = _line_fit(Q, np.flatnonzero(inl[p]))
         nx, ny = -np.sin(a), np.cos(a)
@@ -576,9 +577,17 @@ def _line_sets(Q, tol, min_count):
                 row[k] = True
                 n_members += 1
         if n_members >= min_count and not _has_row(out, n_out, row):
-            out[n_out] = row
+            _set_row(out, n_out, row)
             n_out += 1
     return out[:n_out]
+
+
+@jit
+def _set_row(rows, n, row):
+    """``rows[n] = row``, written out: numba compiles an array assignment's shape check, with
+    its error message, for several seconds on a fresh install."""
+    for k in range(len(row)):
+        rows[n, k] = row[k]
 
 
 @jit
@@ -695,7 +704,7 @@ def _whole_line(Q, members, ratio, tol):
     t = np.empty(K)
     for i in range(K):
         t[i] = (Q[members[i], 0] - cx) * ux + (Q[members[i], 1] - cy) * uy
-    order = np.argsort(t)
+    order = np.argsort(t, kind="mergesort")  # (the argsort compiled for _greedy)
     members, t = members[order], t[order]
     mid = K // 2
     fits = np.ones(2, np.bool_)
@@ -827,7 +836,7 @@ def _best(counts, D2, tol, min_count: int, limit: int):
 def _top_assignments(counts, D2, tol2, min_count, limit):
     """The ``limit`` hypotheses with the most LEDs (a stable order), those with at least
     ``min_count``, and their assignments (T, N) (see :func:`_best`)."""
-    order = np.argsort(-counts, kind="mergesort")[:limit]
+    order = np.argsort(-counts.astype(np.float64), kind="mergesort")[:limit]  # see _line_sets
     top = order[counts[order] >= min_count]
     M, N = D2.shape[0], D2.shape[2]
     assign = np.full((len(top), N), -1, np.intp)
@@ -854,7 +863,7 @@ def _top_assignments(counts, D2, tol2, min_count, limit):
             for j in range(N):
                 for s in range(M):
                     Dt[j, s] = D2[s, k, j]
-            assign[t] = _greedy(Dt, tol2)
+            _set_row(assign, t, _greedy(Dt, tol2))
     return top, assign
 
 

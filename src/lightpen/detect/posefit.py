@@ -83,6 +83,27 @@ def _rotation(w):
 
 
 @jit
+def _mat3_vec(A, x):
+    """A x for a 3 x 3 matrix (written out: numba's ``@`` goes through BLAS with shape checks
+    whose error messages cost seconds of compilation on a fresh install; so does an array
+    assignment's)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2]
+    return out
+
+
+@jit
+def _mat3_mat3(A, B):
+    """A B for 3 x 3 matrices (written out, as :func:`_mat3_vec`)."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return out
+
+
+@jit
 def _residuals(Xc, xn, R, tv, r, J):
     """Residuals r (2K,) of the pose (R, tv) on the centred points Xc and their Jacobian J
     (2K, 6) for a small rotation w (R -> exp([w]x) R) and a translation step, written in
@@ -155,7 +176,7 @@ def _refine(X, xn, R, t, max_iter, tol):
             c[j] += X[i, j]
     c /= K
     Xc = X - c
-    tv = t + R @ c
+    tv = t + _mat3_vec(R, c)
     R = R.copy()
     r = np.empty(2 * K)
     J = np.empty((2 * K, 6))
@@ -185,7 +206,9 @@ def _refine(X, xn, R, t, max_iter, tol):
                     JTJ[a, b] = acc
                     JTJ[b, a] = acc
             fresh = False
-        M[:, :] = JTJ
+        for a in range(6):  # M = JTJ (a loop, not an array assignment: see _mat3_vec)
+            for b in range(6):
+                M[a, b] = JTJ[a, b]
         if lam != 0.0:
             for a in range(6):
                 M[a, a] *= 1.0 + lam
@@ -202,12 +225,12 @@ def _refine(X, xn, R, t, max_iter, tol):
             if move <= 100.0 * tol:
                 # So small a step lands on the minimum to second order in its size (1e-12 for
                 # 1e-6): taken without evaluating it, its cost the linear model's.
-                R = _rotation(step[:3]) @ R
+                R = _mat3_mat3(_rotation(step[:3]), R)
                 tv = tv + step[3:]
                 cost = max(cost - (g * step).sum(), 0.0)
                 break
         if ok:
-            Rn = _rotation(step[:3]) @ R
+            Rn = _mat3_mat3(_rotation(step[:3]), R)
             tn = tv + step[3:]
             cost2 = _residuals(Xc, xn, Rn, tn, r2, J2)
             if cost2 <= cost:  # False for NaN and inf
@@ -223,7 +246,7 @@ def _refine(X, xn, R, t, max_iter, tol):
         if lam > 1e8:
             break  # no step lowers the cost: at the minimum (to rounding)
         lam = 1e-3 if lam == 0.0 else 10.0 * lam
-    t_out = tv - R @ c
+    t_out = tv - _mat3_vec(R, c)
     for i in range(K):
         if not X[i, 0] * R[2, 0] + X[i, 1] * R[2, 1] + X[i, 2] * R[2, 2] + t_out[2] > 0.0:
             return R, t_out, cost, False

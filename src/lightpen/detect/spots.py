@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import FrameRejected
 from ._jit import jit
-from .centroid import fit_discs, fit_gauss, grow_rows, spot_moments
+from .centroid import fit_discs, fit_gauss, grow_rows, short_median, spot_moments
 from .options import DetectOptions
 
 __all__ = [
@@ -211,22 +211,6 @@ def background_stats(image: np.ndarray, options: DetectOptions) -> BackgroundSta
 _CHOLESKY_EPS = float(np.finfo(np.float64).eps)  # OpenCV's Cholesky fails below this pivot
 
 
-@jit
-def _short_median(values):
-    """Median of a short array (a hundred values or so) by insertion sort of a copy: numba's
-    selection and sort slow down many times on the many equal values of 8-bit tiles."""
-    v = values.copy()
-    for i in range(1, len(v)):
-        x = v[i]
-        j = i - 1
-        while j >= 0 and v[j] > x:
-            v[j + 1] = v[j]
-            j -= 1
-        v[j + 1] = x
-    n = len(v)
-    return 0.5 * (v[(n - 1) // 2] + v[n // 2])
-
-
 def _median(values: np.ndarray) -> float:
     """Median of a 1D float64 array, partitioned in place (NumPy's selection keeps its speed on
     many equal values; callers pass a temporary)."""
@@ -255,16 +239,16 @@ def _background_fit(sample, design, xs, ys, ty, tx, by, bx):
                 for b in range(bx):
                     buf[k] = sample[i * by + a, j * bx + b]
                     k += 1
-            med[i * tx + j] = _short_median(buf)
+            med[i * tx + j] = short_median(buf)
     coef = np.zeros(3)
-    coef[0] = _short_median(med)  # start flat, at the median tile
+    coef[0] = short_median(med)  # start flat, at the median tile
     kept = np.zeros(nt, np.bool_)
     r = np.empty(nt)
     for it in range(3):
         for t in range(nt):
             r[t] = med[t] - (design[t, 0] * coef[0] + design[t, 1] * coef[1]
                              + design[t, 2] * coef[2])  # fmt: skip
-        spread = 1.4826 * _short_median(np.abs(r - _short_median(r)))
+        spread = 1.4826 * short_median(np.abs(r - short_median(r)))
         keep = np.abs(r) <= max(3.0 * spread, 1.0)
         if keep.sum() < 3 or (it > 0 and (keep == kept).all()):
             break  # too few tiles left, or the same tiles as the last fit: converged
@@ -574,11 +558,23 @@ def find_spots(
     )
 
 
-@jit
 def _component_boxes(labels, n, weights):
     """Box (x, y, w, h) and pixel count (the sum of ``weights`` (h, w) over its pixels if
     ``weights`` is not None) of the components 1 .. n - 1 of a label image (h, w), shape
-    (n, 5) (row 0 unused): one pass, instead of two OpenCV calls and a mask per component."""
+    (n, 5) (row 0 unused): one pass, instead of two OpenCV calls and a mask per component.
+    Both uses share one compiled function (:func:`_component_boxes_weighted`)."""
+    if weights is None:
+        return _component_boxes_weighted(labels, n, _NO_WEIGHTS, False)
+    return _component_boxes_weighted(labels, n, weights, True)
+
+
+_NO_WEIGHTS = np.zeros((1, 1), np.int64)
+
+
+@jit
+def _component_boxes_weighted(labels, n, weights, weighted):
+    """:func:`_component_boxes`, compiled once: ``weights`` (h, w) int64 is read only if
+    ``weighted``."""
     out = np.zeros((n, 5), np.int64)
     out[:, 0], out[:, 1] = labels.shape[1], labels.shape[0]
     out[:, 2], out[:, 3] = -1, -1
@@ -590,12 +586,13 @@ def _component_boxes(labels, n, weights):
                 out[j, 1] = min(out[j, 1], y)
                 out[j, 2] = max(out[j, 2], x)
                 out[j, 3] = max(out[j, 3], y)
-                if weights is None:
-                    out[j, 4] += 1
-                else:
+                if weighted:
                     out[j, 4] += weights[y, x]
-    out[:, 2] += 1 - out[:, 0]
-    out[:, 3] += 1 - out[:, 1]
+                else:
+                    out[j, 4] += 1
+    for j in range(n):  # (a loop, not an array assignment: see hypotheses._set_row)
+        out[j, 2] += 1 - out[j, 0]
+        out[j, 3] += 1 - out[j, 1]
     return out
 
 
