@@ -30,29 +30,43 @@ def test_jit_compiles_without_a_cache_folder(monkeypatch):
     assert g(np.ones(3)) == np.inf
 
 
+_ONE_FRAME = """
+import importlib, numba
+from lightpen.detect import DetectOptions, detect_frame
+from lightpen.simulate.render import RenderOptions, render_session
+from tests.render_scenes import small_session
+
+s = small_session(seed=5)
+(_, image, _), *_ = render_session(s, RenderOptions(), rng=6)
+for options in (DetectOptions(), DetectOptions(centring="disc")):
+    assert detect_frame(image, s.spec.target, s.spec.camera, options).ok
+for name in ("spots", "hypotheses", "posefit", "centroid"):
+    module = importlib.import_module(f"lightpen.detect.{name}")
+    for attr, f in vars(module).items():
+        if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) > 1:
+            print(f"{name}.{attr}: {f.signatures}")
+"""
+
+
 def test_one_compiled_version_of_each_loop_serves_a_frame():
     # numba compiles a function once per combination of argument types; each combination costs
     # seconds on a fresh install. A frame detected and identified (both centrings, 8-bit) must
-    # use one version of every compiled loop of detection, and the short median must give the
-    # middle order statistics exactly (it replaced a sort to spare that sort's compilation).
-    import importlib
+    # use one version of every compiled loop of detection: counted in a fresh process (this
+    # one's other tests call them with other pixel types too).
+    import os
+    import subprocess
+    import sys
 
-    from lightpen.detect import DetectOptions, detect_frame
-    from lightpen.simulate.render import RenderOptions, render_session
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = subprocess.run([sys.executable, "-c", _ONE_FRAME], capture_output=True, text=True,
+                         cwd=root, timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout == ""
 
-    from .render_scenes import small_session
 
-    s = small_session(seed=5)
-    (_, image, _), *_ = render_session(s, RenderOptions(), rng=6)
-    for options in (DetectOptions(), DetectOptions(centring="disc")):
-        assert detect_frame(image, s.spec.target, s.spec.camera, options).ok
-    several = {}
-    for name in ("spots", "hypotheses", "posefit", "centroid"):
-        module = importlib.import_module(f"lightpen.detect.{name}")
-        for attr, f in vars(module).items():
-            if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) > 1:
-                several[f"{name}.{attr}"] = f.signatures
-    assert several == {}
+def test_short_median_is_the_median():
+    # It replaced a sort (to spare that sort's compilation): the middle order statistics,
+    # exactly, also on the many equal values of 8-bit pixels.
     from lightpen.detect.centroid import short_median
 
     rng = np.random.default_rng(0)

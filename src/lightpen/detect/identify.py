@@ -136,7 +136,7 @@ class _Geometry:
         """Spots ``P`` (M, 2), raw pixels (M >= 1), in identification coordinates: the
         camera's normalized image coordinates (:meth:`lightpen.camera.Camera.normalize`, its
         formula without distortion written out here: a frame's identification is a few hundred
-        microseconds, of which the general method's checks took 20), or ``P`` itself."""
+        microseconds, of which the general method's checks took about 10), or ``P`` itself."""
         if self.camera is None:
             return P
         if self._distorted:
