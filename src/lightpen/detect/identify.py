@@ -249,7 +249,7 @@ def _ippe(obj, xn, refine: bool = False) -> list[Pose]:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, _K, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
         return []
-    out = []
+    out: list[Pose] = []
     for rv, tv in zip(rvecs, tvecs):  # solvePnPGeneric sorts by reprojection error
         R, t = cv2.Rodrigues(rv)[0], tv.ravel()
         if refine and not out:

@@ -106,8 +106,7 @@ def draw_overlay(
             cv2.putText(out, label, (c[0] + r + 2, c[1] - r), font, 1.4 * fs, colour,
                         th + 1, cv2.LINE_8)  # fmt: skip
     pose = ident.pose
-    pose = pose if camera is not None else None
-    if pose is not None:
+    if pose is not None and camera is not None:
         pred = camera.project(pose.apply(target.leds))
         for i, (u, v) in enumerate(pred.tolist()):
             if not (np.isfinite(u) and np.isfinite(v)):

@@ -21,7 +21,7 @@ from ..errors import FrameRejected, InputError
 from ..model.led_image import perspective_offsets
 from ..observations import Frame
 from ..target import Target
-from .identify import Identification, identify
+from .identify import Identification, Pose, identify
 from .images import expand_paths, frame_name, read_frame_image
 from .options import DetectOptions
 from .overlay import OverlayWriter
@@ -161,7 +161,7 @@ class FrameDetector:
         self._last: np.ndarray | None = None
         self._prev: np.ndarray | None = None
         self._streak = False
-        self._pose = None
+        self._pose: Pose | None = None
         self._stats: BackgroundStats | None = None
         self._radius = 0.0
 
@@ -182,7 +182,9 @@ class FrameDetector:
             if bad:
                 self._streak = False
                 return _rejected(self.target.n_leds, bad)
-            result = self._tracked(image, seed if seed is not None else self._predicted())
+            # (tracking needs a last frame: _predicted is then that frame at least)
+            predicted = seed if seed is not None else self._predicted()
+            result = None if predicted is None else self._tracked(image, predicted)
             if result is None:
                 seed = None  # the tracked seed failed: search the frame afresh
         if result is None or not result.ok:
@@ -193,11 +195,13 @@ class FrameDetector:
             self._last = result.points
             self._streak = True
             self._pose = result.identification.pose
-            if not result.tracked:
-                self._stats = result.spots.stats
-            idx = result.identification.index
-            areas = result.spots.area[idx[idx >= 0]]
-            self._radius = float(np.sqrt(areas.max() / np.pi)) if len(areas) else 0.0
+            spots = result.spots
+            if spots is not None:  # (an identified frame has its spots)
+                if not result.tracked:
+                    self._stats = spots.stats
+                idx = result.identification.index
+                areas = spots.area[idx[idx >= 0]]
+                self._radius = float(np.sqrt(areas.max() / np.pi)) if len(areas) else 0.0
         else:
             self._streak = False
         return result
@@ -270,7 +274,8 @@ def detect_images(
         raise InputError("no image files found" + (f" ({detail})" if detail else ""), where)
     detector = FrameDetector(target, camera, options)
     draw = OverlayWriter(overlay, target, camera) if overlay else None
-    frames, names = [], {}
+    frames: list[Frame] = []
+    names: dict[str, str] = {}
     for k, path in enumerate(files):
         name = frame_name(path)
         if name in names:
@@ -292,7 +297,7 @@ def detect_images(
                         Frame(name, result.points.copy(), group, n_poses if n_poses > 1 else None)
                     )
                 else:
-                    rejected[name] = result.reason
+                    rejected[name] = result.reason or "not identified"
         if progress is not None:
             progress(k + 1, len(files))
     return frames, rejected

@@ -305,7 +305,7 @@ _BAND = 8  # scanned rows per band of the full-frame search
 
 def candidate_windows(
     image: np.ndarray, threshold: float, options: DetectOptions
-) -> list[tuple[int, int, int, int]]:
+) -> list[tuple[int, ...]]:
     """Windows (x0, y0, x1, y1) around groups of bright pixels (see the module notes).
 
     The search reads every ``scan_rows``-th row; in bands of 8 such rows it keeps the maximum
@@ -334,7 +334,7 @@ def candidate_windows(
         return []
     limit = options.max_bright_fraction * view.size
     if n_hits_all * _BAND > limit:  # possibly over-exposed: count the bright pixels
-        n_bright = cv2.countNonZero(cv2.compare(view, T, cv2.CMP_GT))
+        n_bright = cv2.countNonZero(_above(view, T))
         if n_bright > limit:
             raise FrameRejected(
                 f"over-exposed: {100 * n_bright / view.size:.1f} % of the frame is above the "
@@ -450,7 +450,13 @@ def _any_overlap(boxes: list) -> bool:
     return False
 
 
-def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
+def _above(image: np.ndarray, threshold) -> np.ndarray:
+    """255 where ``image`` > ``threshold`` (a scalar), else 0: OpenCV's compare, which takes a
+    scalar second operand though its type stubs say an array."""
+    return cv2.compare(image, threshold, cv2.CMP_GT)  # type: ignore[call-overload]
+
+
+def _merge_windows(search, W: int, H: int) -> list[tuple[int, ...]]:
     """Clip windows to the frame and merge overlapping ones (each pixel is then labelled once)."""
     boxes = _clip_windows(search, W, H)
     if len(boxes) < 2:
@@ -461,7 +467,7 @@ def _merge_windows(search, W: int, H: int) -> list[tuple[int, int, int, int]]:
     merged = True
     while merged:
         merged = False
-        out = []
+        out: list[list[int]] = []
         for b in boxes:
             for m in out:
                 if b[0] < m[2] and m[0] < b[2] and b[1] < m[3] and m[1] < b[3]:
@@ -519,7 +525,7 @@ def find_spots(
         pad = int(np.ceil(options.margin_px)) + 2
         boxes = []
         for x0, y0, x1, y1 in _clip_windows(search, W, H):
-            bx, by, bw, bh = cv2.boundingRect(cv2.compare(image[y0:y1, x0:x1], T, cv2.CMP_GT))
+            bx, by, bw, bh = cv2.boundingRect(_above(image[y0:y1, x0:x1], T))
             if bw:
                 boxes.append(
                     (
@@ -652,7 +658,7 @@ def _window_spots(
     fit = options.centring != "centroid"
     for x0, y0, x1, y1 in boxes:
         sub = image[y0:y1, x0:x1]
-        mask = cv2.compare(sub, T, cv2.CMP_GT)
+        mask = _above(sub, T)
         # Grana's block-based labelling, without OpenCV's statistics (on small windows they
         # cost more than the labelling).
         n, lab = cv2.connectedComponentsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
@@ -739,9 +745,8 @@ def _fitted(fits: list, stats: BackgroundStats, options):
     """Centres (frame pixels) of the spot model fitted to each spot of ``fits`` (patch, spot
     pixels, centroid x and y, background, second moments, patch corner x and y): (x, y,
     converged)."""
-    patches, spots, xs, ys, bg, moments, ox, oy = zip(*fits)
-    xs, ys, bg, moments = np.array(xs), np.array(ys), np.array(bg), np.array(moments)
-    ox, oy = np.array(ox), np.array(oy)
+    patches, spots, *columns = zip(*fits)
+    xs, ys, bg, moments, ox, oy = (np.array(c) for c in columns)
     K = len(patches)
     sizes = np.array([p.shape for p in patches])
     hmax, wmax = sizes.max(axis=0).tolist()
