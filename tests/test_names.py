@@ -12,6 +12,7 @@ RENAMED = [
     ("lightpen.measuring.frames", "FrameOutcome", "FrameMeasurement"),
     ("lightpen.report", "FrameResiduals", "SessionResiduals"),
     ("lightpen.report.residuals", "FrameResiduals", "SessionResiduals"),
+    ("lightpen.detect", "FrameResult", "FrameDetection"),
 ]
 
 

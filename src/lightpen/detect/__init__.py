@@ -14,7 +14,7 @@ from ..errors import FrameRejected
 from .identify import Identification, identify
 from .images import IMAGE_EXTENSIONS, expand_paths, read_frame_image
 from .options import CENTRING_METHODS, DetectOptions
-from .pipeline import FrameDetector, FrameResult, detect_frame, detect_images
+from .pipeline import FrameDetection, FrameDetector, detect_frame, detect_images
 from .spots import BackgroundStats, Spots, background_stats, find_spots
 
 __all__ = [
@@ -23,7 +23,7 @@ __all__ = [
     "DetectOptions",
     "FrameDetector",
     "FrameRejected",
-    "FrameResult",
+    "FrameDetection",
     "IMAGE_EXTENSIONS",
     "Identification",
     "Spots",
@@ -35,3 +35,18 @@ __all__ = [
     "identify",
     "read_frame_image",
 ]
+
+
+# deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
+_RENAMED = {"FrameResult": "FrameDetection"}
+
+
+def __getattr__(name: str):
+    if name in _RENAMED:
+        import warnings
+
+        warnings.warn(
+            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -70,7 +70,7 @@ def draw_overlay(
     ----------
     image : ndarray of shape (H, W), uint8 or uint16
         The frame detection read.
-    result : lightpen.detect.FrameResult
+    result : lightpen.detect.FrameDetection
     target : Target
     camera : Camera, optional
         Needed to draw the fitted pose's reprojection.

@@ -1,6 +1,6 @@
 """Frames to observations: spots, centres and identities per frame, for one image or many.
 
-* :func:`detect_frame`: one image in memory -> :class:`FrameResult`.
+* :func:`detect_frame`: one image in memory -> :class:`FrameDetection`.
 * :class:`FrameDetector`: the same for a sequence, seeding each frame's identification with the
   LEDs predicted from the last identified frames (and the last pose) and, in tracking mode
   (``DetectOptions(track=True)``), searching only windows around them (falling back to the
@@ -27,11 +27,11 @@ from .options import DetectOptions
 from .overlay import OverlayWriter
 from .spots import BackgroundStats, Spots, find_spots
 
-__all__ = ["FrameResult", "FrameDetector", "detect_frame", "detect_images"]
+__all__ = ["FrameDetection", "FrameDetector", "detect_frame", "detect_images"]
 
 
 @dataclass(frozen=True)
-class FrameResult:
+class FrameDetection:
     """What detection made of one frame.
 
     Parameters
@@ -61,8 +61,8 @@ class FrameResult:
         return self.identification.points
 
 
-def _rejected(n: int, reason: str) -> FrameResult:
-    return FrameResult(Identification(np.full(n, -1), np.full((n, 2), np.nan), reason=reason))
+def _rejected(n: int, reason: str) -> FrameDetection:
+    return FrameDetection(Identification(np.full(n, -1), np.full((n, 2), np.nan), reason=reason))
 
 
 def _check_image(image: np.ndarray, camera: Camera | None) -> str | None:
@@ -85,7 +85,7 @@ def detect_frame(
     options: DetectOptions | None = None,
     seed: np.ndarray | None = None,
     seed_pose=None,
-) -> FrameResult:
+) -> FrameDetection:
     """Find, centre and identify the target's LEDs in one grey image.
 
     Parameters
@@ -117,7 +117,7 @@ def detect_frame(
                 reason=f"{ident.reason} ({border} spot{'s' if border > 1 else ''} cut by or "
                 "too close to the image border dropped)",
             )
-    return FrameResult(_corrected(ident, target, camera, options), spots)
+    return FrameDetection(_corrected(ident, target, camera, options), spots)
 
 
 _BORDER = ("cut by the image border", "too close to the image border")
@@ -172,7 +172,7 @@ class FrameDetector:
         pred = 2.0 * self._last - self._prev
         return np.where(np.isfinite(pred), pred, self._last)
 
-    def __call__(self, image: np.ndarray) -> FrameResult:
+    def __call__(self, image: np.ndarray) -> FrameDetection:
         """Detect one frame of the sequence."""
         opt = self.options
         result = None
@@ -206,7 +206,7 @@ class FrameDetector:
             self._streak = False
         return result
 
-    def _tracked(self, image: np.ndarray, predicted: np.ndarray) -> FrameResult | None:
+    def _tracked(self, image: np.ndarray, predicted: np.ndarray) -> FrameDetection | None:
         opt = self.options
         half = opt.track_radius_px + 2.0 * self._radius + opt.margin_px + 2.0
         centres = predicted[np.all(np.isfinite(predicted), axis=1)]
@@ -218,7 +218,7 @@ class FrameDetector:
         ident = identify(spots.xy, self.target, self.camera, opt, predicted, self._pose, False)
         if not ident.ok:
             return None
-        return FrameResult(_corrected(ident, self.target, self.camera, opt), spots, tracked=True)
+        return FrameDetection(_corrected(ident, self.target, self.camera, opt), spots, tracked=True)
 
 
 def detect_images(

@@ -14,7 +14,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 from ..camera import Camera
-from ..detect import DetectOptions, FrameDetector, FrameResult
+from ..detect import DetectOptions, FrameDetection, FrameDetector
 from ..detect.overlay import OverlayWriter
 from ..errors import DegenerateError
 from ..observations import Frame, frame_problem
@@ -115,13 +115,13 @@ def measure_images(
 
 def measure_source_frame(
     item: SourceFrame, detector: FrameDetector, sigma_px: float | None = None
-) -> tuple[FrameMeasurement, FrameResult | None]:
+) -> tuple[FrameMeasurement, FrameDetection | None]:
     """Detect and measure one frame of a sequence with ``detector`` (its camera and target).
 
     Returns
     -------
     outcome : FrameMeasurement
-    detection : FrameResult or None
+    detection : FrameDetection or None
         What detection made of the frame (spots, identities), for a live display; None for a
         frame without an image.
     """
