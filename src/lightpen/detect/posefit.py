@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from ..model.lm import LAMBDA_FACTOR
 from ._jit import jit
 
 __all__ = ["refine_pose"]
@@ -166,6 +167,17 @@ def _solve6(M, g, out):
     return True
 
 
+# The damping policy of this one compiled loop, named here (lightpen.model.lm holds the policy of
+# the other LM loops, with the same factor). It differs on purpose: an identification's start is
+# IPPE's pose, inside the quadratic basin, so it begins as plain Gauss-Newton (no damping) and
+# goes back to it as soon as damping has shrunk below _LAMBDA_BACK_TO_GN; and it stops on a
+# relative decrease, the identification needing the pose to 1e-4 px, not to round-off.
+_LAMBDA_FIRST = 1e-3  # the first damping, after a Gauss-Newton step that failed
+_LAMBDA_BACK_TO_GN = 1e-5  # damping divided below this: plain Gauss-Newton again
+_LAMBDA_GIVE_UP = 1e8  # a step damped this much that still raises the cost: at the minimum
+_REL_DECREASE = 1e-4  # a step that lowers the cost by less than this share of it is the last
+
+
 @jit
 def _refine(X, xn, R, t, max_iter, tol):
     """:func:`refine_pose`, compiled: (R, t, cost, ok)."""
@@ -234,18 +246,18 @@ def _refine(X, xn, R, t, max_iter, tol):
             tn = tv + step[3:]
             cost2 = _residuals(Xc, xn, Rn, tn, r2, J2)
             if cost2 <= cost:  # False for NaN and inf
-                done = cost - cost2 <= 1e-4 * cost or cost2 <= floor
+                done = cost - cost2 <= _REL_DECREASE * cost or cost2 <= floor
                 R, tv, cost = Rn, tn, cost2
                 r, r2 = r2, r
                 J, J2 = J2, J
-                lam = 0.0 if lam < 1e-5 else lam / 10.0
+                lam = 0.0 if lam < _LAMBDA_BACK_TO_GN else lam / LAMBDA_FACTOR
                 fresh = True
                 if done:
                     break
                 continue
-        if lam > 1e8:
+        if lam > _LAMBDA_GIVE_UP:
             break  # no step lowers the cost: at the minimum (to rounding)
-        lam = 1e-3 if lam == 0.0 else 10.0 * lam
+        lam = _LAMBDA_FIRST if lam == 0.0 else LAMBDA_FACTOR * lam
     t_out = tv - _mat3_vec(R, c)
     for i in range(K):
         if not X[i, 0] * R[2, 0] + X[i, 1] * R[2, 1] + X[i, 2] * R[2, 2] + t_out[2] > 0.0:
