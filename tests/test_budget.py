@@ -59,6 +59,15 @@ def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_
     assert np.std(fitted) < 0.10
 
 
+def test_the_bound_is_at_the_image_noise_not_the_inputs_share(layout_sessions):
+    # The report sets each method's std beside the bound: with inputs declared, the bound is at
+    # the images' own noise (what tip_std is), not at the fitted sigma that holds the layout's
+    # residuals too (that put the bound 1.5-2.5x above the image-noise std).
+    for _, r in layout_sessions[:5]:
+        np.testing.assert_allclose(r.details.crlb_tip_std, r.tip_std, rtol=1e-6)
+        assert r.details.sigma_image_px < 0.9 * r.details.sigma_px
+
+
 def test_no_declared_input_no_budget_beyond_image_noise():
     spec = preset("paper-experiment", rng=1)
     r = calibrate_ml(spec.camera, spec.target, simulate_session(spec, 1).frames)

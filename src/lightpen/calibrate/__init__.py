@@ -207,7 +207,7 @@ def common_bound(camera, target, frames, reference: CalibrationResult | None = N
         return {"crlb_rule": "not evaluated: ml gave no bound"}
     return {
         "crlb_tip_std": np.asarray(d.crlb_tip_std, dtype=np.float64),
-        "crlb_sigma_px": float(d.sigma_px),
+        "crlb_sigma_px": float(d.sigma_image_px),
         "crlb_frames": len(reference.frames_used),
         "crlb_rule": BOUND_RULE,
     }

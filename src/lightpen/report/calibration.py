@@ -116,7 +116,11 @@ def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
         rows.append(["error = tip - truth"] + [fmt_num(v) for v in err] + ["mm"])
         with np.errstate(divide="ignore", invalid="ignore"):
             z = err / np.asarray(result.tip_std)
-        rows.append(["error / std"] + [fmt_num(v, 2) for v in z] + [""])
+            rows.append(["error / std (image noise)"] + [fmt_num(v, 2) for v in z] + [""])
+            if total is not None and len(getattr(result.details, "budget", None) or ()) > 1:
+                # the honest comparison when inputs are declared: the total std
+                z = err / np.asarray(total, dtype=np.float64)
+                rows.append(["error / total std"] + [fmt_num(v, 2) for v in z] + [""])
     blocks = [H.table(["", "x", "y", "z", "unit"], rows, num_cols=(1, 2, 3))]
     blocks += budget_blocks(result.details)
     blocks += layout_blocks(result.details)
@@ -148,7 +152,7 @@ def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
         details.append([label, text, unit])
     if details:
         blocks.append(H.Raw(f"<h3>Details of the {H.esc(result.method)} method</h3>"))
-        blocks.append(H.table(["quantity", "value", "unit"], details, num_cols=(1,)))
+        blocks.append(H.table(["quantity", "value", "unit"], details, "details", num_cols=(1,)))
     return blocks
 
 

@@ -47,6 +47,8 @@ td.num { font-family: ui-monospace, "DejaVu Sans Mono", Menlo, Consolas, monospa
 .bad { color: #a14b00; font-weight: 700; }
 td.na { color: #b3261e; font-weight: 600; text-align: center; }
 table.kv th { width: 15em; }
+table.details td:first-child { min-width: 15em; }
+table.details td.num { white-space: normal; }
 .notice { border-radius: 6px; padding: 10px 16px; margin: 14px 0; }
 .notice h3 { margin: 0 0 6px; font-size: 16px; }
 .notice ul { margin: 0; padding-left: 22px; }

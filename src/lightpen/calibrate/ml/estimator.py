@@ -62,8 +62,9 @@ def calibrate_ml(
     CalibrationResult
         ``method="ml"``; ``details`` holds ``pivot_std``, ``sigma_px`` (fitted), ``dof``,
         ``iterations``, ``converged``, ``crlb_tip_std`` (the bound at the estimate with the fitted
-        sigma), ``frame_rms_px``, ``rejected_points``, ``rotation_spread_deg`` (RMS rotation
-        seen by the target's x, y, z) and the rejection thresholds.
+        image noise, net of the declared inputs), ``frame_rms_px``, ``rejected_points``,
+        ``rotation_spread_deg`` (RMS rotation seen by the target's x, y, z) and the rejection
+        thresholds.
 
     Raises
     ------
@@ -300,6 +301,7 @@ def _result(camera, target, fit: MLFit, opt: MLOptions) -> CalibrationResult:
         warnings.append(budget_warning)
     if f_noise != 1.0:  # tip_std is the image-noise part: net of the declared inputs
         tip_cov = tip_cov * f_noise
+        bound = bound * f_noise  # the bound too: the images' own noise, not the inputs' share
         tip_std = np.sqrt(np.diag(tip_cov))
     details = MLDetails(
         pivot_std=pivot_std,
