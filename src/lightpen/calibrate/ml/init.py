@@ -211,9 +211,9 @@ def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOpt
     Far from the camera, a set of near-frontal frames can flip together: each one's other
     solution, the pivot moved to suit them, is a second minimum of the joint cost, which a
     frame-by-frame retry (:func:`_choose_flips`) cannot leave since one frame flipped alone
-    fits worse. Measured on the paper's experiment at 1900 mm with its layout 0.02 mm off, 1 %
-    of the fits stopped in it, 4-6 std from the truth, with a cost 9 sigma^2 above the other
-    minimum. The alternative starts from the ambiguous frames' other solutions, the others'
+    fits worse (tests/test_ml.py holds a seeded session of the paper's experiment at 1900 mm,
+    its layout 0.02 mm off, that stopped there: 9 sigma^2 above the other minimum, x 6.4 std
+    off). The alternative starts from the ambiguous frames' other solutions, the others'
     fitted rotations and their pivot, is followed for a few iterations, and replaces the fit if
     its cost (the same loss) is then lower; the caller refits. Returns True if it did.
     """
