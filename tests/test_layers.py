@@ -21,6 +21,7 @@ BASE = {
     "observations",
     "pose",
     "protocol",
+    "renamed",
 }
 # Package (or top-level module) -> the lightpen packages and modules it may import.
 ALLOWED = {

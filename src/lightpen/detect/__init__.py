@@ -11,6 +11,7 @@ what detection found).
 """
 
 from ..errors import FrameRejected
+from ..renamed import renamed_attributes
 from .identify import Identification, identify
 from .images import IMAGE_EXTENSIONS, expand_paths, read_frame_image
 from .options import CENTRING_METHODS, DetectOptions
@@ -38,15 +39,4 @@ __all__ = [
 
 
 # deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
-_RENAMED = {"FrameResult": "FrameDetection"}
-
-
-def __getattr__(name: str):
-    if name in _RENAMED:
-        import warnings
-
-        warnings.warn(
-            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
-        )
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = renamed_attributes(__name__, globals(), {"FrameResult": "FrameDetection"})

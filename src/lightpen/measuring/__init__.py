@@ -11,8 +11,7 @@ cameras), :mod:`~lightpen.measuring.frames` (detection and the tip per frame),
 touching known points are the simulator's (:mod:`lightpen.simulate.touches`).
 """
 
-import warnings
-
+from ..renamed import renamed_attributes
 from .calibration import load_tip_covariance
 from .frames import (
     FrameMeasurement,
@@ -75,13 +74,4 @@ __all__ = [
 
 
 # deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
-_RENAMED = {"FrameOutcome": "FrameMeasurement"}
-
-
-def __getattr__(name: str):
-    if name in _RENAMED:
-        warnings.warn(
-            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
-        )
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = renamed_attributes(__name__, globals(), {"FrameOutcome": "FrameMeasurement"})

@@ -9,7 +9,6 @@ does the same from already detected LED points (an observations file). Both yiel
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -18,6 +17,7 @@ from ..detect import DetectOptions, FrameDetection, FrameDetector
 from ..detect.overlay import OverlayWriter
 from ..errors import DegenerateError
 from ..observations import Frame, frame_problem
+from ..renamed import renamed_attributes
 from ..target import Target
 from .sources import SourceFrame
 from .tip import TipMeasurement, tip_in_camera
@@ -146,13 +146,4 @@ def measure_observations(
 
 
 # deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
-_RENAMED = {"FrameOutcome": "FrameMeasurement"}
-
-
-def __getattr__(name: str):
-    if name in _RENAMED:
-        warnings.warn(
-            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
-        )
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = renamed_attributes(__name__, globals(), {"FrameOutcome": "FrameMeasurement"})

@@ -6,8 +6,7 @@ calibration; ``write_calibration_report(path, ...)`` writes it atomically.
 measuring run (``write_measurement_report(path, ...)`` writes it).
 """
 
-import warnings
-
+from ..renamed import renamed_attributes
 from .calibration import calibration_report, write_calibration_report
 from .measurement import RunInfo, measurement_report, write_measurement_report
 from .residuals import FrameFit, SessionResiduals, frame_angles_deg, frame_residuals
@@ -26,13 +25,4 @@ __all__ = [
 
 
 # deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
-_RENAMED = {"FrameResiduals": "SessionResiduals"}
-
-
-def __getattr__(name: str):
-    if name in _RENAMED:
-        warnings.warn(
-            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
-        )
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = renamed_attributes(__name__, globals(), {"FrameResiduals": "SessionResiduals"})

@@ -21,7 +21,6 @@ mirror solutions); the one that reprojects best is kept.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +30,7 @@ from ..camera import Camera
 from ..model.bundle import refine_frames
 from ..observations import Frame
 from ..pose import MIN_LEDS, pnp_candidates
+from ..renamed import renamed_attributes
 from ..target import Target
 
 __all__ = ["FrameFit", "SessionResiduals", "frame_residuals", "frame_angles_deg"]
@@ -244,13 +244,4 @@ def frame_angles_deg(rotations: np.ndarray) -> dict:
 
 
 # deprecated names, kept as aliases (the frame types' glossary: README, "Layout")
-_RENAMED = {"FrameResiduals": "SessionResiduals"}
-
-
-def __getattr__(name: str):
-    if name in _RENAMED:
-        warnings.warn(
-            f"{__name__}.{name} is now {_RENAMED[name]}", DeprecationWarning, stacklevel=2
-        )
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = renamed_attributes(__name__, globals(), {"FrameResiduals": "SessionResiduals"})
