@@ -120,10 +120,7 @@ class Distance:
     @classmethod
     def from_json(cls, doc: dict, source: str | None = None) -> Distance:
         """The distance a ``lightpen features ... distance --out`` document holds."""
-        result = feature_from_json(doc, source)
-        if not isinstance(result, cls):
-            raise InputError(f"a {_kind(result)}, not a distance", source)
-        return result
+        return _feature_of(cls, doc, source, "distance")
 
     @classmethod
     def load(cls, path) -> Distance:
@@ -166,11 +163,7 @@ class Fit:
     def from_json(cls, doc: dict, source: str | None = None) -> Fit:
         """The fit a ``lightpen features --out`` document holds: ``Fit.from_json`` gives any
         fitted feature, ``CircleFit.from_json`` (and so on) only that one."""
-        result = feature_from_json(doc, source)
-        if not isinstance(result, cls):
-            want = "fitted feature" if cls is Fit else _KINDS[cls]
-            raise InputError(f"a {_kind(result)}, not a {want}", source)
-        return result
+        return _feature_of(cls, doc, source, "fitted feature" if cls is Fit else _KINDS[cls])
 
     @classmethod
     def load(cls, path) -> Fit:
@@ -1095,6 +1088,14 @@ _KINDS: dict = {LineFit: "line", PlaneFit: "plane", CircleFit: "circle", SphereF
 
 def _kind(result) -> str:
     return "distance" if isinstance(result, Distance) else _KINDS[type(result)]
+
+
+def _feature_of(cls, doc, source: str | None, want: str):
+    """The feature ``doc`` holds if it is a ``cls``; else InputError naming what it is."""
+    result = feature_from_json(doc, source)
+    if not isinstance(result, cls):
+        raise InputError(f"a {_kind(result)}, not a {want}", source)
+    return result
 
 
 def feature_from_json(doc, source: str | None = None) -> Distance | Fit:
