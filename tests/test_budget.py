@@ -48,9 +48,9 @@ def test_the_total_std_covers_a_layout_off_its_file(layout_sessions):
 
 
 def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_sessions):
-    # Each session's layout error is one draw of its 30 coordinates: what it adds to that
+    # Each session's layout error is one draw of its 24 coordinates: what it adds to that
     # session's residuals scatters far around its average, and subtracting the average left the
-    # fitted image noise 21 % off session to session (mean 0.96 of the truth). Fitted from the
+    # fitted image noise 70 % off session to session (this test on that code). Fitted from the
     # residuals outside the layout's subspace, it scatters as a std of ~250 degrees of freedom
     # does, 1 / sqrt(2 * 250) = 4.5 %: 10 % is twice that, with the 40 sessions' sampling error.
     true_px = layout_sessions[0][0].spec.pixel_noise
@@ -62,7 +62,8 @@ def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_
 def test_the_bound_is_at_the_image_noise_not_the_inputs_share(layout_sessions):
     # The report sets each method's std beside the bound: with inputs declared, the bound is at
     # the images' own noise (what tip_std is), not at the fitted sigma that holds the layout's
-    # residuals too (that put the bound 1.5-2.5x above the image-noise std).
+    # residuals too (that put the bound 2.3x above the image-noise std on a `simulate
+    # --realistic` session).
     for _, r in layout_sessions[:5]:
         np.testing.assert_allclose(r.details.crlb_tip_std, r.tip_std, rtol=1e-6)
         assert r.details.sigma_image_px < 0.9 * r.details.sigma_px

@@ -325,5 +325,5 @@ def test_frames_that_flip_together_reach_the_lower_minimum():
     # the fit is the minimum the truth's start finds (before: 0.22 px^2, 9 sigma^2, above it)
     assert ssr(fit.st) <= ssr(from_truth) * (1 + 1e-9)
     r = calibrate_ml(spec.camera, target, s.frames)
-    # and its x within 3 of its total std (before: -0.30 mm, 6.4 std; now 0.13 mm, 2.5 std)
+    # and its x within 3 of its total std (before: -0.30 mm, far outside it)
     assert abs(r.tip[0] - s.truth.tip[0]) < 3 * r.details.tip_std_total[0]

@@ -18,12 +18,13 @@ sum (the sources are independent).
 
 The image-noise part is fitted from the residuals, which hold what the declared inputs cause
 too. A systematic input (the layout, the intrinsics) is one draw shared by every frame: what it
-adds to one session's residuals is far from its average (a session's 30 LED coordinates are a
-sample of 30), so subtracting the average leaves the image noise over- or underestimated session
-by session. The residuals it can cause span a known subspace, the columns of (I - H) J_b, so the
-image noise is fitted from the residuals orthogonal to it instead, with the degrees of freedom
-that leaves: unbiased whatever this session's layout error is. The pivot play, new in every
-frame, averages out over the frames and is subtracted on average.
+adds to one session's residuals is far from its average (the paper's bar has 24 LED
+coordinates: one sample of 24), so subtracting the average leaves the image noise over- or
+underestimated session by session. The residuals it can cause span a known subspace, the
+columns of (I - H) J_b, so the image noise is fitted from the residuals orthogonal to it
+instead, with the degrees of freedom that leaves: unbiased whatever this session's layout error
+is. The pivot play, new in every frame, averages out over the frames and is subtracted on
+average.
 """
 
 from __future__ import annotations

@@ -212,10 +212,11 @@ def _collective_flip(camera: Camera, st: _State, loss: str, c: float, opt: MLOpt
     solution, the pivot moved to suit them, is a second minimum of the joint cost, which a
     frame-by-frame retry (:func:`_choose_flips`) cannot leave since one frame flipped alone
     fits worse (tests/test_ml.py holds a seeded session of the paper's experiment at 1900 mm,
-    its layout 0.02 mm off, that stopped there: 9 sigma^2 above the other minimum, x 6.4 std
-    off). The alternative starts from the ambiguous frames' other solutions, the others'
-    fitted rotations and their pivot, is followed for a few iterations, and replaces the fit if
-    its cost (the same loss) is then lower; the caller refits. Returns True if it did.
+    its layout 0.02 mm off, that stopped there: 9 sigma^2 above the other minimum, its x far
+    outside its 95 % interval). The alternative starts from the ambiguous frames' other
+    solutions, the others' fitted rotations and their pivot, is followed for a few iterations,
+    and replaces the fit if its cost (the same loss) is then lower; the caller refits. Returns
+    True if it did.
     """
     act = np.flatnonzero(st.active)
     amb = _ambiguous_frames(st)
