@@ -373,8 +373,12 @@ def _scan_bands(image, r, threshold, band, cell):
     """Every ``r``-th row of ``image`` in bands of ``band`` such rows: the columns whose
     maximum over a band is above ``threshold`` (an integer, :func:`_threshold_int`), counted
     per (band, cell of ``cell`` columns). Returns the bright cells (nb, nc) uint8 (1: bright),
-    their counts (nb, nc) int64 and the total count. The rows are read once, in memory order;
-    each band's maximum is kept in one row buffer."""
+    their counts (nb, nc) int64 and the total count. The rows are read once; each band's
+    maximum is kept in one row buffer. A band of 8 rows is read side by side, the 8 rows in one
+    loop over the columns: read one after the other, each row (a few kB, less than two pages)
+    ended before the hardware prefetcher had caught up, and the scan of a quarter of the rows
+    cost two thirds of a whole pass; 8 streams at once keep 8 reads in flight (the same maxima,
+    in 0.55-0.6x the time on the benchmark's frames)."""
     H, W = image.shape
     n_rows = (H + r - 1) // r
     nb, nc = (n_rows + band - 1) // band, (W + cell - 1) // cell
@@ -384,13 +388,21 @@ def _scan_bands(image, r, threshold, band, cell):
     total = 0
     for b in range(nb):
         v0, v1 = b * band, min((b + 1) * band, n_rows)
-        first = image[v0 * r]
-        for x in range(W):
-            m[x] = first[x]
-        for v in range(v0 + 1, v1):
-            row = image[v * r]
+        if v1 - v0 == 8:
+            y = v0 * r
+            r0, r1, r2, r3 = image[y], image[y + r], image[y + 2 * r], image[y + 3 * r]
+            r4, r5, r6, r7 = image[y + 4 * r], image[y + 5 * r], image[y + 6 * r], image[y + 7 * r]
             for x in range(W):
-                m[x] = max(m[x], row[x])
+                m[x] = max(max(max(r0[x], r1[x]), max(r2[x], r3[x])),
+                           max(max(r4[x], r5[x]), max(r6[x], r7[x])))  # fmt: skip
+        else:
+            first = image[v0 * r]
+            for x in range(W):
+                m[x] = first[x]
+            for v in range(v0 + 1, v1):
+                row = image[v * r]
+                for x in range(W):
+                    m[x] = max(m[x], row[x])
         top = m[0]
         for x in range(W):  # (vectorized: most bands hold no bright pixel)
             top = max(top, m[x])
