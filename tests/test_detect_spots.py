@@ -201,6 +201,34 @@ def test_spot_moments_equal_the_plain_formulas():
     assert n_checked == 8
 
 
+def test_spot_moments_over_spots_of_several_runs_per_row():
+    # Rings and a U, their grown runs overlapping and nested (a pixel covered by several grown
+    # runs is in the region once), grown by discs of radius 1 to 4: the region is OpenCV's
+    # dilation of the spot, pixel for pixel (the flux over it, exact in double precision: the
+    # pixels are integers and the background a half-integer).
+    rng = np.random.default_rng(4)
+    n_checked = 0
+    for radius in (1, 2, 4):
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2)
+        lo, hi = grow_rows(kernel)
+        for shape in ("ring", "thin ring", "u"):
+            h, w = 40, 44
+            spot = np.zeros((h, w), np.uint8)
+            if shape == "u":
+                spot[8:30, 9:14] = spot[8:30, 28:33] = spot[25:30, 9:33] = 1
+            else:
+                cv2.circle(spot, (w // 2, h // 2), 12, 1, 5 if shape == "ring" else 1)
+            img = (rng.integers(0, 20, (h, w)) + 200 * spot).astype(np.uint8)
+            labels = spot.astype(np.int32)
+            region = cv2.dilate(spot, kernel) > 0
+            ring = np.concatenate([img[0], img[-1], img[1:-1, 0], img[1:-1, -1]])
+            bg = float(np.median(ring))
+            _, _, flux, *_ = spot_moments(img, labels, 1, lo, hi, 255.0)
+            assert flux == (img[region] - bg).sum()
+            n_checked += 1
+    assert n_checked == 9
+
+
 def test_spot_moments_without_flux_are_nan():
     # A spot no brighter than its surroundings has no centre: NaN, not a number.
     img = np.full((9, 9), 50, np.uint8)

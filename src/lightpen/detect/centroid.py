@@ -176,8 +176,11 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
         ring[k + 1] = patch[y, w - 1]
         k += 2
     background = short_median(ring)
-    # The region: each run of the spot's pixels in a row, grown by every row of the element.
-    region = np.zeros((h, w), np.uint8)
+    # The region: each run of the spot's pixels in a row, grown by every row of the element,
+    # marked by its two ends (+1 where a grown run starts, -1 past its end; a pixel is in the
+    # region where the running sum along its row is positive): writing every pixel of every
+    # grown run took 40 % of the time.
+    edges = np.zeros((h, w + 1), np.int32)
     r = (len(grow_lo) - 1) // 2
     peak = 0.0
     n_saturated = 0
@@ -197,14 +200,18 @@ def spot_moments(patch, labels, label, grow_lo, grow_hi, saturation):
             for q in range(len(grow_lo)):
                 yy = y + q - r
                 if 0 <= yy < h:
-                    for xx in range(max(first + grow_lo[q], 0), min(x + grow_hi[q], w)):
-                        region[yy, xx] = 1
+                    a, b = max(first + grow_lo[q], 0), min(x + grow_hi[q], w)
+                    if a < b:
+                        edges[yy, a] += 1
+                        edges[yy, b] -= 1
     # Row sums first, then over the rows: weights w0 and the clipped ones w1.
     s0 = sx = sy = t0 = tx = ty = txx = txy = tyy = 0.0
     for y in range(h):
         a0 = a1 = b0 = b1 = b2 = 0.0
+        cover = 0
         for x in range(w):
-            if region[y, x]:
+            cover += edges[y, x]
+            if cover > 0:
                 w0 = patch[y, x] - background
                 w1 = max(w0, 0.0)
                 a0 += w0

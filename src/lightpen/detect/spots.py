@@ -614,6 +614,35 @@ def _component_boxes_weighted(labels, n, weights, weighted):
     return out
 
 
+@jit
+def _window_table(sub, lab, n, lo, hi, saturation, pad, min_area, max_area):
+    """Boxes (x, y, w, h) and pixel counts (n, 5) of the components 1 .. n - 1 of a window's
+    labels ``lab`` (h, w) (row 0 unused, :func:`_component_boxes`) and (n, 10) the
+    :func:`~lightpen.detect.centroid.spot_moments` of each component of ``min_area`` to
+    ``max_area`` pixels whose patch (its box grown by ``pad``) lies inside the window (NaN for
+    the others, and row 0), grown by ``lo``, ``hi``: one compiled call per window instead of
+    one per spot (each call from Python costs some microseconds to set up, more than the
+    moments of a small spot)."""
+    boxes = _component_boxes_weighted(lab, n, _NO_WEIGHTS, False)
+    wh, ww = lab.shape
+    out = np.full((n, 10), np.nan)
+    for j in range(1, n):
+        bx, by, bw, bh, area = boxes[j, 0], boxes[j, 1], boxes[j, 2], boxes[j, 3], boxes[j, 4]
+        if area < min_area or area > max_area:
+            continue
+        if bx < pad or by < pad or bx + bw + pad > ww or by + bh + pad > wh:
+            continue
+        px, py = bx - pad, by - pad
+        patch = sub[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+        labels = lab[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
+        x, y, flux, cxx, cxy, cyy, elong, peak, nsat, bg = spot_moments(
+            patch, labels, j, lo, hi, saturation
+        )
+        out[j, 0], out[j, 1], out[j, 2], out[j, 3], out[j, 4] = x, y, flux, cxx, cxy
+        out[j, 5], out[j, 6], out[j, 7], out[j, 8], out[j, 9] = cyy, elong, peak, nsat, bg
+    return boxes, out
+
+
 _GROW: dict = {}
 
 
@@ -677,7 +706,9 @@ def _window_spots(
         if n < 2:
             continue
         ww, wh = x1 - x0, y1 - y0
-        for j, (bx, by, bw, bh, area) in enumerate(_component_boxes(lab, n, None).tolist()):
+        comps, moments = _window_table(sub, lab, n, lo, hi, sat, pad, options.min_area,
+                                       options.max_area)  # fmt: skip
+        for j, ((bx, by, bw, bh, area), m) in enumerate(zip(comps.tolist(), moments.tolist())):
             if j == 0:
                 continue
             fx, fy = x0 + bx, y0 + by  # the component's box in the frame
@@ -711,9 +742,7 @@ def _window_spots(
             px, py = bx - pad, by - pad
             patch = sub[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
             labels = lab[py : py + bh + 2 * pad, px : px + bw + 2 * pad]
-            x, y, flux, cxx, cxy, cyy, elong, peak, nsat, bg = spot_moments(
-                patch, labels, j, lo, hi, sat
-            )
+            x, y, flux, cxx, cxy, cyy, elong, peak, nsat, bg = m  # (spot_moments of the patch)
             if elong > _SPLIT_ELONGATION and flux > 0:
                 parts = _split_merged(patch, labels, j, peak, bg, options.min_area)
                 if parts is not None:
