@@ -596,3 +596,42 @@ def test_compiled_greedy_assignment_equals_the_plain_rule():
                 want[i] = j
                 used.add(j)
         np.testing.assert_array_equal(greedy_assign(pred, Q, tol), want)
+
+
+def test_compiled_verification_steps_equal_their_numpy_formulas():
+    # The pose's projection of every LED with its validity (all in front, the side the LEDs
+    # face towards the camera), and the residuals of the assigned LEDs with the largest one
+    # as NumPy's argmax picks it (the first on a tie, a NaN before any number): against the
+    # NumPy steps they replaced, on random poses (some behind the camera or turned away).
+    ident = importlib.import_module("lightpen.detect.identify")
+    rng = np.random.default_rng(13)
+    leds = rng.normal(0.0, 50.0, (8, 3))
+    leds[:, 2] = 0.0
+    n_valid = 0
+    for _ in range(200):
+        R = cv2.Rodrigues(rng.normal(0.0, 1.5, 3))[0]
+        t = np.array([*rng.normal(0.0, 100.0, 2), rng.uniform(-100.0, 2000.0)])
+        P = leds @ R.T + t
+        jac = float(R[:, 2] @ P.sum(axis=0))
+        for facing, code in (("any", 0), ("+z", 1), ("-z", -1)):
+            pred, ok = ident._projected(leds, R, t, code)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                np.testing.assert_allclose(pred, P[:, :2] / P[:, 2:3], rtol=1e-13, atol=1e-13)
+            faces = facing == "any" or (jac < 0 if facing == "+z" else jac > 0)
+            assert ok == bool(P[:, 2].min() > 0 and faces)
+            n_valid += ok
+    assert 0 < n_valid < 600
+    for _ in range(200):
+        Q = rng.integers(0, 4, (6, 2)).astype(float)  # integers: ties are common
+        pred = rng.integers(0, 4, (8, 2)).astype(float)
+        if rng.random() < 0.2:
+            pred[rng.choice(8, int(rng.integers(1, 3)), replace=False), 0] = np.nan
+        assign = rng.integers(-1, 6, 8)
+        idx = (assign >= 0).nonzero()[0]
+        if len(idx) == 0:
+            continue
+        d = pred[idx] - Q[assign[idx]]
+        r2 = (d * d).sum(axis=1)
+        worst, big, total, k = ident._residuals(pred, Q, assign)
+        assert worst == idx[int(r2.argmax())] and k == len(idx)
+        np.testing.assert_equal([big, total], [r2[r2.argmax()], r2.sum()])

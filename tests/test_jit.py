@@ -40,7 +40,7 @@ s = small_session(seed=5)
 (_, image, _), *_ = render_session(s, RenderOptions(), rng=6)
 for options in (DetectOptions(), DetectOptions(centring="disc")):
     assert detect_frame(image, s.spec.target, s.spec.camera, options).ok
-for name in ("spots", "hypotheses", "posefit", "centroid"):
+for name in ("spots", "hypotheses", "posefit", "centroid", "identify"):
     module = importlib.import_module(f"lightpen.detect.{name}")
     for attr, f in vars(module).items():
         if isinstance(f, numba.core.registry.CPUDispatcher) and len(f.signatures) > 1:

@@ -37,6 +37,7 @@ LEDs do not face, LEDs beyond the image border, a reflection beside an LED.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
@@ -46,8 +47,10 @@ import numpy as np
 from ..camera import Camera
 from ..pose import Pose, in_general_position, pnp_candidates
 from ..target import Target
+from ._jit import jit
 from .diagnose import outside_image, symmetry_reason
 from .hypotheses import (
+    _FACING,
     MAX_BASIS_SPOTS,
     bar_hypotheses,
     bar_line_assignments,
@@ -131,6 +134,8 @@ class _Geometry:
         self._bits = np.left_shift(1, np.arange(self.n, dtype=np.int64))
         self.layout = target_layout(target)
         self._distorted = camera is not None and camera.has_distortion
+        self._leds = np.ascontiguousarray(self.leds, dtype=np.float64)
+        self._facing = _FACING[options.facing]
 
     def normalize(self, P: np.ndarray) -> np.ndarray:
         """Spots ``P`` (M, 2), raw pixels (M >= 1), in identification coordinates: the
@@ -203,6 +208,7 @@ class _Geometry:
             if not facing_sign(sign * np.linalg.det(H), self.facing):
                 return None, None
             return p[:, :2] / p[:, 2:3], None
+        poses: Iterable[Pose]
         if not self.planar:
             poses = pnp_candidates(self.leds[idx], pts)
         elif start is not None:
@@ -210,15 +216,57 @@ class _Geometry:
         else:
             poses = _ippe(self._obj[idx], pts, refine)
         for pose in poses:
-            P = self.leds @ pose.R.T + pose.t
-            if P[:, 2].min() > 0 and _faces(float(pose.R[:, 2] @ P.sum(axis=0)), self.facing):
-                return P[:, :2] / P[:, 2:3], pose
+            pred, ok = _projected(
+                self._leds, np.ascontiguousarray(pose.R, dtype=np.float64),
+                np.ascontiguousarray(pose.t, dtype=np.float64).reshape(3), self._facing,
+            )  # fmt: skip
+            if ok:
+                return pred, pose
         return None, None
 
 
-def _faces(jac_det: float, facing: str) -> bool:
-    """:func:`~lightpen.detect.hypotheses.facing_sign` of one number."""
-    return facing == "any" or (jac_det < 0 if facing == "+z" else jac_det > 0)
+@jit
+def _projected(leds, R, t, facing):
+    """The LEDs (N, 3) seen in the pose R (3, 3), t (3,): their normalized image points
+    (N, 2), and whether the pose is valid: every LED in front of the camera and the target
+    seen from the side its LEDs face (``facing``: 0 any, 1 +z, -1 -z; the sign of
+    :func:`~lightpen.detect.hypotheses.facing_sign`'s Jacobian at the LEDs' centroid, r3 . P).
+    Compiled: as NumPy steps on 8 points, half a dozen calls cost more to set up than to
+    run, once per hypothesis verified."""
+    n = leds.shape[0]
+    out = np.empty((n, 2))
+    front = True
+    sx = sy = sz = 0.0
+    for i in range(n):
+        a, b, c = leds[i, 0], leds[i, 1], leds[i, 2]
+        X = R[0, 0] * a + R[0, 1] * b + R[0, 2] * c + t[0]
+        Y = R[1, 0] * a + R[1, 1] * b + R[1, 2] * c + t[1]
+        Z = R[2, 0] * a + R[2, 1] * b + R[2, 2] * c + t[2]
+        front = front and Z > 0
+        sx, sy, sz = sx + X, sy + Y, sz + Z
+        out[i, 0], out[i, 1] = X / Z, Y / Z
+    jac = R[0, 2] * sx + R[1, 2] * sy + R[2, 2] * sz
+    faces = facing == 0 or (jac < 0 if facing > 0 else jac > 0)
+    return out, front and faces
+
+
+@jit
+def _residuals(pred, Q, assign):
+    """Squared residuals of the LEDs assigned (``assign`` (N,) >= 0) between their predictions
+    pred (N, 2) and their spots Q (M, 2): (the LED of the largest, the first one on a tie
+    (NaN counts as largest), that residual, their sum, how many)."""
+    worst, big, total, k = -1, -1.0, 0.0, 0
+    for i in range(len(assign)):
+        j = assign[i]
+        if j < 0:
+            continue
+        dx, dy = pred[i, 0] - Q[j, 0], pred[i, 1] - Q[j, 1]
+        r2 = dx * dx + dy * dy
+        total += r2
+        k += 1
+        if worst < 0 or (big == big and (r2 > big or r2 != r2)):
+            worst, big = i, r2
+    return worst, big, total, k
 
 
 _GEOMETRIES: list = []  # the last few (target, camera, options, key, geometry), newest last
@@ -239,25 +287,24 @@ def _geometry(target: Target, camera: Camera | None, options: DetectOptions) -> 
     return geo
 
 
-def _ippe(obj, xn, refine: bool = False) -> list[Pose]:
+def _ippe(obj, xn, refine: bool = False) -> Iterator[Pose]:
     """IPPE's two solutions for LEDs ``obj`` (K, 1, 3) seen at ``xn`` (K, 2), best first; with
     ``refine`` the best one refined (:func:`lightpen.detect.posefit.refine_pose`). IPPE runs
     in pixel-like units (see :func:`pnp_candidates`). Each pose's ``rms`` is left NaN: the
-    caller measures the residuals it needs."""
+    caller measures the residuals it needs. Made one by one (the second only if the caller
+    asks for it: the first is the one kept but for an invalid first pose)."""
     img = (xn * _SCALE).reshape(-1, 1, 2)
     try:
         _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, _K, None, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
-        return []
-    out: list[Pose] = []
-    for rv, tv in zip(rvecs, tvecs):  # solvePnPGeneric sorts by reprojection error
+        return
+    for k, (rv, tv) in enumerate(zip(rvecs, tvecs)):  # sorted by reprojection error
         R, t = cv2.Rodrigues(rv)[0], tv.ravel()
-        if refine and not out:
+        if refine and k == 0:
             fit = refine_pose(obj.reshape(-1, 3), xn, R, t)
             if fit is not None:
                 R, t = fit[0], fit[1]
-        out.append(Pose(R, t))
-    return out
+        yield Pose(R, t)
 
 
 def _refined(obj, xn, start: Pose) -> list[Pose]:
@@ -320,17 +367,15 @@ def _verify(
         else:
             _, pred, pose = fit
         fit = None
-        d = pred[idx] - Q[assign[idx]]
-        r2 = (d * d).sum(axis=1)
-        worst = int(r2.argmax())
-        if r2[worst] <= geo.max_res * geo.max_res:
-            r = math.sqrt(r2[worst])
-            rms = math.sqrt(float(r2.sum()) / len(r2))
+        worst, r2, total, k = _residuals(pred, Q, assign)
+        if r2 <= geo.max_res * geo.max_res:
+            r = math.sqrt(r2)
+            rms = math.sqrt(total / k)
             if pose is not None:
                 pose = Pose(pose.R, pose.t, rms)
             return _Verified(assign, rms * geo.scale, r * geo.scale, pose)
         assign = assign.copy()
-        assign[idx[worst]] = -1
+        assign[worst] = -1
     return None
 
 
