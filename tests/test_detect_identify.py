@@ -13,7 +13,7 @@ import pytest
 from lightpen.camera import Camera
 from lightpen.detect import DetectOptions, identify
 from lightpen.detect.hypotheses import greedy_assign, target_layout
-from lightpen.detect.posefit import refine_pose
+from lightpen.detect.posefit import ippe_poses, refine_pose
 from lightpen.simulate import PoseSpec, preset, simulate_session
 from lightpen.simulate.spots import detected_spots
 from lightpen.target import Target, builtin_target
@@ -282,6 +282,42 @@ def test_pose_refinement_reaches_opencvs_minimum():
                 assert np.allclose(t1, tv.ravel(), atol=0.05)  # mm, at 1900 mm
     # A start with points behind the camera is refused.
     assert refine_pose(X, xn, np.eye(3), np.array([0.0, 0.0, -100.0])) is None
+
+
+def test_compiled_ippe_gives_opencvs_two_poses():
+    # ippe_poses replaced OpenCV's IPPE (solvePnPGeneric): on the paper's bar (a line of 6
+    # LEDs, two 5 mm off it) and on 6 random plane points, at 800-2500 mm in random
+    # orientations: without noise both poses are OpenCV's to 1e-9 and the first is the true
+    # one (1e-9 in R, 1e-6 mm in t: exact in closed form, to rounding); with 0.05 px of noise
+    # (at 6000 px focal length) the same order and the same poses to 1e-3 (the homographies
+    # are fitted differently, a difference the refinement removes).
+    rng = np.random.default_rng(17)
+    bar = builtin_target().leds
+    K = np.diag([1e4, 1e4, 1.0])
+    n_checked = 0
+    for trial in range(120):
+        R = cv2.Rodrigues(rng.normal(0.0, 0.6, 3))[0]
+        t = np.array([*rng.normal(0.0, 100.0, 2), rng.uniform(800.0, 2500.0)])
+        X = bar if trial % 2 else np.column_stack([rng.uniform(-100, 100, (6, 2)), np.zeros(6)])
+        P = X @ R.T + t
+        if P[:, 2].min() <= 0:
+            continue
+        xn = P[:, :2] / P[:, 2:]
+        Rs, ts, ok = ippe_poses(X, xn)
+        assert ok and np.abs(Rs[0] - R).max() < 1e-9 and np.abs(ts[0] - t).max() < 1e-6
+        for pts, tol in ((xn, 1e-9), (xn + rng.normal(0.0, 0.05 / 6000, xn.shape), 1e-3)):
+            Rs, ts, ok = ippe_poses(X, pts)
+            img = (pts * 1e4).reshape(-1, 1, 2)
+            _, rvs, tvs, _ = cv2.solvePnPGeneric(X.reshape(-1, 1, 3), img, K, None,
+                                                 flags=cv2.SOLVEPNP_IPPE)  # fmt: skip
+            for k in range(2):
+                assert np.abs(Rs[k] - cv2.Rodrigues(rvs[k])[0]).max() < tol
+                assert np.abs(ts[k] - tvs[k].ravel()).max() < tol * 1e3  # mm
+        n_checked += 1
+    assert n_checked > 100
+    # Points on one line determine no homography: refused.
+    line = np.column_stack([np.linspace(0, 100, 5), np.zeros(5), np.zeros(5)])
+    assert not ippe_poses(line, line[:, :2] / 1000 + 0.01)[2]
 
 
 def test_seeding_with_the_last_pose_gives_the_cold_answer():

@@ -61,7 +61,7 @@ from .hypotheses import (
 )
 from .one_off import MIN_BAR_LEDS, bar_lines_3d, rotation_angle_deg, start_poses
 from .options import DetectOptions
-from .posefit import refine_pose
+from .posefit import ippe_poses, refine_pose
 
 __all__ = ["Identification", "identify"]
 
@@ -288,23 +288,15 @@ def _geometry(target: Target, camera: Camera | None, options: DetectOptions) -> 
 
 
 def _ippe(obj, xn, refine: bool = False) -> Iterator[Pose]:
-    """IPPE's two solutions for LEDs ``obj`` (K, 1, 3) seen at ``xn`` (K, 2), best first; with
-    ``refine`` the best one refined (:func:`lightpen.detect.posefit.refine_pose`). IPPE runs
-    in pixel-like units (see :func:`pnp_candidates`). Each pose's ``rms`` is left NaN: the
+    """IPPE's two solutions for LEDs ``obj`` (K, 1, 3) seen at ``xn`` (K, 2), best first
+    (:func:`lightpen.detect.posefit.ippe_poses`); with ``refine`` the best one refined
+    (:func:`lightpen.detect.posefit.refine_pose`). Each pose's ``rms`` is left NaN: the
     caller measures the residuals it needs. Made one by one (the second only if the caller
     asks for it: the first is the one kept but for an invalid first pose)."""
-    img = (xn * _SCALE).reshape(-1, 1, 2)
-    try:
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, _K, None, flags=cv2.SOLVEPNP_IPPE)
-    except cv2.error:
-        return
-    for k, (rv, tv) in enumerate(zip(rvecs, tvecs)):  # sorted by reprojection error
-        R, t = cv2.Rodrigues(rv)[0], tv.ravel()
-        if refine and k == 0:
-            fit = refine_pose(obj.reshape(-1, 3), xn, R, t)
-            if fit is not None:
-                R, t = fit[0], fit[1]
-        yield Pose(R, t)
+    R, t, ok = ippe_poses(obj, xn, refine)
+    if ok:
+        yield Pose(R[0], t[0])
+        yield Pose(R[1], t[1])
 
 
 def _refined(obj, xn, start: Pose) -> list[Pose]:
@@ -313,8 +305,6 @@ def _refined(obj, xn, start: Pose) -> list[Pose]:
     return [] if fit is None else [Pose(fit[0], fit[1])]
 
 
-_SCALE = 1e4
-_K = np.diag([_SCALE, _SCALE, 1.0])
 # A fit of K LEDs checks 2 K image coordinates less the model's degrees of freedom. With 2 (a
 # homography through 5 LEDs), a spot among the many assignments the search tries can land
 # within the residual cap by chance: benchmarks/identify_stress.py gave wrong identities that

@@ -138,11 +138,11 @@ def _residuals(Xc, xn, R, tv, r, J):
 
 @jit
 def _solve6(M, g, out):
-    """Solve M out = g (6 x 6) by Gaussian elimination with partial pivoting; False if M is
-    singular (a zero pivot)."""
+    """Solve M out = g (6 x 6, or n x n for g of n) by Gaussian elimination with partial
+    pivoting; False if M is singular (a zero pivot)."""
     A = M.copy()
     b = g.copy()
-    n = 6
+    n = len(g)
     for k in range(n):
         p = k
         for i in range(k + 1, n):
@@ -263,3 +263,197 @@ def _refine(X, xn, R, t, max_iter, tol):
         if not X[i, 0] * R[2, 0] + X[i, 1] * R[2, 1] + X[i, 2] * R[2, 2] + t_out[2] > 0.0:
             return R, t_out, cost, False
     return R, t_out, cost, True
+
+
+def ippe_poses(X: np.ndarray, xn: np.ndarray, refine: bool = False):
+    """The two poses of planar points seen at ``xn`` by IPPE (Collins and Bartoli,
+    "Infinitesimal Plane-Based Pose Estimation", IJCV 2014), best first.
+
+    Parameters
+    ----------
+    X : ndarray of shape (K, 3)
+        Points in the target frame, on its plane z = 0, K >= 4, not all on one line.
+    xn : ndarray of shape (K, 2)
+        Their undistorted normalized image points.
+    refine : bool
+        The best pose refined (:func:`refine_pose`).
+
+    Returns
+    -------
+    R : ndarray of shape (2, 3, 3)
+    t : ndarray of shape (2, 3)
+        The poses, the one of smaller reprojection error first.
+    ok : bool
+        False if the points determine no homography (then R and t are not poses).
+
+    Notes
+    -----
+    The homography from the plane (points about their centroid) to the image, by linear least
+    squares with its last element 1 on points scaled to unit mean distance (the centroid's
+    image has a finite depth for points in front of the camera); its Jacobian at the centroid
+    gives the two rotations in closed form (the paper's section 4), each rotation's
+    translation is the linear least-squares one. Compiled: OpenCV's ``solvePnPGeneric``
+    (IPPE) took 40-55 us a call here, a fifth of a frame's identification, mostly in setting
+    up its arrays.
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+    xn = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 2)
+    return _ippe(X, xn, bool(refine))
+
+
+@jit
+def _ippe(X, xn, refine):
+    """:func:`ippe_poses`, compiled: (R (2, 3, 3), t (2, 3), ok)."""
+    K = len(X)
+    Rs = np.zeros((2, 3, 3))
+    ts = np.zeros((2, 3))
+    mx = my = ux = uy = 0.0
+    for i in range(K):
+        mx += X[i, 0]
+        my += X[i, 1]
+        ux += xn[i, 0]
+        uy += xn[i, 1]
+    mx, my, ux, uy = mx / K, my / K, ux / K, uy / K
+    so = si = 0.0
+    for i in range(K):
+        so += math.sqrt((X[i, 0] - mx) ** 2 + (X[i, 1] - my) ** 2)
+        si += math.sqrt((xn[i, 0] - ux) ** 2 + (xn[i, 1] - uy) ** 2)
+    if not (so > 0.0 and si > 0.0):
+        return Rs, ts, False
+    so, si = K / so, K / si  # scale to unit mean distance
+    # The homography (h22 = 1) from the scaled plane points to the scaled image points: the
+    # normal equations of its 8 unknowns.
+    M = np.zeros((8, 8))
+    g = np.zeros(8)
+    row = np.zeros(8)
+    for i in range(K):
+        a, b = (X[i, 0] - mx) * so, (X[i, 1] - my) * so
+        u, v = (xn[i, 0] - ux) * si, (xn[i, 1] - uy) * si
+        for e in range(2):
+            for k in range(8):
+                row[k] = 0.0
+            w = u if e == 0 else v
+            row[3 * e], row[3 * e + 1], row[3 * e + 2] = a, b, 1.0
+            row[6], row[7] = -a * w, -b * w
+            for p in range(8):
+                g[p] += row[p] * w
+                for q in range(8):
+                    M[p, q] += row[p] * row[q]
+    h = np.empty(8)
+    if not _solve6(M, g, h):
+        return Rs, ts, False
+    # Back to the centred plane (x so) and the image (/ si, + the image centroid).
+    H = np.empty((3, 3))
+    for j in range(3):
+        f = so if j < 2 else 1.0
+        h0, h1, h2 = h[j], h[3 + j], (h[6 + j] if j < 2 else 1.0)
+        H[0, j] = (h0 / si + ux * h2) * f
+        H[1, j] = (h1 / si + uy * h2) * f
+        H[2, j] = h2 * f
+    # The Jacobian of the homography at the centroid (H22 = 1) and its image v.
+    j00, j01 = H[0, 0] - H[2, 0] * H[0, 2], H[0, 1] - H[2, 1] * H[0, 2]
+    j10, j11 = H[1, 0] - H[2, 0] * H[1, 2], H[1, 1] - H[2, 1] * H[1, 2]
+    v0, v1 = H[0, 2], H[1, 2]
+    # Rv: the rotation taking the optical axis onto the ray through v.
+    Rv = np.eye(3)
+    tn = math.sqrt(v0 * v0 + v1 * v1)
+    if tn > 1e-15:
+        sn = math.sqrt(tn * tn + 1.0)
+        cos_t, sin_t = 1.0 / sn, tn / sn
+        kx, ky = v0 / tn, v1 / tn  # [k]x = [[0, 0, kx], [0, 0, ky], [-kx, -ky, 0]]
+        Rv[0, 0], Rv[0, 1], Rv[0, 2] = (
+            1.0 - (1.0 - cos_t) * kx * kx,
+            -(1.0 - cos_t) * kx * ky,
+            sin_t * kx,
+        )
+        Rv[1, 0], Rv[1, 1], Rv[1, 2] = (
+            -(1.0 - cos_t) * kx * ky,
+            1.0 - (1.0 - cos_t) * ky * ky,
+            sin_t * ky,
+        )
+        Rv[2, 0], Rv[2, 1], Rv[2, 2] = -sin_t * kx, -sin_t * ky, cos_t
+    # B = [I, -v] Rv[:, :2]; A = B^-1 J; gamma its largest singular value.
+    b00, b01 = Rv[0, 0] - v0 * Rv[2, 0], Rv[0, 1] - v0 * Rv[2, 1]
+    b10, b11 = Rv[1, 0] - v1 * Rv[2, 0], Rv[1, 1] - v1 * Rv[2, 1]
+    dt = b00 * b11 - b01 * b10
+    if not abs(dt) > 0.0:
+        return Rs, ts, False
+    i00, i01, i10, i11 = b11 / dt, -b01 / dt, -b10 / dt, b00 / dt
+    a00, a01 = i00 * j00 + i01 * j10, i00 * j01 + i01 * j11
+    a10, a11 = i10 * j00 + i11 * j10, i10 * j01 + i11 * j11
+    p00, p01, p11 = a00 * a00 + a01 * a01, a00 * a10 + a01 * a11, a10 * a10 + a11 * a11
+    gamma = math.sqrt(0.5 * (p00 + p11 + math.sqrt((p00 - p11) ** 2 + 4.0 * p01 * p01)))
+    if not gamma > 0.0:
+        return Rs, ts, False
+    r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
+    # The third row (b0, b1) and column (c0, c1, a) completing the 2 x 2 block to a rotation.
+    h00 = 1.0 - r00 * r00 - r10 * r10
+    h01 = -r00 * r01 - r10 * r11
+    h11 = 1.0 - r01 * r01 - r11 * r11
+    bb0, bb1 = math.sqrt(max(h00, 0.0)), math.sqrt(max(h11, 0.0))
+    if h01 < 0.0:
+        bb1 = -bb1
+    c0 = r10 * bb1 - bb0 * r11
+    c1 = bb0 * r01 - r00 * bb1
+    aa = r00 * r11 - r10 * r01
+    err = np.zeros(2)
+    P = np.empty((3, 3))
+    for s in range(2):
+        sg = 1.0 if s == 0 else -1.0
+        P[0, 0], P[0, 1], P[0, 2] = r00, r01, sg * c0
+        P[1, 0], P[1, 1], P[1, 2] = r10, r11, sg * c1
+        P[2, 0], P[2, 1], P[2, 2] = sg * bb0, sg * bb1, aa
+        R = _mat3_mat3(Rv, P)
+        # Translation of the centred points: linear least squares of x (P z + tz) = P x + tx
+        # and y (P z + tz) = P y + ty.
+        n00 = n11 = float(K)
+        n02 = n12 = n22 = 0.0
+        q0 = q1 = q2 = 0.0
+        for i in range(K):
+            a, b = X[i, 0] - mx, X[i, 1] - my
+            px = R[0, 0] * a + R[0, 1] * b
+            py = R[1, 0] * a + R[1, 1] * b
+            pz = R[2, 0] * a + R[2, 1] * b
+            x, y = xn[i, 0], xn[i, 1]
+            n02 -= x
+            n12 -= y
+            n22 += x * x + y * y
+            e0, e1 = x * pz - px, y * pz - py  # rows (1, 0, -x) and (0, 1, -y)
+            q0 += e0
+            q1 += e1
+            q2 -= x * e0 + y * e1
+        # Solve [[n00, 0, n02], [0, n11, n12], [n02, n12, n22]] t = q (by elimination).
+        d = n22 - n02 * n02 / n00 - n12 * n12 / n11
+        if not abs(d) > 0.0:
+            return Rs, ts, False
+        tz = (q2 - n02 * q0 / n00 - n12 * q1 / n11) / d
+        tx = (q0 - n02 * tz) / n00
+        ty = (q1 - n12 * tz) / n11
+        e = 0.0
+        for i in range(K):
+            a, b = X[i, 0] - mx, X[i, 1] - my
+            zz = R[2, 0] * a + R[2, 1] * b + tz
+            du = (R[0, 0] * a + R[0, 1] * b + tx) / zz - xn[i, 0]
+            dv = (R[1, 0] * a + R[1, 1] * b + ty) / zz - xn[i, 1]
+            e += du * du + dv * dv
+        err[s] = e
+        for p in range(3):
+            for q in range(3):
+                Rs[s, p, q] = R[p, q]
+        # Back to the target's origin: t = t_c - R m.
+        ts[s, 0] = tx - R[0, 0] * mx - R[0, 1] * my
+        ts[s, 1] = ty - R[1, 0] * mx - R[1, 1] * my
+        ts[s, 2] = tz - R[2, 0] * mx - R[2, 1] * my
+    if err[1] < err[0]:  # best first (False for NaN: the order as computed)
+        for p in range(3):
+            ts[0, p], ts[1, p] = ts[1, p], ts[0, p]
+            for q in range(3):
+                Rs[0, p, q], Rs[1, p, q] = Rs[1, p, q], Rs[0, p, q]
+    if refine:
+        R2, t2, _, ok = _refine(X, xn, Rs[0], ts[0], 30, 1e-8)
+        if ok:
+            for p in range(3):
+                ts[0, p] = t2[p]
+                for q in range(3):
+                    Rs[0, p, q] = R2[p, q]
+    return Rs, ts, True
