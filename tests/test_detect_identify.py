@@ -671,3 +671,42 @@ def test_compiled_verification_steps_equal_their_numpy_formulas():
         worst, big, total, k = ident._residuals(pred, Q, assign)
         assert worst == idx[int(r2.argmax())] and k == len(idx)
         np.testing.assert_equal([big, total], [r2[r2.argmax()], r2.sum()])
+
+
+def test_compiled_whole_bar_path_proposes_what_the_general_path_does(monkeypatch):
+    # bar_hypotheses(whole_lines=True) takes one compiled call where every line found is a
+    # whole line of the bar; its hypotheses must be the general path's, in the same order: on
+    # clean frames, frames with distractors (near the bar) and with LEDs occluded (lines the
+    # compiled call hands back), both LED facings. The general path is forced by making the
+    # compiled call hand back every frame.
+    hyp = importlib.import_module("lightpen.detect.hypotheses")
+    ident = importlib.import_module("lightpen.detect.identify")
+    rng = np.random.default_rng(23)
+    s = _scene(rng)
+    cam, tgt = s.spec.camera, s.spec.target
+    geo = ident._geometry(tgt, cam, DetectOptions())
+    general = hyp._whole_bar
+    cases = []
+    for pts in s.truth.points:
+        for occlude, n_distractors in ((0.0, 0), (0.0, 3), (0.15, 2)):
+            Q = cam.normalize(_spots(rng, pts, occlude, n_distractors, cam)[0])
+            for facing in ("+z", "-z"):
+                args = (tgt.leds, geo.layout, Q, geo.line_tol, geo.match_tol, facing, True)
+                cases.append((args, hyp.bar_hypotheses(*args)))
+    assert sum(len(out[0]) > 0 for _, out in cases) > len(cases) // 3
+    n_fast = sum(general(*_whole_bar_args(hyp, args))[0] for args, _ in cases)
+    assert n_fast > len(cases) // 4  # the compiled call answered these itself
+    monkeypatch.setattr(hyp, "_whole_bar", lambda *a: hyp._not_whole(len(tgt.leds)))
+    for args, (hyps, bar, shortcut) in cases:
+        hyps2, bar2, shortcut2 = hyp.bar_hypotheses(*args)
+        assert (bar, shortcut) == (bar2, shortcut2)
+        assert [c for c, _ in hyps] == [c for c, _ in hyps2]
+        assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(hyps, hyps2))
+
+
+def _whole_bar_args(hyp, args):
+    leds, layout, Q, line_tol, match_tol, facing, _ = args
+    tab = hyp._bar_table(leds[:, :2], layout, facing)
+    return (np.ascontiguousarray(Q), float(line_tol), 4, hyp._whole_ratio(layout.s),
+            float(match_tol), tab.general, tab.inverse, tab.det, tab.side1, tab.side2,
+            tab.homogeneous, hyp._FACING[facing], 5, 24)  # fmt: skip

@@ -615,15 +615,17 @@ def _component_boxes_weighted(labels, n, weights, weighted):
 
 
 @jit
-def _window_table(sub, lab, n, lo, hi, saturation, pad, min_area, max_area):
+def _window_table(sub, lab, n, no_weights, lo, hi, saturation, pad, min_area, max_area):
     """Boxes (x, y, w, h) and pixel counts (n, 5) of the components 1 .. n - 1 of a window's
     labels ``lab`` (h, w) (row 0 unused, :func:`_component_boxes`) and (n, 10) the
     :func:`~lightpen.detect.centroid.spot_moments` of each component of ``min_area`` to
     ``max_area`` pixels whose patch (its box grown by ``pad``) lies inside the window (NaN for
     the others, and row 0), grown by ``lo``, ``hi``: one compiled call per window instead of
     one per spot (each call from Python costs some microseconds to set up, more than the
-    moments of a small spot)."""
-    boxes = _component_boxes_weighted(lab, n, _NO_WEIGHTS, False)
+    moments of a small spot). ``no_weights`` is :data:`_NO_WEIGHTS`, passed in: read as a
+    global, it would be a read-only array, another version of
+    :func:`_component_boxes_weighted` to compile."""
+    boxes = _component_boxes_weighted(lab, n, no_weights, n < 0)  # (n < 0: False, not literal)
     wh, ww = lab.shape
     out = np.full((n, 10), np.nan)
     for j in range(1, n):
@@ -706,8 +708,9 @@ def _window_spots(
         if n < 2:
             continue
         ww, wh = x1 - x0, y1 - y0
-        comps, moments = _window_table(sub, lab, n, lo, hi, sat, pad, options.min_area,
-                                       options.max_area)  # fmt: skip
+        comps, moments = _window_table(
+            sub, lab, n, _NO_WEIGHTS, lo, hi, sat, pad, options.min_area, options.max_area
+        )
         for j, ((bx, by, bw, bh, area), m) in enumerate(zip(comps.tolist(), moments.tolist())):
             if j == 0:
                 continue
