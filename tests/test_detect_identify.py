@@ -315,9 +315,24 @@ def test_compiled_ippe_gives_opencvs_two_poses():
                 assert np.abs(ts[k] - tvs[k].ravel()).max() < tol * 1e3  # mm
         n_checked += 1
     assert n_checked > 100
-    # Points on one line determine no homography: refused.
+    # Points on one line, or all but one on a line (the bar's line and one LED off it),
+    # determine no homography: refused, as OpenCV gives no pose for them.
     line = np.column_stack([np.linspace(0, 100, 5), np.zeros(5), np.zeros(5)])
     assert not ippe_poses(line, line[:, :2] / 1000 + 0.01)[2]
+    for X in (bar[[0, 1, 3, 4, 5, 6]], bar[[0, 3, 5, 2]]):
+        P = X @ R.T + t + [0.0, 0.0, 3000.0]
+        xn = P[:, :2] / P[:, 2:] + rng.normal(0.0, 1e-5, (len(X), 2))
+        img = (xn * 1e4).reshape(-1, 1, 2)
+        try:
+            n_cv = len(cv2.solvePnPGeneric(X.reshape(-1, 1, 3), img, K, None,
+                                           flags=cv2.SOLVEPNP_IPPE)[1])  # fmt: skip
+        except cv2.error:
+            n_cv = 0
+        assert n_cv == 0 and not ippe_poses(X, xn)[2]
+    X = bar[[0, 1, 3, 2, 6]]  # two off the line: a homography, the true pose
+    P = X @ R.T + t + [0.0, 0.0, 3000.0]
+    Rs, ts, ok = ippe_poses(X, P[:, :2] / P[:, 2:])
+    assert ok and np.abs(Rs[0] - R).max() < 1e-9
 
 
 def test_seeding_with_the_last_pose_gives_the_cold_answer():

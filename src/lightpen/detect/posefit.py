@@ -272,7 +272,8 @@ def ippe_poses(X: np.ndarray, xn: np.ndarray, refine: bool = False):
     Parameters
     ----------
     X : ndarray of shape (K, 3)
-        Points in the target frame, on its plane z = 0, K >= 4, not all on one line.
+        Points in the target frame, on its plane z = 0, K >= 4, not all but one on a line
+        (they would determine no homography).
     xn : ndarray of shape (K, 2)
         Their undistorted normalized image points.
     refine : bool
@@ -284,7 +285,8 @@ def ippe_poses(X: np.ndarray, xn: np.ndarray, refine: bool = False):
     t : ndarray of shape (2, 3)
         The poses, the one of smaller reprojection error first.
     ok : bool
-        False if the points determine no homography (then R and t are not poses).
+        False if the points determine no homography (all but at most one on a line, or a
+        singular fit; then R and t are not poses), as OpenCV's IPPE gives no pose there.
 
     Notes
     -----
@@ -299,6 +301,24 @@ def ippe_poses(X: np.ndarray, xn: np.ndarray, refine: bool = False):
     X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
     xn = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 2)
     return _ippe(X, xn, bool(refine))
+
+
+@jit
+def _line_and_one(X, extent):
+    """All the plane points X (K, 3) but at most one on one line (to 1e-9 of ``extent``):
+    then they determine no homography (OpenCV's IPPE gives no pose for them either)."""
+    K = len(X)
+    for i in range(K):
+        for j in range(i + 1, K):
+            dx, dy = X[j, 0] - X[i, 0], X[j, 1] - X[i, 1]
+            limit = 1e-9 * extent * math.sqrt(dx * dx + dy * dy)
+            on = 0
+            for k in range(K):
+                if abs(dx * (X[k, 1] - X[i, 1]) - dy * (X[k, 0] - X[i, 0])) <= limit:
+                    on += 1
+            if on >= K - 1:
+                return True
+    return False
 
 
 @jit
@@ -318,7 +338,7 @@ def _ippe(X, xn, refine):
     for i in range(K):
         so += math.sqrt((X[i, 0] - mx) ** 2 + (X[i, 1] - my) ** 2)
         si += math.sqrt((xn[i, 0] - ux) ** 2 + (xn[i, 1] - uy) ** 2)
-    if not (so > 0.0 and si > 0.0):
+    if not (so > 0.0 and si > 0.0) or _line_and_one(X, so / K):
         return Rs, ts, False
     so, si = K / so, K / si  # scale to unit mean distance
     # The homography (h22 = 1) from the scaled plane points to the scaled image points: the
