@@ -275,14 +275,6 @@ def line_maps(
 _WHOLE_RATIOS: dict = {}
 
 
-def _whole_ratio(s: np.ndarray) -> np.ndarray:
-    """The bar's :func:`_ratio_factor` for its first, middle and last LEDs (cached)."""
-    key = s.tobytes()
-    if key not in _WHOLE_RATIOS:
-        _WHOLE_RATIOS[key] = _ratio_factor(s, s[0], s[len(s) // 2], s[-1])
-    return _WHOLE_RATIOS[key]
-
-
 def whole_line(
     Q: np.ndarray, members: np.ndarray, s: np.ndarray, tol: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -297,7 +289,10 @@ def whole_line(
     -------
     (counts, assignments) as :func:`line_maps`, or None if neither order fits.
     """
-    members, fits = _whole_line(Q, members, _whole_ratio(s), float(tol))
+    key = s.tobytes()
+    if key not in _WHOLE_RATIOS:
+        _WHOLE_RATIOS[key] = _ratio_factor(s, s[0], s[len(s) // 2], s[-1])
+    members, fits = _whole_line(Q, members, _WHOLE_RATIOS[key], float(tol))
     if not fits.any():
         return None
     assign = np.array([members, members[::-1]])[fits]
@@ -492,16 +487,6 @@ def bar_hypotheses(
         A whole line was taken.
     """
     xy = leds[:, :2]
-    if whole_lines and len(layout.off) >= 2 and len(Q) >= 4:
-        # The common case in one compiled call: every line found a whole line of the bar.
-        tab = _bar_table(xy, layout, facing)
-        done, top, assign, counts = _whole_bar(
-            np.ascontiguousarray(Q, dtype=np.float64), float(line_tol), 4, _whole_ratio(layout.s),
-            float(match_tol), tab.general, tab.inverse, tab.det, tab.side1, tab.side2,
-            tab.homogeneous, _FACING[facing], 5, 24,
-        )  # fmt: skip
-        if done:
-            return _unique(top, assign, counts), len(layout.s), True
     maps, shortcut = [], False
     for members in line_sets(Q, line_tol, 4)[:6]:
         whole = None
@@ -575,7 +560,9 @@ def _line_sets(Q, tol, min_count):
     order = np.argsort(-counts.astype(np.float64), kind="mergesort")
     refit = np.zeros((n_pairs, m), np.bool_)
     out = np.zeros((n_pairs, m), np.bool_)
-    n_refit = n_out = 0
+    # (Counters that start as the literal 0 got _has_row and _set_row compiled twice on a
+    # fresh install, for the literal and for int64.)
+    n_refit = n_out = len(order) - len(order)
     for p in order:
         if counts[p] < min_count:
             break  # sorted: no later pair has enough inliers
@@ -834,14 +821,10 @@ def _best(counts, D2, tol, min_count: int, limit: int):
     assignment is that one-to-one match; otherwise :func:`greedy_assign`'s (compiled:
     :func:`_top_assignments`). Equal assignments are kept once, the first.
     """
-    counts = np.ascontiguousarray(counts, dtype=np.int64)
-    top, assign = _top_assignments(counts, D2, float(tol) * float(tol), int(min_count), int(limit))
-    return _unique(top, assign, counts)
-
-
-def _unique(top: np.ndarray, assign: np.ndarray, counts: np.ndarray):
-    """The hypotheses (count, assignment) of :func:`_top_assignments`' ``top`` and
-    ``assign``, equal assignments kept once, the first."""
+    top, assign = _top_assignments(
+        np.ascontiguousarray(counts, dtype=np.int64), D2, float(tol) * float(tol),
+        int(min_count), int(limit),
+    )  # fmt: skip
     out, seen = [], set()
     for k, a in zip(top.tolist(), assign):
         key = a.tobytes()
@@ -884,47 +867,6 @@ def _top_assignments(counts, D2, tol2, min_count, limit):
                     Dt[j, s] = D2[s, k, j]
             _set_row(assign, t, _greedy(Dt, tol2))
     return top, assign
-
-
-@jit
-def _not_whole(n):
-    """:func:`_whole_bar`'s answer where the general path must be taken (``n`` LEDs)."""
-    return False, np.empty(0, np.int64), np.empty((0, n), np.intp), np.empty(0, np.int64)
-
-
-@jit
-def _whole_bar(Q, line_tol, min_line, ratio, tol, general, inverse, det_src, side1, side2,
-               leds_h, facing, min_count, limit):  # fmt: skip
-    """:func:`bar_hypotheses` with ``whole_lines`` where it takes no other path, compiled:
-    the lines of at least ``min_line`` spots (:func:`_line_sets`, the first 6), each a whole
-    line of the bar (:func:`_whole_line`), and the homographies through their ends and two
-    off-line spots (:func:`_offline_scores`), the best ``limit`` of ``min_count`` LEDs or more
-    (:func:`_top_assignments`). Returns (done, top, assignments, counts); done is False where
-    a line is not a whole line of the bar (the caller then takes the general path): some ten
-    calls from Python, each costing more to set up than to run, in one."""
-    L = len(ratio)
-    rows = _line_sets(Q, line_tol, min_line)
-    n_lines = min(len(rows), 6)
-    on_line = np.empty((2 * n_lines, L), np.int64)
-    h = 0
-    for li in range(n_lines):
-        members = np.flatnonzero(rows[li])
-        if len(members) != L:
-            return _not_whole(leds_h.shape[1])
-        ordered, fits = _whole_line(Q, members, ratio, tol)
-        if not (fits[0] or fits[1]):
-            return _not_whole(leds_h.shape[1])
-        for o in range(2):
-            if fits[o]:
-                for a in range(L):
-                    on_line[h, a] = ordered[a] if o == 0 else ordered[L - 1 - a]
-                h += 1
-    if h == 0:
-        return _not_whole(leds_h.shape[1])
-    _, counts, D2 = _offline_scores(on_line[:h].copy(), Q, general, inverse, det_src, side1, side2,
-                                    leds_h, tol, facing)  # fmt: skip
-    top, assign = _top_assignments(counts, D2, tol * tol, min_count, limit)
-    return True, top, assign, counts
 
 
 MAX_BASIS_SPOTS = 12  # more spots: the M^4 ordered quadruples are not searched

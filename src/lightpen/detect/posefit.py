@@ -1,4 +1,5 @@
-"""Least-squares refinement of a target pose on undistorted normalized image points.
+"""A planar target's pose from undistorted normalized image points: IPPE's two poses and their
+least-squares refinement.
 
 Identification verifies every hypothesis by a refined pose, many times per frame, so the
 refinement must be cheap: :func:`refine_pose` is Levenberg-Marquardt on a small rotation
@@ -8,6 +9,8 @@ frame's pose), compiled (:mod:`lightpen.detect._jit`): a 6-parameter fit of 4-8 
 more in NumPy and OpenCV calls than in arithmetic (OpenCV's ``solvePnPRefineLM`` minimizes the
 same sum of squares but takes 10-15 steps of about 15 us each here; a loop of
 ``projectPoints`` calls took 60-75 us per pose, a third of a frame's identification).
+:func:`ippe_poses` gives the starting poses, IPPE's closed form compiled the same way (OpenCV's
+``solvePnPGeneric`` took 40-55 us a call, a fifth of a frame's identification).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import numpy as np
 from ..model.lm import LAMBDA_FACTOR
 from ._jit import jit
 
-__all__ = ["refine_pose"]
+__all__ = ["ippe_poses", "refine_pose"]
 
 
 def refine_pose(
@@ -300,7 +303,15 @@ def ippe_poses(X: np.ndarray, xn: np.ndarray, refine: bool = False):
     """
     X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
     xn = np.ascontiguousarray(xn, dtype=np.float64).reshape(-1, 2)
-    return _ippe(X, xn, bool(refine))
+    R9, t, ok = _ippe(X, xn)
+    R = R9.reshape(2, 3, 3)
+    if ok and refine:
+        # (Called from here, not from _ippe: compiled into it, the refinement's code is
+        # optimized again with it, seconds more of compilation on a fresh install.)
+        R2, t2, _, fit = _refine(X, xn, R[0], t[0], 30, 1e-8)
+        if fit:
+            R[0], t[0] = R2, t2
+    return R, t, ok
 
 
 @jit
@@ -322,10 +333,10 @@ def _line_and_one(X, extent):
 
 
 @jit
-def _ippe(X, xn, refine):
-    """:func:`ippe_poses`, compiled: (R (2, 3, 3), t (2, 3), ok)."""
+def _ippe(X, xn):
+    """:func:`ippe_poses`, compiled: (R (2, 9): the two rotations row by row, t (2, 3), ok)."""
     K = len(X)
-    Rs = np.zeros((2, 3, 3))
+    Rs = np.zeros((2, 9))  # (2, 3, 3) row-major: a 3-d array costs numba more to compile
     ts = np.zeros((2, 3))
     mx = my = ux = uy = 0.0
     for i in range(K):
@@ -336,8 +347,8 @@ def _ippe(X, xn, refine):
     mx, my, ux, uy = mx / K, my / K, ux / K, uy / K
     so = si = 0.0
     for i in range(K):
-        so += math.sqrt((X[i, 0] - mx) ** 2 + (X[i, 1] - my) ** 2)
-        si += math.sqrt((xn[i, 0] - ux) ** 2 + (xn[i, 1] - uy) ** 2)
+        so += math.sqrt((X[i, 0] - mx) * (X[i, 0] - mx) + (X[i, 1] - my) * (X[i, 1] - my))
+        si += math.sqrt((xn[i, 0] - ux) * (xn[i, 0] - ux) + (xn[i, 1] - uy) * (xn[i, 1] - uy))
     if not (so > 0.0 and si > 0.0) or _line_and_one(X, so / K):
         return Rs, ts, False
     so, si = K / so, K / si  # scale to unit mean distance
@@ -375,7 +386,8 @@ def _ippe(X, xn, refine):
     j10, j11 = H[1, 0] - H[2, 0] * H[1, 2], H[1, 1] - H[2, 1] * H[1, 2]
     v0, v1 = H[0, 2], H[1, 2]
     # Rv: the rotation taking the optical axis onto the ray through v.
-    Rv = np.eye(3)
+    Rv = np.zeros((3, 3))
+    Rv[0, 0] = Rv[1, 1] = Rv[2, 2] = 1.0
     tn = math.sqrt(v0 * v0 + v1 * v1)
     if tn > 1e-15:
         sn = math.sqrt(tn * tn + 1.0)
@@ -402,7 +414,7 @@ def _ippe(X, xn, refine):
     a00, a01 = i00 * j00 + i01 * j10, i00 * j01 + i01 * j11
     a10, a11 = i10 * j00 + i11 * j10, i10 * j01 + i11 * j11
     p00, p01, p11 = a00 * a00 + a01 * a01, a00 * a10 + a01 * a11, a10 * a10 + a11 * a11
-    gamma = math.sqrt(0.5 * (p00 + p11 + math.sqrt((p00 - p11) ** 2 + 4.0 * p01 * p01)))
+    gamma = math.sqrt(0.5 * (p00 + p11 + math.sqrt((p00 - p11) * (p00 - p11) + 4.0 * p01 * p01)))
     if not gamma > 0.0:
         return Rs, ts, False
     r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
@@ -459,7 +471,7 @@ def _ippe(X, xn, refine):
         err[s] = e
         for p in range(3):
             for q in range(3):
-                Rs[s, p, q] = R[p, q]
+                Rs[s, 3 * p + q] = R[p, q]
         # Back to the target's origin: t = t_c - R m.
         ts[s, 0] = tx - R[0, 0] * mx - R[0, 1] * my
         ts[s, 1] = ty - R[1, 0] * mx - R[1, 1] * my
@@ -468,12 +480,5 @@ def _ippe(X, xn, refine):
         for p in range(3):
             ts[0, p], ts[1, p] = ts[1, p], ts[0, p]
             for q in range(3):
-                Rs[0, p, q], Rs[1, p, q] = Rs[1, p, q], Rs[0, p, q]
-    if refine:
-        R2, t2, _, ok = _refine(X, xn, Rs[0], ts[0], 30, 1e-8)
-        if ok:
-            for p in range(3):
-                ts[0, p] = t2[p]
-                for q in range(3):
-                    Rs[0, p, q] = R2[p, q]
+                Rs[0, 3 * p + q], Rs[1, 3 * p + q] = Rs[1, 3 * p + q], Rs[0, 3 * p + q]
     return Rs, ts, True
