@@ -319,6 +319,7 @@ def test_compiled_ippe_gives_opencvs_two_poses():
     # determine no homography: refused, as OpenCV gives no pose for them.
     line = np.column_stack([np.linspace(0, 100, 5), np.zeros(5), np.zeros(5)])
     assert not ippe_poses(line, line[:, :2] / 1000 + 0.01)[2]
+    assert not ippe_poses(bar[[0, 2, 6]], bar[[0, 2, 6], :2] / 1000 + 0.01)[2]  # 3: a line and one
     for X in (bar[[0, 1, 3, 4, 5, 6]], bar[[0, 3, 5, 2]]):
         P = X @ R.T + t + [0.0, 0.0, 3000.0]
         xn = P[:, :2] / P[:, 2:] + rng.normal(0.0, 1e-5, (len(X), 2))
