@@ -48,18 +48,21 @@ for name in ("spots", "hypotheses", "posefit", "centroid", "identify"):
 """
 
 
-def test_one_compiled_version_of_each_loop_serves_a_frame():
+def test_one_compiled_version_of_each_loop_serves_a_frame(tmp_path):
     # numba compiles a function once per combination of argument types; each combination costs
     # seconds on a fresh install. A frame detected and identified (both centrings, 8-bit) must
     # use one version of every compiled loop of detection: counted in a fresh process (this
-    # one's other tests call them with other pixel types too).
+    # one's other tests call them with other pixel types too) with an empty cache, as on a
+    # fresh install (from a warm cache a compiled caller brings its callees' versions along
+    # unseen: an int64 version of hypotheses._set_row passed unnoticed that way).
     import os
     import subprocess
     import sys
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     run = subprocess.run([sys.executable, "-c", _ONE_FRAME], capture_output=True, text=True,
-                         cwd=root, timeout=600)  # fmt: skip
+                         cwd=root, timeout=600, env=env)  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout == ""
 

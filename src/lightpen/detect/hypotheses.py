@@ -560,9 +560,9 @@ def _line_sets(Q, tol, min_count):
     order = np.argsort(-counts.astype(np.float64), kind="mergesort")
     refit = np.zeros((n_pairs, m), np.bool_)
     out = np.zeros((n_pairs, m), np.bool_)
-    # (Counters that start as the literal 0 got _has_row and _set_row compiled twice on a
-    # fresh install, for the literal and for int64.)
-    n_refit = n_out = len(order) - len(order)
+    # (int64 counters: starting as the literal 0 got _has_row and _set_row compiled twice on a
+    # fresh install, for the literal and for int64)
+    n_refit = n_out = np.int64(0)
     for p in order:
         if counts[p] < min_count:
             break  # sorted: no later pair has enough inliers
@@ -865,7 +865,9 @@ def _top_assignments(counts, D2, tol2, min_count, limit):
             for j in range(N):
                 for s in range(M):
                     Dt[j, s] = D2[s, k, j]
-            _set_row(assign, t, _greedy(Dt, tol2))
+            best = _greedy(Dt, tol2)
+            for j in range(N):  # (not _set_row: a second, int64 version of it to compile)
+                assign[t, j] = best[j]
     return top, assign
 
 
