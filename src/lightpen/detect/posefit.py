@@ -140,9 +140,9 @@ def _residuals(Xc, xn, R, tv, r, J):
 
 
 @jit
-def _solve6(M, g, out):
-    """Solve M out = g (6 x 6, or n x n for g of n) by Gaussian elimination with partial
-    pivoting; False if M is singular (a zero pivot)."""
+def _solve(M, g, out):
+    """Solve M out = g (n x n for g of n: the pose step's 6, the homography's 8) by Gaussian
+    elimination with partial pivoting; False if M is singular (a zero pivot)."""
     A = M.copy()
     b = g.copy()
     n = len(g)
@@ -227,7 +227,7 @@ def _refine(X, xn, R, t, max_iter, tol):
         if lam != 0.0:
             for a in range(6):
                 M[a, a] *= 1.0 + lam
-        ok = _solve6(M, g, step)
+        ok = _solve(M, g, step)
         if ok and lam == 0.0:
             move = 0.0
             for i in range(2 * K):
@@ -371,7 +371,7 @@ def _ippe(X, xn):
                 for q in range(8):
                     M[p, q] += row[p] * row[q]
     h = np.empty(8)
-    if not _solve6(M, g, h):
+    if not _solve(M, g, h):
         return Rs, ts, False
     # Back to the centred plane (x so) and the image (/ si, + the image centroid).
     H = np.empty((3, 3))
