@@ -37,14 +37,29 @@ def layout_sessions():
 def test_the_total_std_covers_a_layout_off_its_file(layout_sessions):
     err = np.array([r.tip - s.truth.tip for s, r in layout_sessions])
     total = np.array([r.details["tip_std_total"] for _, r in layout_sessions])
-    noise = np.array([r.tip_std for _, r in layout_sessions])
     z_total = np.sqrt(np.mean((err / total) ** 2))
     assert 0.75 < z_total < 1.3
-    # without the layout's part the std would be several times too small: the budget matters
-    assert np.sqrt(np.mean((err / noise) ** 2)) > 2.5
     r = layout_sessions[0][1]
     sources = [b["source"] for b in r.details["budget"]]
     assert sources == ["image noise", "LED layout"]
+    assert "fitted with the images" in r.details["budget"][1]["input_std"]
+
+
+def test_a_declared_layout_std_lets_the_images_correct_the_layout(layout_sessions):
+    # The file's layout held, the same frames' tip is off by what the 0.02 mm layout errors
+    # cause (2-3x the image noise's share on this bar). Fitted with the images under its
+    # declared std, the layout's shape follows the frames where they see it: the pooled RMS
+    # tip error fell to 0.36x over these 40 sessions (sampling error of a pooled RMS over
+    # 120 values ~7 %), so 0.6 fails a fit that does not use the images to correct the layout.
+    nominal = dataclasses.replace(layout_sessions[0][0].spec.target, led_std=None)
+    err = np.array([r.tip - s.truth.tip for s, r in layout_sessions])
+    held = np.array(
+        [
+            calibrate_ml(s.spec.camera, nominal, s.frames).tip - s.truth.tip
+            for s, _ in layout_sessions
+        ]
+    )
+    assert np.sqrt(np.sum(err**2) / np.sum(held**2)) < 0.6
 
 
 def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_sessions):
@@ -60,13 +75,16 @@ def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_
 
 
 def test_the_bound_is_at_the_image_noise_not_the_inputs_share(layout_sessions):
-    # The report sets each method's std beside the bound: with inputs declared, the bound is at
-    # the images' own noise (what tip_std is), not at the fitted sigma that holds the layout's
-    # residuals too (that put the bound 2.3x above the image-noise std on a `simulate
-    # --realistic` session).
+    # The report sets each method's std beside the bound: the bound is the known layout's at
+    # the images' own noise. The image-noise part of a fit that also fits the layout is at
+    # least that (the layout's unknowns cost information: 3-23 % more on these sessions), and
+    # its fitted noise is the images' (the file's layout held, the residuals hold the layout's
+    # errors too: 1.8-2.5x the 0.05 px).
+    true_px = layout_sessions[0][0].spec.pixel_noise
     for _, r in layout_sessions[:5]:
-        np.testing.assert_allclose(r.details.crlb_tip_std, r.tip_std, rtol=1e-6)
-        assert r.details.sigma_image_px < 0.9 * r.details.sigma_px
+        ratio = r.tip_std / r.details.crlb_tip_std
+        assert np.all(ratio >= 1.0 - 1e-6) and np.all(ratio < 1.3)
+        assert abs(r.details.sigma_px / true_px - 1.0) < 0.2
 
 
 def test_no_declared_input_no_budget_beyond_image_noise():

@@ -256,6 +256,11 @@ def test_demo_from_pixels(capsys):
     assert 0.03 < rms < 0.1, out
     err, std = _demo_tip_error(out, "ml --refine-target")
     assert np.all(np.abs(err) < 3 * std), out
+    # ml on the files as given: their led_std lets the images correct the layout, and the truth
+    # lies in the 95 % interval, as the demo prints (the layout held to the file, z was 2.5 std
+    # off: the LED centres that move with the view are in no declared uncertainty)
+    err, std = _demo_tip_error(out)
+    assert np.all(np.abs(err) < 1.96 * std), out
 
 
 def test_demo_of_a_perfect_pen(capsys):

@@ -126,3 +126,24 @@ def test_an_led_that_the_nominal_fit_rejects_is_refined():
     r = cal.results[0]
     assert np.all(np.abs(r.tip - s.truth.tip) < 4 * r.tip_std)
     assert len(r.details["rejected_points"]) < 5
+
+
+def test_a_declared_led_std_holds_the_layout_to_the_file():
+    # The file's led_std is a prior on the layout's shape. The joint fit of `calibrate_ml`
+    # (the shape's coordinates added to the tip and pivot) and this one (the layout's 3N
+    # coordinates in the gauge) are two implementations of the same estimate: on one session
+    # they agree to round-off of their stopping rule (1e-4 mm is 1/200 of the tip's std).
+    spec, s = _session(5)
+    declared = dataclasses.replace(spec.target, led_std=0.02)
+    cal = calibrate_target(spec.camera, declared, [s.frames])
+    ml = calibrate_ml(spec.camera, declared, s.frames)
+    r = cal.results[0]
+    np.testing.assert_allclose(r.tip, ml.tip, atol=1e-4)
+    np.testing.assert_allclose(r.details["tip_std_total"], ml.details["tip_std_total"], rtol=0.02)
+    assert [b["source"] for b in r.details["budget"]] == ["image noise", "LED layout"]
+    # the posterior is tighter than the file alone, and the layout within 4 of its std
+    assert np.all(cal.led_std < 0.02)
+    assert np.all(np.abs(cal.target.leds - spec.true_leds) < 4 * cal.led_std)
+    # without the file's std the layout is free: another (less precise) estimate
+    free = calibrate_target(spec.camera, spec.target, [s.frames])
+    assert np.all(free.led_std >= cal.led_std)

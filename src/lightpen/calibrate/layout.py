@@ -21,6 +21,11 @@ transform, which changes no residual. The covariance is sigma^2 T (T^T S T)^-1 T
 Schur complement onto the shared unknowns and T a basis of that null space; at the truth with
 the known noise it is the Cramer-Rao bound of the self-calibrating problem.
 
+**The file's std.** A target file that declares ``led_std`` is one more measurement of the
+layout: its shape is then held to the file by that std (a prior,
+:func:`lightpen.calibrate.ml.layout_prior.shape_information`), added to the cost and to the
+information, and the refined layout's std is the posterior's. Without it the layout is free.
+
 The Levenberg-Marquardt loop is written here (as in :mod:`lightpen.calibrate.ml`, whose damped
 Schur step it shares) because the rotations live on a manifold and the gauge is restored
 between steps; SciPy's solvers do neither.
@@ -38,7 +43,7 @@ from ..errors import DegenerateError, InputError
 from ..geometry import rotvec_to_matrix, similarity_fit
 from ..model import lm
 from ..model.bounds import SINGULAR_REL
-from ..model.budget import budget_details, net_of_inputs, tip_budget
+from ..model.budget import Budget, BudgetItem, budget_details, net_of_inputs, std_words, tip_budget
 from ..model.bundle import (
     Linearization,
     axis_spread_deg,
@@ -53,6 +58,7 @@ from ..target import Target
 from .details import LayoutDetails
 from .ml import MLFit, MLOptions, fit_ml
 from .ml.estimator import _result
+from .ml.layout_prior import _with_prior, declares_layout, shape_information, sigma_with_prior
 from .ml.solver import _GAUGE_DEG, _solve_damped
 from .result import CalibrationResult
 
@@ -256,7 +262,9 @@ def _cost(lin: Linearization, w: np.ndarray) -> float:
     return float(np.sum(w * np.sum(lin.residuals**2, axis=-1)))
 
 
-def layout_covariance(lin: Linearization, weights: np.ndarray, T: np.ndarray, sigma: float):
+def layout_covariance(
+    lin: Linearization, weights: np.ndarray, T: np.ndarray, sigma: float, prior=None
+):
     """Covariance of the shared unknowns in the gauge, and their singular directions.
 
     Parameters
@@ -268,6 +276,8 @@ def layout_covariance(lin: Linearization, weights: np.ndarray, T: np.ndarray, si
         Basis of the free directions.
     sigma : float
         Pixel noise.
+    prior : ndarray of shape (n, n), optional
+        Information besides the images', in the units of ``J^T J`` (sigma^2 times the prior's).
 
     Returns
     -------
@@ -275,14 +285,23 @@ def layout_covariance(lin: Linearization, weights: np.ndarray, T: np.ndarray, si
     singular : ndarray of shape (n, r)
         Free directions without information (relative eigenvalue below ``SINGULAR_REL``).
     """
+    cov, _, singular = _posterior(lin, weights, T, sigma, prior)
+    return cov, singular
+
+
+def _posterior(lin: Linearization, weights: np.ndarray, T: np.ndarray, sigma: float, prior=None):
+    """(cov, cov of the image noise's part, singular directions); the prior's part is the
+    difference."""
     S = frame_information(normal_blocks(lin, weights)).sum(axis=0)
-    Sr = T.T @ S @ T
+    H = S if prior is None else S + prior
+    Sr = T.T @ H @ T
     d = np.sqrt(np.maximum(np.diag(Sr), 1e-300))
     ev, W = np.linalg.eigh(Sr / np.outer(d, d))
     good = ev > SINGULAR_REL * max(ev.max(), 1e-300)
     Wg = W[:, good] / d[:, None]
-    cov = sigma**2 * (T @ (Wg / ev[good]) @ Wg.T @ T.T)
-    return cov, T @ (W[:, ~good] / d[:, None])
+    M = T @ (Wg / ev[good]) @ Wg.T @ T.T
+    cov_image = sigma**2 * (M @ S @ M) if prior is not None else sigma**2 * M
+    return sigma**2 * M, cov_image, T @ (W[:, ~good] / d[:, None])
 
 
 def _loaded(directions: np.ndarray, sl) -> np.ndarray:
@@ -364,15 +383,44 @@ def calibrate_target(
     def basis(x):
         return _null_space(_gauge_rows(lay, lay.unpack(x)[2], nominal, opt.scale_bar, held))
 
-    def fit(x, R, mask):
+    # The file's declared std, a prior on the layout's shape (weighed by the image noise).
+    L_file = shape_information(nominal, target.led_std) if declares_layout(target.led_std) else None
+    n_prior = 0 if L_file is None else int(np.linalg.matrix_rank(L_file, hermitian=True))
+
+    def deviation(x):
+        dev = np.zeros(lay.size)
+        dev[lay.leds] = x[lay.leds] - nominal.ravel()
+        return dev
+
+    def prior_of(sig):
+        if L_file is None:
+            return None
+        H = np.zeros((lay.size, lay.size))
+        H[lay.leds, lay.leds] = sig**2 * L_file
+        return H
+
+    def chi2_of(x):
+        return (
+            0.0
+            if L_file is None
+            else float(deviation(x)[lay.leds] @ L_file @ deviation(x)[lay.leds])
+        )
+
+    def fit(x, R, mask, H=None):
         """Levenberg-Marquardt over the layout, tips, pivots and rotations, in the gauge, by the
-        policy of :mod:`lightpen.model.lm`."""
+        policy of :mod:`lightpen.model.lm`; ``H`` the prior's information (J^T J's units).
+        Returns the images' SSR as the cost."""
         lin = _linearize(camera, lay, x, R, uv, session)
         w = (mask & lin.in_front).astype(float)
 
+        def total(lin, x):
+            dev = deviation(x)
+            return _cost(lin, w) + (0.0 if H is None else float(dev @ H @ dev))
+
         def normal(state):
             x, _, lin = state
-            return basis(x), normal_blocks(lin, w)
+            blk = normal_blocks(lin, w)
+            return basis(x), (blk if H is None else _with_prior(blk, H, deviation(x)))
 
         def propose(state, lam, prepared):
             x, R, lin = state
@@ -381,12 +429,18 @@ def calibrate_target(
             x1, R1 = _regauge(lay, x + dx, rotvec_to_matrix(drot) @ R, nominal, opt.scale_bar)
             lin1 = _linearize(camera, lay, x1, R1, uv, session)
             same = np.array_equal(lin1.in_front & mask, lin.in_front & mask)
-            return (x1, R1, lin1), (_cost(lin1, w) if same else np.inf)
+            return (x1, R1, lin1), (total(lin1, x1) if same else np.inf)
 
-        (x, R, lin), cost, _, iterations, converged = lm.minimize(
-            (x, R, lin), _cost(lin, w), normal, propose, opt.max_iterations, opt.tolerance,
+        (x, R, lin), _, _, iterations, converged = lm.minimize(
+            (x, R, lin), total(lin, x), normal, propose, opt.max_iterations, opt.tolerance,
         )  # fmt: skip
-        return x, R, lin, w, cost, iterations, converged
+        return x, R, lin, w, _cost(lin, w), iterations, converged
+
+    def sigma_of(x, w, cost):
+        _, dof = dof_of(x, w)
+        if L_file is None:
+            return max(float(np.sqrt(cost / dof)), opt.ml.sigma_floor_px)
+        return max(sigma_with_prior(cost, dof, n_prior, chi2_of(x)), opt.ml.sigma_floor_px)
 
     def dof_of(x, w):
         T = basis(x)
@@ -404,18 +458,23 @@ def calibrate_target(
     # point of the kept frames starts again, and points are rejected against the refined fit.
     seen = np.all(np.isfinite(uv), axis=-1)
     mask = seen.copy()
-    x, R, lin, w, cost, iterations, converged = fit(x, R, mask)
+    sigma = float(np.median([f.sigma for f in fits]))
+    x, R, lin, w, cost, iterations, converged = fit(x, R, mask, prior_of(sigma))
+    for _ in range(2 if L_file is not None else 0):  # the prior's weight: the image noise
+        sigma = sigma_of(x, w, cost)
+        x, R, lin, w, cost, it, converged = fit(x, R, mask, prior_of(sigma))
+        iterations += it
     alpha = opt.ml.false_rejection_rate
     for _ in range(int(opt.ml.max_rounds)):
         T, dof = dof_of(x, w)
-        sigma = max(float(np.sqrt(cost / dof)), opt.ml.sigma_floor_px)
+        sigma = sigma_of(x, w, cost)
         s2 = np.sum(lin.residuals**2, axis=-1)
         # residuals of a fit are smaller than the noise (leverage): this test is conservative
         bad = (w > 0) & (s2 > chi2_isf(alpha / max(int(w.sum()), 1), 2) * sigma**2)
         if not bad.any():
             break
         mask &= ~bad
-        x, R, lin, w, cost, it, converged = fit(x, R, mask)
+        x, R, lin, w, cost, it, converged = fit(x, R, mask, prior_of(sigma))
         iterations += it
     T, dof = dof_of(x, w)
     s2 = np.sum(lin.residuals**2, axis=-1)
@@ -426,8 +485,9 @@ def calibrate_target(
         )
         for k, i in zip(*np.nonzero(seen & ~mask))
     ]
-    sigma = float(np.sqrt(cost / dof))
-    cov, singular = layout_covariance(lin, w, T, sigma)
+    sigma = sigma_of(x, w, cost) if L_file is not None else float(np.sqrt(cost / dof))
+    H = prior_of(sigma)
+    cov, cov_image, singular = _posterior(lin, w, T, sigma, H)
     # The same, with the layout held: what the tip's bound would be if the file were exact.
     C_known = np.vstack([_gauge_rows(lay, lay.unpack(x)[2], nominal, opt.scale_bar, held)])
     fix = np.zeros((3 * lay.n_leds, lay.size))
@@ -461,7 +521,7 @@ def calibrate_target(
     for s, f in enumerate(fits):
         sel = session == s
         sl = lay.tip(s)
-        tip_cov = cov[sl, sl].copy()
+        tip_cov = cov_image[sl, sl].copy()
         bad = _loaded(singular, sl) | (
             np.linalg.norm(declared[0 if opt.same_tip else s], axis=1) > 0.1
         )
@@ -470,7 +530,16 @@ def calibrate_target(
         budget = tip_budget(
             camera, lin, w, T, sl, np.where(np.isfinite(tip_cov), tip_cov, 0.0), P,
             layout_is_input=False, pivot_jacobian=J_play, pivot_play_mm=opt.ml.pivot_play_mm,
+            prior_information=H,
         )  # fmt: skip
+        if H is not None:  # the file's share: the prior's part of the posterior covariance
+            words = std_words(target.led_std, "mm per LED coordinate") + ", fitted with the images"
+            item = BudgetItem("LED layout", words, (cov - cov_image)[sl, sl])
+            b = budget
+            budget = Budget(
+                (b.items[0], item) + tuple(b.items[1:]), b.ssr_px2, b.systematic_ssr_px2,
+                b.systematic_rank,
+            )  # fmt: skip
         budget, f_noise, budget_warning = net_of_inputs(budget, cost, dof)
         if f_noise != 1.0:
             tip_cov = tip_cov * f_noise
@@ -480,7 +549,13 @@ def calibrate_target(
         st_s.p, st_s.q = tips[lay.tip_row(s)], pivots[s]
         st_s.R = st.R.copy()
         st_s.R[st.active] = R[sel]
-        base = _result(camera, refined, dataclasses.replace(f, st=st_s, sigma=sigma), opt.ml)
+        base = _result(
+            camera,
+            refined,
+            dataclasses.replace(f, st=st_s, sigma=sigma),
+            opt.ml,
+            layout_prior=False,
+        )
         res_s = lin.residuals[sel]
         ok = w[sel] > 0
         rms = float(np.sqrt(np.mean(np.sum(res_s**2, axis=-1)[ok])))

@@ -42,6 +42,7 @@ __all__ = [
     "tip_budget",
     "budget_details",
     "net_of_inputs",
+    "std_words",
     "INTRINSIC_NAMES",
 ]
 
@@ -112,10 +113,13 @@ class Budget:
         ]
 
 
-def _projector(blk, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """T (T^T S T)^+ T^T: the shared unknowns' response to a unit gradient, in the gauge."""
+def _projector(blk, T: np.ndarray, prior=None) -> tuple[np.ndarray, np.ndarray]:
+    """T (T^T S T)^+ T^T: the shared unknowns' response to a unit gradient, in the gauge
+    (``prior``: information added to S, in its units)."""
     Ainv = np.linalg.pinv(blk.A, hermitian=True)
     S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B)
+    if prior is not None:
+        S = S + prior
     Sr = T.T @ S @ T
     return T @ np.linalg.pinv(Sr, hermitian=True, rcond=1e-12) @ T.T, Ainv
 
@@ -239,6 +243,7 @@ def tip_budget(
     noise_label: str = "fitted from the residuals",
     leds: np.ndarray | None = None,
     led_jacobian: np.ndarray | None = None,
+    prior_information: np.ndarray | None = None,
 ) -> Budget:
     """The tip's uncertainty budget at a finished fit.
 
@@ -272,6 +277,9 @@ def tip_budget(
     led_jacobian : ndarray of shape (K, N, 2, 3), optional
         d(residual of point (k, i))/d(X_i); default minus the ``tip_cols`` Jacobian (right when
         the tip is among the unknowns: the model sees X_i - p).
+    prior_information : ndarray of shape (n, n), optional
+        Information on the shared unknowns besides the images' (the layout's prior when it is
+        fitted under the target file's std), in the units of ``J^T J``.
 
     Returns
     -------
@@ -279,7 +287,7 @@ def tip_budget(
     """
     w = np.asarray(weights, dtype=np.float64)
     blk = normal_blocks(lin, w)
-    P_T, Ainv = _projector(blk, T)
+    P_T, Ainv = _projector(blk, T, prior_information)
     items = [BudgetItem("image noise", noise_label, np.asarray(noise_cov, dtype=np.float64))]
     K, N = w.shape
     systematic = []  # the columns of J_b of the inputs shared by every frame
@@ -299,7 +307,7 @@ def tip_budget(
         Gq = G @ _shape_projector(leds) if leds is not None else G
         Gs = np.where(fin, Gq * np.where(fin, s, 0.0), np.where(G == 0.0, 0.0, np.inf))
         e = _expected_ssr(lin, w, J_b, blk, Ainv, P_T, s**2)
-        words = _std_words(led_std, "mm per LED coordinate")
+        words = std_words(led_std, "mm per LED coordinate")
         items.append(BudgetItem("LED layout", words, Gs @ Gs.T, e, systematic=True))
         systematic.append(J_b[..., fin & (s > 0)])
     std_i = camera.intrinsics_std
@@ -417,7 +425,7 @@ def _shape_projector(leds: np.ndarray) -> np.ndarray:
     return np.eye(Cg.shape[1]) - Cg.T @ np.linalg.pinv(Cg @ Cg.T) @ Cg
 
 
-def _std_words(std: np.ndarray, unit: str) -> str:
+def std_words(std: np.ndarray, unit: str) -> str:
     s = np.asarray(std, dtype=np.float64)
     finite = s[np.isfinite(s)]
     if finite.size and np.allclose(finite, finite.flat[0]) and finite.size == s.size:

@@ -9,7 +9,7 @@ import numpy as np
 from ...camera import Camera
 from ...errors import InputError
 from ...model.bounds import crlb
-from ...model.budget import budget_details, net_of_inputs, tip_budget
+from ...model.budget import Budget, BudgetItem, budget_details, net_of_inputs, std_words, tip_budget
 from ...model.bundle import (
     axis_spread_deg,
     linearize,
@@ -22,6 +22,7 @@ from ..details import MLDetails
 from ..result import CalibrationResult
 from .adequacy import Adequacy, _adequacy, check_adequacy
 from .init import _ambiguous_frames, _choose_flips, _collective_flip, _initialize, _too_few
+from .layout_prior import LayoutPriorFit, declares_layout, fit_layout_prior
 from .options import MLOptions
 from .reject import _readmit, _reject
 from .solver import (
@@ -254,23 +255,53 @@ class _JointFit:
         )  # fmt: skip
 
 
-def _budget(camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions):
-    """The tip's uncertainty budget at the fit (:mod:`lightpen.model.budget`)."""
+def _budget(camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions, prior=None):
+    """The tip's uncertainty budget at the fit (:mod:`lightpen.model.budget`).
+
+    With the layout fitted under its prior (``prior``, a :class:`LayoutPriorFit`), the layout's
+    share is the prior's part of the posterior covariance, and the other inputs are propagated
+    through the widened fit.
+    """
     idx = np.flatnonzero(st.active)
-    lin = linearize(camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx])
-    w = (st.mask[idx] & lin.in_front).astype(float)
     P = (st.leds - st.p) @ np.swapaxes(st.R[idx], 1, 2) + st.q
-    return tip_budget(
-        camera, lin, w, st.T, slice(0, 3), tip_cov, P,
-        led_std=target.led_std, pivot_jacobian=lin.J_pq[..., 3:], pivot_play_mm=opt.pivot_play_mm,
-        leds=st.leds,
+    if prior is None:
+        lin = linearize(camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx])
+        w = (st.mask[idx] & lin.in_front).astype(float)
+        return tip_budget(
+            camera, lin, w, st.T, slice(0, 3), tip_cov, P,
+            led_std=target.led_std, pivot_jacobian=lin.J_pq[..., 3:],
+            pivot_play_mm=opt.pivot_play_mm, leds=st.leds,
+        )  # fmt: skip
+    lin = prior.lin
+    b = tip_budget(
+        camera, lin, prior.weights, prior.T, slice(0, 3), tip_cov, P, layout_is_input=False,
+        pivot_jacobian=lin.J_pq[..., 3:6], pivot_play_mm=opt.pivot_play_mm,
+        prior_information=prior.prior_information,
     )  # fmt: skip
+    words = std_words(target.led_std, "mm per LED coordinate") + ", fitted with the images"
+    layout = BudgetItem("LED layout", words, prior.cov_layout[:3, :3])
+    items = (b.items[0], layout) + tuple(b.items[1:])
+    return Budget(items, b.ssr_px2, b.systematic_ssr_px2, b.systematic_rank)
 
 
-def _result(camera, target, fit: MLFit, opt: MLOptions) -> CalibrationResult:
+def _result(
+    camera, target, fit: MLFit, opt: MLOptions, layout_prior: bool = True
+) -> CalibrationResult:
+    """The calibration result of a finished fit.
+
+    With ``layout_prior`` and a target file that declares ``led_std``, the layout's shape is
+    fitted with the images under that std first (:mod:`.layout_prior`): the tip is that fit's,
+    and the layout's share of its uncertainty is that fit's too, not a linear propagation.
+    """
     st, sigma, dof, rejected, points = fit.st, fit.sigma, fit.dof, fit.rejected, fit.points
     misfit, adequacy_warnings = check_adequacy(fit)
+    prior: LayoutPriorFit | None = None
+    if layout_prior and declares_layout(target.led_std):
+        prior = fit_layout_prior(camera, st, target.led_std, sigma, dof, opt, fit.weights)
+        st, sigma = prior.st, prior.sigma
     cov6, bad_axes, n_sing = _covariance(camera, st, sigma * misfit, fit.weights)
+    if prior is not None:  # the joint fit's: the layout's uncertainty is not in the image part
+        cov6 = prior.cov_image * misfit**2
     warnings = list(fit.warnings) + adequacy_warnings
     if n_sing:
         warnings.append(
@@ -295,7 +326,7 @@ def _result(camera, target, fit: MLFit, opt: MLOptions) -> CalibrationResult:
         warnings.append(f"{n_rej} of {n_rej + idx.size} frames were rejected")
     M = int(ok.sum())
     K = idx.size
-    budget = _budget(camera, target, st, np.where(np.isfinite(tip_cov), tip_cov, 0.0), opt)
+    budget = _budget(camera, target, st, np.where(np.isfinite(tip_cov), tip_cov, 0.0), opt, prior)
     budget, f_noise, budget_warning = net_of_inputs(budget, sigma**2 * max(dof, 1), dof)
     if budget_warning:
         warnings.append(budget_warning)
