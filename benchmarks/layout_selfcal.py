@@ -5,8 +5,8 @@ Each session of the three setups of ``tip_calibration.py`` is simulated with a r
 difference carrying no shift, rotation or scale of the layout. The same frames then go through
 
 - ``two-step`` and ``ml`` with the nominal layout, as if the file were exact;
-- ``ml`` with the layout's std declared in the target file (``led_std``): its uncertainty
-  budget's ``tip_std_total``;
+- ``ml`` with the layout's std declared in the target file (``led_std``): the layout's shape
+  fitted with the images under that std, the interval from its budget's ``tip_std_total``;
 - ``ml --refine-target``: the layout calibrated from the same frames.
 
 Printed per setup and axis of the target frame: the RMS tip error of each divided by the RMS
@@ -139,18 +139,22 @@ def timing(frames_list=(20, 100, 1000), repeat: int = 3):
         real = perturbed_layout(base.target.leds, 0.02, rng=1)
         spec = dataclasses.replace(base, poses=tuple(g1 + g2), true_leds=real)
         fr = simulate_session(spec, 1).frames
-        t_ref, t_ml = [], []
+        declared = dataclasses.replace(spec.target, led_std=0.02)
+        t_ref, t_ml, t_mld = [], [], []
         for _ in range(repeat):
             t0 = time.perf_counter()
             calibrate_target(spec.camera, spec.target, [fr])
             t1 = time.perf_counter()
             calibrate_ml(spec.camera, spec.target, fr)
             t2 = time.perf_counter()
+            calibrate_ml(spec.camera, declared, fr)
+            t3 = time.perf_counter()
             t_ref.append(t1 - t0)
             t_ml.append(t2 - t1)
-        a, c = min(t_ref), min(t_ml)
+            t_mld.append(t3 - t2)
+        a, c, d = min(t_ref), min(t_ml), min(t_mld)
         print(f"  {k:>5} frames: {a:.3f} s ({1000 * a / k:.2f} ms a frame), ml alone {c:.3f} s, "
-              f"ratio {a / c:.2f}")  # fmt: skip
+              f"ratio {a / c:.2f}; ml with led_std declared {d:.3f} s ({d / c:.2f}x)")  # fmt: skip
 
 
 def main():

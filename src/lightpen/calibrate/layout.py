@@ -384,7 +384,12 @@ def calibrate_target(
         return _null_space(_gauge_rows(lay, lay.unpack(x)[2], nominal, opt.scale_bar, held))
 
     # The file's declared std, a prior on the layout's shape (weighed by the image noise).
-    L_file = shape_information(nominal, target.led_std) if declares_layout(target.led_std) else None
+    file_std = target.led_std
+    L_file = (
+        shape_information(nominal, file_std)
+        if file_std is not None and declares_layout(file_std)
+        else None
+    )
     n_prior = 0 if L_file is None else int(np.linalg.matrix_rank(L_file, hermitian=True))
 
     def deviation(x):
@@ -532,8 +537,8 @@ def calibrate_target(
             layout_is_input=False, pivot_jacobian=J_play, pivot_play_mm=opt.ml.pivot_play_mm,
             prior_information=H,
         )  # fmt: skip
-        if H is not None:  # the file's share: the prior's part of the posterior covariance
-            words = std_words(target.led_std, "mm per LED coordinate") + ", fitted with the images"
+        if H is not None and file_std is not None:  # the file's share: the prior's part
+            words = std_words(file_std, "mm per LED coordinate") + ", fitted with the images"
             item = BudgetItem("LED layout", words, (cov - cov_image)[sl, sl])
             b = budget
             budget = Budget(

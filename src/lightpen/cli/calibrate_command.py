@@ -472,8 +472,13 @@ def _layout_lines(d: LayoutDetails, sessions, paths) -> list[str]:
         f"leds       refined ({gauge}): moved {1000 * np.sqrt(np.mean(change**2)):.1f} um RMS "
         f"from the file (LED {worst + 1} most, {1000 * change[worst]:.1f} um)",
         f"led std    in-plane {_um_range(std[:, :2])}, height {_um_range(std[:, 2])}",
-        f"bound      {fmt_vec(d.crlb_tip_std)} mm  (Cramer-Rao std with the layout unknown, "
-        "at this estimate)",
+        f"bound      {fmt_vec(d.crlb_tip_std)} mm  (Cramer-Rao std with the layout unknown"
+        + (
+            " but for the target file's led_std"
+            if any(item["source"] == "LED layout" for item in d.budget)
+            else ""
+        )
+        + ", at this estimate)",
         f"           {fmt_vec(d.crlb_tip_std_known_layout)} mm  (the same if the layout were "
         "exact)",
     ]

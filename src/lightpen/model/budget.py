@@ -6,8 +6,11 @@ propagation with the sensitivities of the least-squares estimate (implicit funct
 for inputs b that the model holds fixed, d(theta)/d(b) = -(J^T J)^-1 J^T J_b, reduced onto the
 shared unknowns by the same Schur complement as the fit. Sources:
 
-- **LED layout** (the target file's ``led_std``): each LED coordinate an independent input;
-  not a source when the layout is refined from the images (``--refine-target``).
+- **LED layout** (the target file's ``led_std``): each LED coordinate an independent input,
+  propagated here where the layout is held (``measure``). ``calibrate`` fits the layout's shape
+  with the images under that std instead (:mod:`lightpen.calibrate.ml.layout_prior`), and its
+  share is then the prior's part of that fit's covariance; without a declared std,
+  ``--refine-target``'s layout is free and not a source.
 - **camera intrinsics** (the camera file's ``intrinsics_std``): fx, fy, cx, cy and the distortion
   coefficients as independent inputs (their correlations are not in the file, and are ignored).
 - **pivot play**: the tip's seat in the cone moves between frames by ``pivot_play_mm`` (std per

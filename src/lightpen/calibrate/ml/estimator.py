@@ -54,6 +54,8 @@ def calibrate_ml(
     camera : Camera
     target : Target
         LED layout; ``target.tip`` is the nominal tip, kept along any unobservable direction.
+        With ``target.led_std`` declared, the layout's shape is fitted with the images, held to
+        the file by that std (:mod:`lightpen.calibrate.ml.layout_prior`).
     frames : list of Frame
         Every frame of the pivot session (group 1, group 2 or none: all are used).
     options : MLOptions, optional
