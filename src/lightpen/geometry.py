@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "similarity_directions",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -86,3 +87,23 @@ def similarity_fit(source: np.ndarray, destination: np.ndarray, scale: bool = Tr
     var = float(np.mean(np.sum(Xc**2, axis=1)))
     s = float(np.trace(np.diag(d) @ D) / var) if scale and var > 0 else 1.0
     return s, R, cy - s * R @ cx
+
+
+def similarity_directions(points: np.ndarray) -> np.ndarray:
+    """The layout changes that are a shift, turn or scale of the whole, linearised at ``points``.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 3)
+
+    Returns
+    -------
+    ndarray of shape (3N, 7)
+        Columns: shift along x, y, z; turn about x, y, z (about the centroid); scale (from it).
+    """
+    X = np.asarray(points, dtype=np.float64)
+    c = X - X.mean(axis=0)
+    cols = [np.tile(np.eye(3)[a], len(X)) for a in range(3)]
+    cols += [np.cross(np.eye(3)[a], c).ravel() for a in range(3)]
+    cols.append(c.ravel())
+    return np.array(cols).T

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
+from ..geometry import similarity_directions
 from .bundle import Linearization, normal_blocks
 
 __all__ = [
@@ -419,13 +420,8 @@ def budget_details(budget: Budget, observable: np.ndarray) -> dict:
 
 def _shape_projector(leds: np.ndarray) -> np.ndarray:
     """Projector (3N, 3N) that removes a layout change's shift, rotation and scale (linearised)."""
-    X = np.asarray(leds, dtype=np.float64)
-    c = X - X.mean(axis=0)
-    rows = [np.tile(np.eye(3)[a], len(X)) for a in range(3)]
-    rows += [np.cross(np.eye(3)[a], c).ravel() for a in range(3)]
-    rows.append(c.ravel())
-    Cg = np.array(rows)
-    return np.eye(Cg.shape[1]) - Cg.T @ np.linalg.pinv(Cg @ Cg.T) @ Cg
+    G = similarity_directions(leds)
+    return np.eye(G.shape[0]) - G @ np.linalg.pinv(G.T @ G) @ G.T
 
 
 def std_words(std: np.ndarray, unit: str) -> str:

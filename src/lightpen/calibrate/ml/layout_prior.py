@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...geometry import rotvec_to_matrix
+from ...geometry import rotvec_to_matrix, similarity_directions
 from ...model import lm
 from ...model.bounds import SINGULAR_REL
 from ...model.bundle import Linearization, NormalBlocks, frame_information, linearize, normal_blocks
@@ -99,13 +99,9 @@ class LayoutPriorFit:
 def _shape_basis(leds: np.ndarray, held: np.ndarray) -> np.ndarray:
     """Orthonormal basis (3N, n) of layout changes without shift, turn or scale, ``held``
     coordinates (3N,) unchanged."""
-    X = np.asarray(leds, dtype=np.float64)
-    c = X - X.mean(axis=0)
-    rows = [np.tile(np.eye(3)[a], len(X)) for a in range(3)]
-    rows += [np.cross(np.eye(3)[a], c).ravel() for a in range(3)]
-    rows.append(c.ravel())
-    rows += [np.eye(3 * len(X))[j] for j in np.flatnonzero(held)]
-    _, sv, Vt = np.linalg.svd(np.array(rows))
+    G = similarity_directions(leds)
+    rows = np.vstack([G.T] + [np.eye(G.shape[0])[j][None] for j in np.flatnonzero(held)])
+    _, sv, Vt = np.linalg.svd(rows)
     rank = int(np.sum(sv > 1e-10 * sv.max()))
     return Vt[rank:].T
 
@@ -130,12 +126,7 @@ def shape_information(leds: np.ndarray, led_std: np.ndarray) -> np.ndarray:
     """
     s = np.maximum(np.ravel(led_std), 1e-4)
     lam = np.where(np.isfinite(s), 1.0 / s**2, 0.0)
-    X = np.asarray(leds, dtype=np.float64)
-    c = X - X.mean(axis=0)
-    rows = [np.tile(np.eye(3)[a], len(X)) for a in range(3)]
-    rows += [np.cross(np.eye(3)[a], c).ravel() for a in range(3)]
-    rows.append(c.ravel())
-    G = np.array(rows).T  # (3N, 7)
+    G = similarity_directions(leds)
     LG = lam[:, None] * G
     return np.diag(lam) - LG @ np.linalg.pinv(G.T @ LG, hermitian=True) @ LG.T
 
