@@ -43,7 +43,7 @@ from ..errors import DegenerateError, InputError
 from ..geometry import rotvec_to_matrix, similarity_fit
 from ..model import lm
 from ..model.bounds import SINGULAR_REL
-from ..model.budget import Budget, BudgetItem, budget_details, net_of_inputs, std_words, tip_budget
+from ..model.budget import budget_details, net_of_inputs, tip_budget, with_fitted_layout
 from ..model.bundle import (
     Linearization,
     axis_spread_deg,
@@ -538,13 +538,7 @@ def calibrate_target(
             prior_information=H,
         )  # fmt: skip
         if H is not None and file_std is not None:  # the file's share: the prior's part
-            words = std_words(file_std, "mm per LED coordinate") + ", fitted with the images"
-            item = BudgetItem("LED layout", words, (cov - cov_image)[sl, sl])
-            b = budget
-            budget = Budget(
-                (b.items[0], item) + tuple(b.items[1:]), b.ssr_px2, b.systematic_ssr_px2,
-                b.systematic_rank,
-            )  # fmt: skip
+            budget = with_fitted_layout(budget, file_std, (cov - cov_image)[sl, sl])
         budget, f_noise, budget_warning = net_of_inputs(budget, cost, dof)
         if f_noise != 1.0:
             tip_cov = tip_cov * f_noise

@@ -46,6 +46,7 @@ __all__ = [
     "tip_budget",
     "budget_details",
     "net_of_inputs",
+    "with_fitted_layout",
     "std_words",
     "INTRINSIC_NAMES",
 ]
@@ -400,6 +401,25 @@ def net_of_inputs(budget: Budget, ssr_px2: float, dof: int) -> tuple[Budget, flo
         f,
         warning,
     )
+
+
+def with_fitted_layout(budget: Budget, led_std: np.ndarray, cov: np.ndarray) -> Budget:
+    """The budget with the layout's share of a fit that fitted the layout under the target
+    file's std (:mod:`lightpen.calibrate.ml.layout_prior`), after the image noise.
+
+    Parameters
+    ----------
+    budget : Budget
+        From :func:`tip_budget` with ``layout_is_input=False``.
+    led_std : ndarray of shape (N, 3)
+        The file's declared std, mm.
+    cov : ndarray of shape (3, 3)
+        The prior's part of the tip's covariance, mm^2.
+    """
+    words = std_words(led_std, "mm per LED coordinate") + ", fitted with the images"
+    item = BudgetItem("LED layout", words, np.asarray(cov, dtype=np.float64))
+    items = (budget.items[0], item) + tuple(budget.items[1:])
+    return Budget(items, budget.ssr_px2, budget.systematic_ssr_px2, budget.systematic_rank)
 
 
 def budget_details(budget: Budget, observable: np.ndarray) -> dict:

@@ -9,7 +9,7 @@ import numpy as np
 from ...camera import Camera
 from ...errors import InputError
 from ...model.bounds import crlb
-from ...model.budget import Budget, BudgetItem, budget_details, net_of_inputs, std_words, tip_budget
+from ...model.budget import budget_details, net_of_inputs, tip_budget, with_fitted_layout
 from ...model.bundle import (
     axis_spread_deg,
     linearize,
@@ -280,10 +280,7 @@ def _budget(camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions, pri
         pivot_jacobian=lin.J_pq[..., 3:6], pivot_play_mm=opt.pivot_play_mm,
         prior_information=prior.prior_information,
     )  # fmt: skip
-    words = std_words(target.led_std, "mm per LED coordinate") + ", fitted with the images"
-    layout = BudgetItem("LED layout", words, prior.cov_layout[:3, :3])
-    items = (b.items[0], layout) + tuple(b.items[1:])
-    return Budget(items, b.ssr_px2, b.systematic_ssr_px2, b.systematic_rank)
+    return with_fitted_layout(b, target.led_std, prior.cov_layout[:3, :3])
 
 
 def _result(
