@@ -202,3 +202,20 @@ def test_measured_points_carry_the_declared_inputs_once():
         np.testing.assert_allclose(
             b["total"] ** 2, b["images"] ** 2 + b["inputs"] ** 2 + b["calibration"] ** 2
         )
+
+
+def test_a_layout_std_declared_unknown_is_said_so():
+    # `.inf` for the LED heights: those coordinates are fitted without a prior, and the budget's
+    # words say how many are unknown instead of printing "inf-inf" or dropping them
+    spec = preset("paper-experiment", rng=4)
+    s = simulate_session(spec, 4)
+    heights = dataclasses.replace(spec.target, led_std=[0.02, 0.02, np.inf])
+    r = calibrate_ml(spec.camera, heights, s.frames)
+    words = next(b for b in r.details["budget"] if b["source"] == "LED layout")["input_std"]
+    assert words.startswith("0.02 mm per LED coordinate, 8 unknown (inf)"), words
+    free = dataclasses.replace(spec.target, led_std=np.inf)
+    r = calibrate_ml(spec.camera, free, s.frames)
+    words = next(b for b in r.details["budget"] if b["source"] == "LED layout")["input_std"]
+    assert words.startswith("unknown (inf) mm per LED coordinate"), words
+    assert np.all(np.isfinite(r.details["tip_std_total"]))
+    assert np.all(np.abs(r.tip - s.truth.tip) < 4 * r.details["tip_std_total"])

@@ -445,9 +445,15 @@ def _shape_projector(leds: np.ndarray) -> np.ndarray:
 
 
 def std_words(std: np.ndarray, unit: str) -> str:
+    """A declared std in words: one value, or the range of the finite ones and how many are
+    unknown (inf), e.g. "0.02 mm per LED coordinate, 8 unknown"."""
     s = np.asarray(std, dtype=np.float64)
     finite = s[np.isfinite(s)]
-    if finite.size and np.allclose(finite, finite.flat[0]) and finite.size == s.size:
-        return f"{finite.flat[0]:g} {unit}"
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (np.inf, np.inf)
-    return f"{lo:g}-{hi:g} {unit}"
+    unknown = s.size - finite.size
+    if not finite.size:
+        return f"unknown (inf) {unit}"
+    if np.allclose(finite, finite.flat[0]):
+        words = f"{finite.flat[0]:g} {unit}"
+    else:
+        words = f"{float(finite.min()):g}-{float(finite.max()):g} {unit}"
+    return words + (f", {unknown} unknown (inf)" if unknown else "")
