@@ -190,6 +190,24 @@ class _Bound(Details):
 
 
 @dataclass(frozen=True, kw_only=True)
+class _Total(Details):
+    """The declared inputs' budget of a per-frame-pose method (:mod:`.declared_inputs`): absent
+    where the files declare none, or in a result written before it."""
+
+    tip_cov_total: np.ndarray | None = _detail(
+        "tip covariance, image noise and declared inputs", "mm^2", "own table", "array",
+        optional=True,
+    )  # fmt: skip
+    tip_std_total: np.ndarray | None = _detail(
+        "tip std, image noise and declared inputs", "mm", "own table", "array", optional=True
+    )
+    budget: list | None = _detail(
+        "uncertainty budget: per source, its input std and its tip contribution", "mm",
+        "own table", optional=True,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, kw_only=True)
 class _TwoStep(Details):
     pose_method: str = _detail(*_POSE_METHOD, kind="str")
     dx: float = _detail("dx (paper's correction; tip x = nominal - dx)", "mm", kind="float")
@@ -227,7 +245,7 @@ class _TwoStep(Details):
 
 
 @dataclass(frozen=True, kw_only=True)
-class TwoStepDetails(_Bound, _TwoStep):
+class TwoStepDetails(_Bound, _Total, _TwoStep):
     """The paper's two-step method (``two-step``).
 
     Parameters
@@ -267,6 +285,15 @@ class TwoStepDetails(_Bound, _TwoStep):
     group2 : dict
         Group 2 per frame (Figs. 6/7): ``names``, ``T_corrected`` (K, 3) mm, ``T_y`` (K,) mm,
         ``beta_deg``, ``sin_beta``, ``slope_intercept`` [dz, c0] mm, ``direction_y`` (3,).
+    tip_cov_total : ndarray of shape (3, 3) or None
+        The tip's covariance with the declared inputs (``led_std``, ``intrinsics_std``)
+        propagated through the method (:mod:`~lightpen.calibrate.declared_inputs`), mm^2;
+        None where the files declare none.
+    tip_std_total : ndarray of shape (3,) or None
+        Its std, mm (``inf`` on an axis not observable).
+    budget : list of dict or None
+        Per source: ``source``, ``input_std`` (the std, and how it is propagated),
+        ``tip_std`` (3,) mm.
     crlb_tip_std, crlb_sigma_px, crlb_frames, crlb_rule
         The session's bound (every method's, see :func:`~lightpen.calibrate.calibrate`).
     """
@@ -287,7 +314,7 @@ class _Ref8(Details):
 
 
 @dataclass(frozen=True, kw_only=True)
-class Ref8Details(_Bound, _Ref8):
+class Ref8Details(_Bound, _Total, _Ref8):
     """Ref. [8]'s Levenberg-Marquardt method (``ref8``).
 
     Parameters
@@ -303,6 +330,15 @@ class Ref8Details(_Bound, _Ref8):
         Span of the frames' normals, deg.
     tilt_noise_share : float
         Share of that spread the pose noise explains (near 1: no real tilt).
+    tip_cov_total : ndarray of shape (3, 3) or None
+        The tip's covariance with the declared inputs (``led_std``, ``intrinsics_std``)
+        propagated through the method (:mod:`~lightpen.calibrate.declared_inputs`), mm^2;
+        None where the files declare none.
+    tip_std_total : ndarray of shape (3,) or None
+        Its std, mm (``inf`` on an axis not observable).
+    budget : list of dict or None
+        Per source: ``source``, ``input_std`` (the std, and how it is propagated),
+        ``tip_std`` (3,) mm.
     crlb_tip_std, crlb_sigma_px, crlb_frames, crlb_rule
         The session's bound.
     """
@@ -317,7 +353,7 @@ class _Pivot(Details):
 
 
 @dataclass(frozen=True, kw_only=True)
-class PivotDetails(_Bound, _Pivot):
+class PivotDetails(_Bound, _Total, _Pivot):
     """Pivot calibration on each frame's PnP pose (``pivot``).
 
     Parameters
@@ -326,6 +362,15 @@ class PivotDetails(_Bound, _Pivot):
         RMS pivot residual, mm.
     pivot_residuals_mm : ndarray of shape (K, 3)
         Each frame's pivot residual, camera frame, mm.
+    tip_cov_total : ndarray of shape (3, 3) or None
+        The tip's covariance with the declared inputs (``led_std``, ``intrinsics_std``)
+        propagated through the method (:mod:`~lightpen.calibrate.declared_inputs`), mm^2;
+        None where the files declare none.
+    tip_std_total : ndarray of shape (3,) or None
+        Its std, mm (``inf`` on an axis not observable).
+    budget : list of dict or None
+        Per source: ``source``, ``input_std`` (the std, and how it is propagated),
+        ``tip_std`` (3,) mm.
     crlb_tip_std, crlb_sigma_px, crlb_frames, crlb_rule
         The session's bound.
     """

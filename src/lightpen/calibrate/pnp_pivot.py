@@ -6,16 +6,18 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import DegenerateError
+from ..geometry import rotvec_to_matrix
 from ..model.bundle import linearize, pose_candidates, refine_pose_candidates
 from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
 from ..tracked.pivot import solve_pivot
+from .declared_inputs import declared_budget, declares_inputs, with_declared_inputs
 from .details import PivotDetails
 from .ml.adequacy import check_session
 from .result import CalibrationResult
 
-__all__ = ["calibrate_pivot", "frame_poses"]
+__all__ = ["calibrate_pivot", "frame_poses", "pose_response"]
 
 MIN_FRAMES = 3
 
@@ -114,6 +116,55 @@ def _propagated_cov(Rs, ts, tip, info, rms_px) -> np.ndarray | None:
     return 0.5 * (cov + cov.T)
 
 
+def _stacked(target: Target, prepared: list) -> np.ndarray:
+    """The frames' raw pixels as (K, N, 2), NaN where an LED is not seen."""
+    uv = np.full((len(prepared), target.n_leds, 2), np.nan)
+    for k, f in enumerate(prepared):
+        uv[k, f.index] = f.uv
+    return uv
+
+
+def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray, ts: np.ndarray):
+    """Every frame's pose redone on moved inputs: one Gauss-Newton step from (Rs, ts).
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera the poses were refined with.
+    target : Target
+    prepared : list of PreparedFrame
+        The frames of the poses, in their order.
+    Rs : ndarray of shape (K, 3, 3)
+    ts : ndarray of shape (K, 3)
+        Their converged poses, target to camera, mm.
+
+    Returns
+    -------
+    callable
+        ``poses(camera, prepared) -> (Rs, ts)`` of the frames read with that camera and those
+        (moved) pixels, to first order.
+    """
+    zero = np.zeros(3)
+    lin0 = linearize(camera, target.leds, zero, ts, Rs, _stacked(target, prepared))
+    seen = np.all(np.isfinite(_stacked(target, prepared)), axis=-1) & lin0.in_front
+    J = np.concatenate([lin0.J_rot, lin0.J_pq[..., 3:]], axis=-1) * seen[..., None, None]
+    JtJ = np.einsum("knai,knaj->kij", J, J)
+
+    def poses(cam: Camera, moved: list) -> tuple[np.ndarray, np.ndarray]:
+        lin = linearize(cam, target.leds, zero, ts, Rs, _stacked(target, moved))
+        dr = (lin.residuals - lin0.residuals) * seen[..., None]
+        d = -np.linalg.solve(JtJ, np.einsum("knai,kna->ki", J, dr)[..., None])[..., 0]
+        return np.einsum("kij,kjl->kil", rotvec_to_matrix(d[:, :3]), Rs), ts + d[:, 3:]
+
+    return poses
+
+
+PIVOT_NOISE = (
+    "each frame's PnP pose covariance from the image noise pooled over the frames' "
+    "reprojection residuals (which hold the declared inputs' residuals too)"
+)
+
+
 def calibrate_pivot(
     camera: Camera, target: Target, frames: list[Frame], options: None = None
 ) -> CalibrationResult:
@@ -153,6 +204,8 @@ def calibrate_pivot(
         tip = np.full(3, np.nan)
     else:
         tip = sol.tip
+    details = PivotDetails(pivot_rms_mm=sol.rms, pivot_residuals_mm=sol.residuals)
+    details = _with_budget(details, camera, target, frames, names, Rs, ts, cov, std)
     return CalibrationResult(
         method="pivot",
         tip=tip,
@@ -163,5 +216,24 @@ def calibrate_pivot(
         frames_used=tuple(names),
         frames_rejected=rejected,
         warnings=tuple(warnings),
-        details=PivotDetails(pivot_rms_mm=sol.rms, pivot_residuals_mm=sol.residuals),
+        details=details,
     )
+
+
+def _with_budget(details, camera, target, frames, names, Rs, ts, cov, std):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`)."""
+    prepared: list = []
+    response = None
+    if declares_inputs(camera, target):  # (else the budget is the image noise alone)
+        by_name = {f.name: f for f in prepare_frames(camera, frames)[0]}
+        prepared = [by_name[n] for n in names]
+        poses = pose_response(camera, target, prepared, Rs, ts)
+
+        def response(cam, moved):
+            return solve_pivot(*poses(cam, moved)).tip
+
+    budget = declared_budget(
+        response, camera, target, prepared, {n: (R, t) for n, R, t in zip(names, Rs, ts)}, cov,
+        PIVOT_NOISE, "pivot",
+    )  # fmt: skip
+    return with_declared_inputs(details, budget, np.isfinite(std))

@@ -23,10 +23,18 @@ from ..errors import DegenerateError
 from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
+from .declared_inputs import declared_budget, declares_inputs, with_declared_inputs
 from .details import Ref8Details
 from .ml.adequacy import check_session
 from .result import CalibrationResult
-from .two_step import TwoStepOptions, check_planar, lm_cov_xyz, planar_poses, poor_fit_note
+from .two_step import (
+    TwoStepOptions,
+    check_planar,
+    frame_pose_map,
+    lm_cov_xyz,
+    planar_poses,
+    poor_fit_note,
+)
 
 __all__ = ["calibrate_ref8", "POORLY_OBSERVED_MM"]
 
@@ -114,16 +122,16 @@ def calibrate_ref8(
     leds_xy = target.leds[:, :2] - target.tip[:2]
 
     def positions(X, frames):
-        poses = planar_poses(frames, leds_xy, X[:2], opt.pose_method)
-        return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
+        return _positions(frames, leds_xy, X, opt.pose_method)
+
+    def residuals(X, frames):
+        return (positions(X, frames)[0] - X[3:]).ravel()
 
     def solve(frames):
-        def residuals(X):
-            return (positions(X, frames)[0] - X[3:]).ravel()
-
         T_first = positions(np.zeros(3), frames[:1])[0][0]
         return least_squares(
-            residuals, np.concatenate([np.zeros(3), T_first]), method="lm", x_scale="jac",
+            residuals, np.concatenate([np.zeros(3), T_first]), args=(frames,), method="lm",
+            x_scale="jac",
             xtol=1e-15, ftol=1e-15,
         )  # fmt: skip
 
@@ -152,6 +160,7 @@ def calibrate_ref8(
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
+    details = _with_budget(details, camera, target, frames, use, sol, residuals, cov)
     return CalibrationResult(
         method="ref8",
         tip=tip,
@@ -164,6 +173,37 @@ def calibrate_ref8(
         warnings=tuple(warnings),
         details=details,
     )
+
+
+def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
+    """Each frame's tip position T_k(dx, dy) - dz n_k (K, 3), camera frame, mm, and its pose."""
+    poses = planar_poses(frames, leds_xy, X[:2], pose_method)
+    return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
+
+
+REF8_NOISE = (
+    "the frames' tip positions' scatter about the pivot, by their own 3 x 3 covariance "
+    "(sandwich; the scatter holds the declared inputs' share too)"
+)
+
+
+def _with_budget(details, camera, target, frames, use, sol, residuals, cov):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
+    response is one Gauss-Newton step of the LM from its estimate."""
+    names = [f.name for f in use]
+    poses, used = {}, use
+    if declares_inputs(camera, target):  # (else the budget is the image noise alone)
+        poses = frame_pose_map(camera, target, frames, names)
+        used = [f for f in use if f.name in poses]
+
+    def response(cam, moved):
+        by = {f.name: f for f in moved}
+        r = residuals(sol.x, [by[n] for n in names])
+        X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
+        return np.array([-X[0], -X[1], -X[2]])  # the tip less its nominal
+
+    budget = declared_budget(response, camera, target, used, poses, cov, REF8_NOISE, "ref8")
+    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov)))
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:

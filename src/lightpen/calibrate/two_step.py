@@ -37,6 +37,7 @@ from ..pose import Pose, homography_pose, pnp_pose
 from ..stats import chi2_ppf
 from ..target import Target
 from .adequacy import MAX_NOISE_PX, check_max_noise
+from .declared_inputs import declared_budget, declares_inputs, with_declared_inputs
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
 from .result import CalibrationResult
@@ -340,8 +341,7 @@ def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
         )
 
     def residuals(X):
-        T = np.array([p.t for p in planar_poses(g1, leds_xy, X[:2], opt.pose_method)])
-        return (T - X[2:]).ravel()
+        return _step1_residuals(g1, leds_xy, X, opt.pose_method)
 
     X0 = np.concatenate([[0.0, 0.0], T_before[0]])
     sol = least_squares(residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15)
@@ -361,15 +361,55 @@ def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
     )
 
 
-def _step2(camera, target, g1, g2, leds_xy, opt, s1) -> SimpleNamespace:
-    """Step 2 (eqs 7-9): dz from group 2's tilts, its std from the image noise, eq (8), eq (9)."""
-    dx, dy, T1 = s1.dx, s1.dy, s1.T1
-    poses2 = planar_poses(g2, leds_xy, (dx, dy), opt.pose_method)
+def _slope(g2, leds_xy, shift_xy, pose_method: str) -> tuple:
+    """Step 2's least squares (eq 7): T''_y on sin(beta) over group 2 with the corrected LEDs.
+
+    Returns
+    -------
+    tuple
+        The poses, their positions T'' (K, 3), sin(beta) (K,), the image direction u (3,),
+        T''_y (K,), the design matrix (K, 2) and (dz, c0), the slope and intercept, mm.
+    """
+    poses2 = planar_poses(g2, leds_xy, shift_xy, pose_method)
     T2 = np.array([p.t for p in poses2])
     bar = np.array([p.R[:, 0] for p in poses2])  # target x axis in the camera frame
     sinb = bar[:, 2]
     u = -bar[:, :2].mean(axis=0)
     u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u)
+    Ty2 = T2 @ u
+    A = np.column_stack([sinb, np.ones_like(sinb)])
+    (dz, c0), *_ = np.linalg.lstsq(A, Ty2, rcond=None)
+    return poses2, T2, sinb, u, Ty2, A, (float(dz), float(c0))
+
+
+def _step1_residuals(g1, leds_xy, X, pose_method: str) -> np.ndarray:
+    """Step 1's residuals (eq 6): each frame's T_k(dx, dy) less (x0, y0, z0), flattened."""
+    T = np.array([p.t for p in planar_poses(g1, leds_xy, X[:2], pose_method)])
+    return (T - X[2:]).ravel()
+
+
+def _response(g1, g2, leds_xy, opt, s1):
+    """The two-step tip's correction (dx, dy, dz) on moved inputs, to first order: one
+    Gauss-Newton step of step 1 from its estimate, then step 2's slope (a :data:`Response`
+    of :mod:`.declared_inputs` once turned into the tip)."""
+    sol = s1.sol
+    names1, names2 = [f.name for f in g1], [f.name for f in g2]
+
+    def response(camera, moved) -> np.ndarray:
+        by = {f.name: f for f in moved}
+        m1, m2 = [by[n] for n in names1], [by[n] for n in names2]
+        r = _step1_residuals(m1, leds_xy, sol.x, opt.pose_method)
+        X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
+        dz = _slope(m2, leds_xy, X[:2], opt.pose_method)[-1][0]
+        return np.array([X[0], X[1], dz])
+
+    return response
+
+
+def _step2(camera, target, g1, g2, leds_xy, opt, s1) -> SimpleNamespace:
+    """Step 2 (eqs 7-9): dz from group 2's tilts, its std from the image noise, eq (8), eq (9)."""
+    dx, dy, T1 = s1.dx, s1.dy, s1.T1
+    poses2, T2, sinb, u, Ty2, A, (dz, c0) = _slope(g2, leds_xy, (dx, dy), opt.pose_method)
     beta = np.rad2deg(np.arcsin(np.clip(sinb, -1, 1)))
     span2 = np.ptp(beta)
     if span2 < opt.min_tilt_span_deg:
@@ -379,9 +419,6 @@ def _step2(camera, target, g1, g2, leds_xy, opt, s1) -> SimpleNamespace:
             "0-30 deg)" + _but(poor_fit_note(camera, target, g1 + g2)),
             "observations",
         )
-    Ty2 = T2 @ u
-    A = np.column_stack([sinb, np.ones_like(sinb)])
-    (dz, c0), *_ = np.linalg.lstsq(A, Ty2, rcond=None)
     fit_res = Ty2 - A @ np.array([dz, c0])
     n2 = len(g2)
     sxx = float(np.sum((sinb - sinb.mean()) ** 2))
@@ -580,6 +617,7 @@ def calibrate_two_step(
             "direction_y": s2.u,
         },
     )
+    details = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
     used = tuple(f.name for f in g1 + g2)
     for f in prepared:
         if f.group not in (1, 2):
@@ -596,3 +634,37 @@ def calibrate_two_step(
         warnings=tuple(warnings),
         details=details,
     )
+
+
+TWO_STEP_NOISE = (
+    "x, y: step 1's positions, each through its pose from the image noise pooled over the "
+    "frames' pose fits, and group 1's residual tilt; z: group 2's slope through each tilted "
+    "frame's pose (widened where it scatters more)"
+)
+
+
+def frame_pose_map(camera: Camera, target: Target, frames: list[Frame], names) -> dict:
+    """Each named frame's PnP pose (target to camera, the file's layout), by name: where a real
+    LED off the file moves its image (:mod:`.declared_inputs`)."""
+    from .pnp_pivot import frame_poses  # noqa: PLC0415 - a sibling baseline
+
+    wanted = set(names)
+    found, Rs, ts, _, _ = frame_poses(camera, target, [f for f in frames if f.name in wanted])
+    return {n: (R, t) for n, R, t in zip(found, Rs, ts)}
+
+
+def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`)."""
+    used = g1 + g2
+    poses = {}
+    if declares_inputs(camera, target):  # (else the budget is the image noise alone)
+        poses = frame_pose_map(camera, target, frames, [f.name for f in used])
+        used = [f for f in used if f.name in poses]
+    correction = _response(g1, g2, leds_xy, opt, s1)
+
+    def response(cam, moved):
+        dx, dy, dz = correction(cam, moved)
+        return np.array([-dx, -dy, dz])  # the tip less its nominal (as calibrate_two_step)
+
+    budget = declared_budget(response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step")
+    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov)))
