@@ -1,69 +1,158 @@
-"""Is each calibration method's reported std honest? RMS of (error / reported std) per axis.
+"""Is each calibration method's reported std honest on a real pen? Error / total std per axis.
 
-Over ``--sessions`` seeded simulated sessions of a preset, every method is run on the same
-frames; per axis of the target frame the script prints the RMS of error / reported std over the
-sessions where the method reports that axis (1.0 if the std is honest; 0.8-1.25 is the goal),
-how many sessions it refused or flagged (std ``null``), the worst |error| / std, and the share
-beyond 3 std. The RMS of a ratio over N Gaussian errors has a relative sampling error of about
-1 / sqrt(2 N): 7 % at N = 100.
+Every method is run on the same seeded sessions of each setup. A real pen's setups (the
+default) have the LED layout 0.02 mm off the target file and the camera's intrinsics off by a
+calibration's error (0.03 % in focal length, 1 px in the principal point), both declared in
+the files (``led_std``, ``intrinsics_std``: ``lightpen simulate --realistic``):
+
+- ``experiment``: the paper's experiment (its bar at 1900 mm, 11 + 11 frames, 0.05 px);
+- ``cross``: a cross target on a wide-angle lens at 800 mm (15 + 15 frames, 0.1 px);
+- ``far``: the paper's bar at 1900 mm with 0.15 px centring noise and 8 % of the LEDs missing.
+
+The clean presets (``paper-experiment``, ``paper-simulation``: the files exact) can be asked
+for with ``--setup``. Per setup and method, side by side in one run:
+
+- **total**: the RMS of error / total std per axis of the target frame (1.0 if honest; the
+  total std is the method's uncertainty budget summed: image noise and the declared inputs)
+  and the coverage of tip -/+ 1.96 total std (95 % if honest);
+- **image noise only**: the same RMS with the image-noise std alone (``tip_std``), what two-step,
+  ref8 and pivot reported before they propagated the declared inputs;
+- how many sessions the method refused, how many flagged an axis not observable (no std), the
+  worst |error| / total std and the share beyond 3 total std.
+
+The RMS of a ratio over N Gaussian errors has a relative sampling error of about 1 / sqrt(2 N)
+(5 % at N = 200); a coverage has sqrt(0.95 * 0.05 / N) (1.5 % at N = 200).
 
 Usage::
 
-    .venv/bin/python benchmarks/method_honesty.py [--sessions 100] [--preset paper-experiment]
-        [--methods pivot ref8 two-step ml]
+    .venv/bin/python benchmarks/method_honesty.py [--sessions 200] [--seed 0]
+        [--setup experiment --setup cross --setup far] [--methods ml two-step ref8 pivot]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
+import sys
+import time
 
 import numpy as np
 
-from lightpen.calibrate import METHODS, calibrate
-from lightpen.errors import LightpenError
-from lightpen.simulate import preset, simulate_session
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tip_calibration's cross
+
+from lightpen.calibrate import METHODS, calibrate  # noqa: E402
+from lightpen.errors import LightpenError  # noqa: E402
+from lightpen.simulate import preset, simulate_session  # noqa: E402
+from lightpen.simulate.imperfect import REALISTIC, imperfect_spec  # noqa: E402
+from tip_calibration import _wide_cross  # noqa: E402
+
+Z95 = 1.959963984540054
 
 
-def ratios(method: str, name: str, n: int, seed: int = 0):
-    """Per session error / std (NaN where the axis is not reported) and the refusals."""
-    out, refused = [], 0
-    for i in range(n):
-        spec = preset(name, rng=seed + i)
-        s = simulate_session(spec, rng=10_000 + seed + i)
-        try:
-            r = calibrate(method, spec.camera, spec.target, s.frames)
-        except LightpenError:  # degenerate, or a misfit (issue 23)
-            refused += 1
-            continue
-        std = np.where(np.asarray(r.observable) & (r.tip_std > 0), r.tip_std, np.nan)
-        out.append((r.tip - s.truth.tip) / std)
-    return np.array(out).reshape(-1, 3), refused
+def _real(base, **changes):
+    """A setup's scene maker: ``base`` (rng -> SceneSpec) with ``changes``, on a real pen."""
+
+    def make(rng):
+        spec = dataclasses.replace(base(rng), **changes)
+        return imperfect_spec(spec, REALISTIC, rng)
+
+    return make
+
+
+def _experiment(rng):
+    return preset("paper-experiment", rng)
+
+
+SETUPS = {
+    "experiment": (
+        "the paper's experiment (1900 mm, 0.05 px), real pen", _real(_experiment)
+    ),
+    "cross": ("cross target, wide-angle lens at 800 mm (0.1 px), real pen", _real(_wide_cross)),
+    "far": (
+        "the paper's bar at 1900 mm, 0.15 px, 8 % of LEDs missing, real pen",
+        _real(_experiment, pixel_noise=0.15, drop_prob=0.08),
+    ),
+    "paper-experiment": ("the paper's experiment, files exact", _experiment),
+    "paper-simulation": (
+        "the paper's simulation, files exact", lambda rng: preset("paper-simulation", rng)
+    ),
+}  # fmt: skip
+DEFAULT_SETUPS = ("experiment", "cross", "far")
+
+
+def run_setup(make, methods, n: int, seed) -> dict:
+    """Per method: error / total std and error / image-noise std per session (NaN where an axis
+    is not reported), and the sessions refused."""
+    out = {m: {"z": [], "z_noise": [], "refused": 0} for m in methods}
+    for child in np.random.SeedSequence(seed).spawn(n):  # seed: [--seed, the setup's index]
+        rng = np.random.default_rng(child)
+        spec = make(rng)
+        s = simulate_session(spec, rng)
+        reference = None
+        for m in methods:
+            rec = out[m]
+            try:
+                r = calibrate(m, spec.camera, spec.target, s.frames, reference=reference)
+            except LightpenError:  # degenerate, or a misfit (issue 23)
+                rec["refused"] += 1
+                continue
+            reference = r if m == "ml" else reference
+            total = getattr(r.details, "tip_std_total", None)
+            total = np.asarray(r.tip_std if total is None else total, dtype=float)
+            ok = np.asarray(r.observable) & np.isfinite(total) & (total > 0)
+            err = r.tip - s.truth.tip
+            rec["z"].append(np.where(ok, err / np.where(ok, total, 1.0), np.nan))
+            rec["z_noise"].append(np.where(ok, err / np.where(ok, r.tip_std, 1.0), np.nan))
+    return out
+
+
+def _rms(z: np.ndarray) -> list:
+    return [np.sqrt(np.nanmean(z[:, k] ** 2)) if np.isfinite(z[:, k]).any() else np.nan
+            for k in range(3)]  # fmt: skip
+
+
+def _fmt(v, d=2) -> str:
+    return ", ".join("-" if not np.isfinite(x) else f"{x:.{d}f}" for x in v)
+
+
+def report(name: str, title: str, res: dict, n: int) -> None:
+    print(f"\n## {name}: {title}, {n} sessions")
+    print(f"{'method':<10}{'RMS error/total std':<22}{'covered 95 %':<20}"
+          f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}refused")  # fmt: skip
+    for m, rec in res.items():
+        z = np.array(rec["z"]).reshape(-1, 3)
+        zn = np.array(rec["z_noise"]).reshape(-1, 3)
+        ok = np.isfinite(z)
+        cover = [100 * np.mean(np.abs(z[ok[:, k], k]) <= Z95) if ok[:, k].any() else np.nan
+                 for k in range(3)]  # fmt: skip
+        worst = np.nanmax(np.abs(z)) if ok.any() else np.nan
+        beyond = 100 * np.mean(np.abs(z[ok]) > 3) if ok.any() else np.nan
+        flagged = ",".join(str(int(f)) for f in (~ok).sum(axis=0))
+        print(
+            f"{m:<10}{_fmt(_rms(z)):<22}{_fmt(cover, 1):<20}{_fmt(_rms(zn)):<19}{flagged:<9}"
+            f"{worst:<7.1f}{beyond:<5.1f} % {rec['refused']}"
+        )
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sessions", type=int, default=100)
-    ap.add_argument("--preset", default="paper-experiment")
+    ap.add_argument("--sessions", type=int, default=200, help="sessions of each setup")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--methods", nargs="+", default=sorted(METHODS), choices=sorted(METHODS))
+    ap.add_argument("--setup", action="append", choices=tuple(SETUPS),
+                    help=f"default: {', '.join(DEFAULT_SETUPS)}")  # fmt: skip
+    ap.add_argument("--methods", nargs="+", default=["ml", "two-step", "ref8", "pivot"],
+                    choices=sorted(METHODS))  # fmt: skip
     a = ap.parse_args(argv)
-    print(f"{a.sessions} sessions of {a.preset} (seeds {a.seed}..{a.seed + a.sessions - 1})")
-    print(f"{'method':<10} {'RMS error/std x, y, z':<24} {'flagged x, y, z':<16} "
-          f"{'worst':<7} {'>3 std':<7} refused")  # fmt: skip
-    for m in a.methods:
-        z, refused = ratios(m, a.preset, a.sessions, a.seed)
-        ok = np.isfinite(z)
-        rms = [
-            np.sqrt(np.mean(z[ok[:, k], k] ** 2)) if ok[:, k].any() else np.nan for k in range(3)
-        ]
-        flagged = (~ok).sum(axis=0)
-        worst = np.nanmax(np.abs(z)) if ok.any() else np.nan
-        beyond = np.mean(np.abs(z[ok]) > 3) if ok.any() else np.nan
-        print(
-            f"{m:<10} {', '.join(f'{x:.2f}' for x in rms):<24} "
-            f"{', '.join(str(int(f)) for f in flagged):<16} {worst:<7.1f} "
-            f"{100 * beyond:<6.1f}% {refused}"
-        )
+    methods = ["ml"] + [m for m in a.methods if m != "ml"] if "ml" in a.methods else a.methods
+    t0 = time.perf_counter()
+    print(f"{a.sessions} sessions per setup (numpy SeedSequence([{a.seed}, setup]) spawned), "
+          f"methods {', '.join(methods)}")  # fmt: skip
+    for name in a.setup or DEFAULT_SETUPS:
+        title, make = SETUPS[name]
+        seed = [a.seed, list(SETUPS).index(name)]
+        report(name, title, run_setup(make, methods, a.sessions, seed), a.sessions)
+    print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

@@ -19,6 +19,12 @@ The method's response (:data:`Response`) is its estimate redone on the moved inp
 Gauss-Newton step of its own least squares from its estimate, with its Jacobian there: exact
 to first order, the order the law of propagation keeps, at the cost of one evaluation of its
 residuals per input.
+
+The method's image-noise part is fitted from its per-frame pose fits' residuals, which hold
+what the declared inputs cause too: counted again beside the inputs' own part, the total
+would be too large (1.5-2 times on y over the paper's experiment). The response gives those
+residuals too, so the image noise is refitted from the residuals outside the subspace the
+inputs can cause (:func:`noise_share`), and the method's image-noise part is scaled by that.
 """
 
 from __future__ import annotations
@@ -30,15 +36,31 @@ import numpy as np
 
 from ..camera import Camera
 from ..geometry import similarity_directions
-from ..model.budget import INTRINSIC_NAMES, Budget, BudgetItem, budget_details, std_words
+from ..model.budget import (
+    INTRINSIC_NAMES,
+    Budget,
+    BudgetItem,
+    _systematic_part,
+    budget_details,
+    std_words,
+)
 from ..model.prepare import PreparedFrame
 from ..target import Target
 
-__all__ = ["Response", "declared_budget", "declares_inputs", "with_declared_inputs"]
+__all__ = [
+    "Response",
+    "declared_budget",
+    "declares_inputs",
+    "homography_residuals",
+    "noise_share",
+    "with_declared_inputs",
+]
 
-Response = Callable[[Camera, list], np.ndarray]
-"""``response(camera, prepared) -> tip``: the method's tip, ndarray of shape (3,), from these
-frames (a list of :class:`~lightpen.model.prepare.PreparedFrame`) read with this camera."""
+Response = Callable[[Camera, list], tuple[np.ndarray, np.ndarray]]
+"""``response(camera, prepared) -> (tip, residuals)``: the method's tip, ndarray of shape (3,),
+from these frames (a list of :class:`~lightpen.model.prepare.PreparedFrame`) read with this
+camera, and its per-frame pose fits' residuals, ndarray of shape (m,), stacked (in the units
+of the image noise the method fits from them)."""
 
 LED_STEP_MM = 1e-3
 """Forward-difference step of an LED coordinate, mm (a 0.005 px image move at 1900 mm: the
@@ -63,7 +85,7 @@ def _moved_frames(camera: Camera, leds: np.ndarray, prepared: list, poses: dict,
     out = []
     for f in prepared:
         j = np.flatnonzero(f.index == i)
-        if not j.size:
+        if not j.size or f.name not in poses:  # (a frame without a PnP pose: left as it is)
             out.append(f)
             continue
         R, t = poses[f.name]
@@ -96,61 +118,89 @@ def _shape_only(leds: np.ndarray) -> np.ndarray:
     return np.eye(G.shape[0]) - G @ np.linalg.pinv(G.T @ G) @ G.T
 
 
-def _layout_item(response, camera, target, prepared, poses, method) -> BudgetItem:
+def _layout_part(response, camera, target, prepared, poses, base):
+    """The tip's and the residuals' responses to the layout's shape, per unit of declared std:
+    (G (3, 3N), Q (m, 3N), infinite: bool (3,), an axis an unknown coordinate moves)."""
     s = np.broadcast_to(np.asarray(target.led_std, dtype=np.float64), target.leds.shape).ravel()
     seen = np.zeros(target.n_leds, bool)
     for f in prepared:
         seen[f.index] = True
     S = np.zeros((3, s.size))
-    base = response(camera, prepared)
+    Q = np.zeros((base[1].size, s.size))
     for c in np.flatnonzero((s > 0) & np.repeat(seen, 3)):
         i, a = divmod(int(c), 3)
-        moved = _moved_frames(camera, target.leds, prepared, poses, i, a, LED_STEP_MM)
-        S[:, c] = (response(camera, moved) - base) / LED_STEP_MM
-    S = S @ _shape_only(target.leds)
+        tip, res = response(camera, _moved_frames(camera, target.leds, prepared, poses, i, a,
+                                                  LED_STEP_MM))  # fmt: skip
+        S[:, c] = (tip - base[0]) / LED_STEP_MM
+        Q[:, c] = (res - base[1]) / LED_STEP_MM
+    P = _shape_only(target.leds)
+    S, Q = S @ P, Q @ P
     fin = np.isfinite(s)
-    G = S * np.where(fin, s, 0.0)
-    cov = G @ G.T
-    unknown = np.any(np.abs(S[:, ~fin]) > 1e-9, axis=1) if np.any(~fin) else np.zeros(3, bool)
-    cov[unknown, :] = cov[:, unknown] = np.inf
-    words = std_words(target.led_std, "mm per LED coordinate")
-    return BudgetItem(
-        "LED layout",
-        f"{words}; {method}'s tip's response to each LED's image displacement, propagated",
-        cov, systematic=True, sensitivity=G,
-    )  # fmt: skip
+    w = np.where(fin, s, 0.0)
+    infinite = np.any(np.abs(S[:, ~fin]) > 1e-9, axis=1) if np.any(~fin) else np.zeros(3, bool)
+    return S * w, Q * w, infinite
 
 
-def _intrinsics_item(response, camera, prepared, method) -> BudgetItem:
+def _intrinsics_part(response, camera, prepared, base):
+    """The tip's and the residuals' responses to each declared intrinsic, per unit of its std:
+    (G (3, n), Q (m, n), the words naming the std)."""
     std = np.asarray(camera.intrinsics_std, dtype=np.float64)
     n = min(std.size, 4 + max(camera.dist_coeffs.size, 0), len(INTRINSIC_NAMES))
     G = np.zeros((3, n))
-    base = response(camera, prepared)
+    Q = np.zeros((base[1].size, n))
     for j in np.flatnonzero((std[:n] > 0) & np.isfinite(std[:n])):
-        h = INTRINSIC_STEP * std[j]
-        moved = _moved_camera(camera, int(j), h)
-        G[:, j] = (response(moved, _reread(moved, prepared)) - base) / INTRINSIC_STEP
+        moved = _moved_camera(camera, int(j), INTRINSIC_STEP * std[j])
+        tip, res = response(moved, _reread(moved, prepared))
+        G[:, j] = (tip - base[0]) / INTRINSIC_STEP
+        Q[:, j] = (res - base[1]) / INTRINSIC_STEP
     named = ", ".join(
         f"{INTRINSIC_NAMES[j]} {std[j]:.3g}" + (" px" if j < 4 else "") for j in range(n) if std[j]
     )
-    return BudgetItem(
-        "camera intrinsics",
-        f"std {named}; {method}'s tip's response to each, propagated",
-        G @ G.T, systematic=True, sensitivity=G,
-    )  # fmt: skip
+    return G, Q, f"std {named}"
+
+
+def noise_share(residuals: np.ndarray, Q: np.ndarray, dof: int) -> float:
+    """The image noise's variance net of the declared inputs, over the pose fits' own.
+
+    The per-frame pose fits' residuals hold what the declared inputs cause too (a real LED off
+    its file moves its image, the pose absorbs part of it, the rest is residual). That part
+    lies in the column space of ``Q`` whatever this session's input errors are, so the image
+    noise is fitted from the residuals orthogonal to it, with the degrees of freedom that
+    leaves (as ml does, :func:`lightpen.model.budget.net_of_inputs`).
+
+    Parameters
+    ----------
+    residuals : ndarray of shape (m,)
+        The pose fits' residuals, stacked.
+    Q : ndarray of shape (m, nb)
+        Their response to each declared input (per unit of its std).
+    dof : int
+        The pose fits' degrees of freedom.
+
+    Returns
+    -------
+    float
+        The factor (floored at 0.05) on the image-noise variance; 1 without residuals to spare.
+    """
+    ssr = float(residuals @ residuals)
+    part, rank = _systematic_part(Q.T @ Q, Q.T @ residuals)
+    if ssr <= 0 or dof - rank <= 0:
+        return 1.0
+    return max((1.0 - part / ssr) * dof / (dof - rank), 0.05)
 
 
 def declared_budget(
     response: Response | None, camera: Camera, target: Target, prepared: list[PreparedFrame],
-    poses: dict, noise_cov: np.ndarray, noise_label: str, method: str,
-) -> Budget:  # fmt: skip
+    poses: dict, noise_cov: np.ndarray, noise_label: str, method: str, dof: int = 0,
+) -> tuple[Budget, float]:  # fmt: skip
     """The tip's budget of a per-frame-pose method: its image-noise part and the declared inputs.
 
     Parameters
     ----------
     response : Response or None
-        The method's tip from moved inputs (one Gauss-Newton step from its estimate); None
-        where the files declare nothing (the budget is then the image noise alone).
+        The method's tip and pose fits' residuals from moved inputs (one Gauss-Newton step
+        from its estimate); None where the files declare nothing (the budget is then the
+        image noise alone).
     camera : Camera
         The camera file's (with ``intrinsics_std`` where declared).
     target : Target
@@ -166,23 +216,82 @@ def declared_budget(
         What the image-noise part is, in words.
     method : str
         The method's name, for the budget's words.
+    dof : int
+        The degrees of freedom of the pose fits whose residuals ``response`` gives.
 
     Returns
     -------
-    Budget
-        The image-noise item first, then ``LED layout`` and ``camera intrinsics`` where
-        declared.
+    budget : Budget
+        The image-noise item first (net of the declared inputs), then ``LED layout`` and
+        ``camera intrinsics`` where declared.
+    f : float
+        The factor applied to the image-noise variance (:func:`noise_share`; 1: none).
     """
     cov = np.where(np.isfinite(noise_cov), noise_cov, 0.0)
-    items = [BudgetItem("image noise", noise_label, cov)]
     if response is None or not declares_inputs(camera, target):
-        return Budget(tuple(items))
+        return Budget((BudgetItem("image noise", noise_label, cov),)), 1.0
+    base = response(camera, prepared)
+    how = f"{method}'s tip's response to each, propagated"
+    items, Qs, infinite = [], [], np.zeros(3, bool)
     if target.led_std is not None and np.any(np.asarray(target.led_std) > 0):
-        items.append(_layout_item(response, camera, target, prepared, poses, method))
+        G, Q, infinite = _layout_part(response, camera, target, prepared, poses, base)
+        words = std_words(target.led_std, "mm per LED coordinate") + (
+            f"; {method}'s tip's response to each LED's image displacement, propagated"
+        )
+        items.append(BudgetItem("LED layout", words, G @ G.T, 0.0, True, G))
+        Qs.append(Q)
     std_i = camera.intrinsics_std
     if std_i is not None and np.any(np.asarray(std_i) > 0):
-        items.append(_intrinsics_item(response, camera, prepared, method))
-    return Budget(tuple(items))
+        G, Q, words = _intrinsics_part(response, camera, prepared, base)
+        items.append(BudgetItem("camera intrinsics", f"{words}; {how}", G @ G.T, 0.0, True, G))
+        Qs.append(Q)
+    f = noise_share(base[1], np.concatenate(Qs, axis=1), dof)
+    noise = BudgetItem(
+        "image noise", noise_label + f" (net of the declared inputs: x{np.sqrt(f):.2f})", cov * f
+    )
+    for it in items:
+        it.cov[infinite, :] = np.inf
+        it.cov[:, infinite] = np.inf
+    return Budget((noise, *items)), f
+
+
+def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) -> np.ndarray:
+    """Each frame's residuals to its planar homography (the paper's eqs 2-4, the least squares
+    of :func:`lightpen.pose.homography_pose`), px, stacked.
+
+    The homography is fitted in normalized image units; its residuals are scaled by the
+    camera's fx, fy to pixels, so that a moved focal length (which rescales the normalized
+    points, and with them the residuals) does not read as a residual it causes.
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera the frames' normalized points were read with.
+    leds_xy : ndarray of shape (N, 2)
+        The LEDs in the target plane, mm.
+    prepared : list of PreparedFrame
+
+    Returns
+    -------
+    ndarray of shape (sum 2 M_k,)
+    """
+    out = []
+    focal = np.diag(camera.camera_matrix)[:2]
+    for f in prepared:
+        X, Y = leds_xy[f.index, 0], leds_xy[f.index, 1]
+        U, V = f.xn[:, 0], f.xn[:, 1]
+        one, zero = np.ones_like(X), np.zeros_like(X)
+        A = np.empty((2 * X.size, 8))
+        A[0::2] = np.column_stack([X, Y, one, zero, zero, zero, -X * U, -Y * U])
+        A[1::2] = np.column_stack([zero, zero, zero, X, Y, one, -X * V, -Y * V])
+        b = np.column_stack([U, V]).ravel()
+        scale = np.linalg.norm(A, axis=0)
+        scale[scale == 0] = 1.0
+        a = np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
+        H = np.append(a, 1.0).reshape(3, 3)
+        proj = np.column_stack([X, Y, one]) @ H.T
+        out.append(((proj[:, :2] / proj[:, 2:3] - f.xn) * focal).ravel())
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def with_declared_inputs(details, budget: Budget, observable: np.ndarray):

@@ -141,8 +141,9 @@ def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray
     Returns
     -------
     callable
-        ``poses(camera, prepared) -> (Rs, ts)`` of the frames read with that camera and those
-        (moved) pixels, to first order.
+        ``poses(camera, prepared) -> (Rs, ts, residuals)``: the poses of the frames read with
+        that camera and those (moved) pixels, to first order, and their reprojection residuals
+        (px, the seen points' stacked).
     """
     zero = np.zeros(3)
     lin0 = linearize(camera, target.leds, zero, ts, Rs, _stacked(target, prepared))
@@ -150,11 +151,13 @@ def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray
     J = np.concatenate([lin0.J_rot, lin0.J_pq[..., 3:]], axis=-1) * seen[..., None, None]
     JtJ = np.einsum("knai,knaj->kij", J, J)
 
-    def poses(cam: Camera, moved: list) -> tuple[np.ndarray, np.ndarray]:
+    def poses(cam: Camera, moved: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         lin = linearize(cam, target.leds, zero, ts, Rs, _stacked(target, moved))
         dr = (lin.residuals - lin0.residuals) * seen[..., None]
         d = -np.linalg.solve(JtJ, np.einsum("knai,kna->ki", J, dr)[..., None])[..., 0]
-        return np.einsum("kij,kjl->kil", rotvec_to_matrix(d[:, :3]), Rs), ts + d[:, 3:]
+        res = lin0.residuals + dr + np.einsum("knai,ki->kna", J, d)
+        R = np.einsum("kij,kjl->kil", rotvec_to_matrix(d[:, :3]), Rs)
+        return R, ts + d[:, 3:], res[seen].ravel()
 
     return poses
 
@@ -205,7 +208,8 @@ def calibrate_pivot(
     else:
         tip = sol.tip
     details = PivotDetails(pivot_rms_mm=sol.rms, pivot_residuals_mm=sol.residuals)
-    details = _with_budget(details, camera, target, frames, names, Rs, ts, cov, std)
+    details, f = _with_budget(details, camera, target, frames, names, Rs, ts, cov, std)
+    cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     return CalibrationResult(
         method="pivot",
         tip=tip,
@@ -221,7 +225,8 @@ def calibrate_pivot(
 
 
 def _with_budget(details, camera, target, frames, names, Rs, ts, cov, std):
-    """The details with the declared inputs' budget (:mod:`.declared_inputs`)."""
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`), and the factor
+    on the image noise's variance that leaves out their residuals."""
     prepared: list = []
     response = None
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -230,10 +235,11 @@ def _with_budget(details, camera, target, frames, names, Rs, ts, cov, std):
         poses = pose_response(camera, target, prepared, Rs, ts)
 
         def response(cam, moved):
-            return solve_pivot(*poses(cam, moved)).tip
+            R, t, res = poses(cam, moved)
+            return solve_pivot(R, t).tip, res
 
-    budget = declared_budget(
+    budget, f = declared_budget(
         response, camera, target, prepared, {n: (R, t) for n, R, t in zip(names, Rs, ts)}, cov,
-        PIVOT_NOISE, "pivot",
+        PIVOT_NOISE, "pivot", sum(2 * p.index.size - 6 for p in prepared),
     )  # fmt: skip
-    return with_declared_inputs(details, budget, np.isfinite(std))
+    return with_declared_inputs(details, budget, np.isfinite(std)), f

@@ -23,7 +23,12 @@ from ..errors import DegenerateError
 from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
-from .declared_inputs import declared_budget, declares_inputs, with_declared_inputs
+from .declared_inputs import (
+    declared_budget,
+    declares_inputs,
+    homography_residuals,
+    with_declared_inputs,
+)
 from .details import Ref8Details
 from .ml.adequacy import check_session
 from .result import CalibrationResult
@@ -160,7 +165,8 @@ def calibrate_ref8(
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    details = _with_budget(details, camera, target, frames, use, sol, residuals, cov)
+    details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
+    cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     return CalibrationResult(
         method="ref8",
         tip=tip,
@@ -187,23 +193,25 @@ REF8_NOISE = (
 )
 
 
-def _with_budget(details, camera, target, frames, use, sol, residuals, cov):
+def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Gauss-Newton step of the LM from its estimate."""
+    response is one Gauss-Newton step of the LM from its estimate; and the factor on the image
+    noise's variance that leaves out their residuals."""
     names = [f.name for f in use]
-    poses, used = {}, use
+    poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
         poses = frame_pose_map(camera, target, frames, names)
-        used = [f for f in use if f.name in poses]
 
     def response(cam, moved):
         by = {f.name: f for f in moved}
         r = residuals(sol.x, [by[n] for n in names])
         X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
-        return np.array([-X[0], -X[1], -X[2]])  # the tip less its nominal
+        res = homography_residuals(cam, leds_xy, [by[n] for n in names])
+        return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
 
-    budget = declared_budget(response, camera, target, used, poses, cov, REF8_NOISE, "ref8")
-    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov)))
+    dof = sum(2 * f.index.size - 8 for f in use)
+    budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
+    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:

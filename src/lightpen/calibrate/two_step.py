@@ -37,7 +37,12 @@ from ..pose import Pose, homography_pose, pnp_pose
 from ..stats import chi2_ppf
 from ..target import Target
 from .adequacy import MAX_NOISE_PX, check_max_noise
-from .declared_inputs import declared_budget, declares_inputs, with_declared_inputs
+from .declared_inputs import (
+    declared_budget,
+    declares_inputs,
+    homography_residuals,
+    with_declared_inputs,
+)
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
 from .result import CalibrationResult
@@ -395,13 +400,13 @@ def _response(g1, g2, leds_xy, opt, s1):
     sol = s1.sol
     names1, names2 = [f.name for f in g1], [f.name for f in g2]
 
-    def response(camera, moved) -> np.ndarray:
+    def response(camera, moved) -> tuple[np.ndarray, np.ndarray]:
         by = {f.name: f for f in moved}
         m1, m2 = [by[n] for n in names1], [by[n] for n in names2]
         r = _step1_residuals(m1, leds_xy, sol.x, opt.pose_method)
         X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
         dz = _slope(m2, leds_xy, X[:2], opt.pose_method)[-1][0]
-        return np.array([X[0], X[1], dz])
+        return np.array([X[0], X[1], dz]), homography_residuals(camera, leds_xy, m1 + m2)
 
     return response
 
@@ -617,7 +622,8 @@ def calibrate_two_step(
             "direction_y": s2.u,
         },
     )
-    details = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
+    details, f = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
+    cov = cov * f  # the image noise's part, net of the declared inputs
     used = tuple(f.name for f in g1 + g2)
     for f in prepared:
         if f.group not in (1, 2):
@@ -654,17 +660,20 @@ def frame_pose_map(camera: Camera, target: Target, frames: list[Frame], names) -
 
 
 def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov):
-    """The details with the declared inputs' budget (:mod:`.declared_inputs`)."""
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`), and the factor
+    on the image noise's variance that leaves out their residuals."""
     used = g1 + g2
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
         poses = frame_pose_map(camera, target, frames, [f.name for f in used])
-        used = [f for f in used if f.name in poses]
     correction = _response(g1, g2, leds_xy, opt, s1)
 
     def response(cam, moved):
-        dx, dy, dz = correction(cam, moved)
-        return np.array([-dx, -dy, dz])  # the tip less its nominal (as calibrate_two_step)
+        (dx, dy, dz), res = correction(cam, moved)
+        return np.array([-dx, -dy, dz]), res  # the tip less its nominal (as calibrate_two_step)
 
-    budget = declared_budget(response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step")
-    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov)))
+    dof = sum(2 * f.index.size - 8 for f in used)
+    budget, f = declared_budget(
+        response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step", dof
+    )
+    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
