@@ -152,9 +152,6 @@ def calibrate(
     check_options(method, options)
     frames, screened = screen_frames(camera, frames)
     result = fn(camera, target, frames, options)
-    left_out = undeclared_inputs_warning(method, camera, target)
-    if left_out:
-        result = dataclasses.replace(result, warnings=(*result.warnings, left_out))
     if screened:
         result = dataclasses.replace(
             result, frames_rejected={**screened, **dict(result.frames_rejected)}
@@ -223,26 +220,3 @@ def common_bound(camera, target, frames, reference: CalibrationResult | None = N
         "crlb_frames": len(reference.frames_used),
         "crlb_rule": BOUND_RULE,
     }
-
-
-def undeclared_inputs_warning(method: str, camera: Camera, target: Target) -> str | None:
-    """What a method without an uncertainty budget leaves out of its std, if the files declare it.
-
-    ml propagates the target file's ``led_std`` and the camera file's ``intrinsics_std`` into
-    its total std; two-step, ref8 and pivot report the image-noise part only, which on a real
-    pen is too small. Returns the warning that says so, or None (ml, or nothing declared).
-    """
-    if method == "ml":
-        return None
-    parts = []
-    if target.led_std is not None and np.any(np.asarray(target.led_std) > 0):
-        parts.append("the target file's led_std")
-    if camera.intrinsics_std is not None and np.any(np.asarray(camera.intrinsics_std) > 0):
-        parts.append("the camera file's intrinsics_std")
-    if not parts:
-        return None
-    return (
-        f"{method}'s std is the image noise's only: it leaves out {' and '.join(parts)}, which "
-        "ml propagates into its total std; on a real pen this std is too small (use --method ml "
-        "for an uncertainty that includes them)"
-    )

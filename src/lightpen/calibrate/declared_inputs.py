@@ -16,8 +16,9 @@ such fit, so their tip's share of each input is propagated here by GUM's law of 
   moved one by one; the method rereads the frames with the moved camera.
 
 The method's response (:data:`Response`) is its estimate redone on the moved inputs by one
-Gauss-Newton step of its own least squares from its estimate, with its Jacobian there: exact
-to first order, the order the law of propagation keeps, at the cost of one evaluation of its
+Newton step of its own least squares from its estimate (:func:`least_squares_response`; for
+pivot, of each frame's pose, then its linear pivot system solved again): exact to first
+order, the order the law of propagation keeps, at the cost of a few evaluations of its
 residuals per input.
 
 The method's image-noise part is fitted from its per-frame pose fits' residuals, which hold
@@ -52,6 +53,7 @@ __all__ = [
     "declared_budget",
     "declares_inputs",
     "homography_residuals",
+    "least_squares_response",
     "noise_share",
     "with_declared_inputs",
 ]
@@ -253,6 +255,69 @@ def declared_budget(
         it.cov[infinite, :] = np.inf
         it.cov[:, infinite] = np.inf
     return Budget((noise, *items)), f
+
+
+NEWTON_STEP = 1e-4
+"""Forward-difference step of a least squares' unknowns for its Jacobian (relative, at least
+1e-4 in the unknowns' units: mm)."""
+
+
+def least_squares_response(
+    residuals: Callable, x: np.ndarray, frames: list, free: np.ndarray | None = None
+) -> Callable:
+    """How a least-squares estimate moves when its data move, to first order.
+
+    The estimate ``x`` zeroes the gradient J^T r of its sum of squares. On moved data the
+    gradient at ``x`` is J'^T r' (both moved: where the residuals are not small, as the
+    scatter of the frames' positions about the pivot is not, the Jacobian's own move counts as
+    much as the residuals'), and one Newton step removes it, with the Hessian (by central
+    differences of the gradient) rather than J^T J.
+
+    Parameters
+    ----------
+    residuals : callable
+        ``residuals(x, frames) -> ndarray of shape (m,)``.
+    x : ndarray of shape (n,)
+        The estimate on ``frames``.
+    frames : list
+        The data of the estimate.
+    free : ndarray of shape (n,) of bool, optional
+        The unknowns the step may move (default all): one the data do not determine (ref8's
+        tip height from untilted frames) is held, or its flat direction would swamp the rest.
+
+    Returns
+    -------
+    callable
+        ``moved(frames) -> ndarray of shape (n,)``: the estimate on moved frames.
+    """
+    free = np.ones(x.size, bool) if free is None else np.asarray(free, dtype=bool)
+    h = NEWTON_STEP * np.maximum(1.0, np.abs(x))
+    steps = (h[:, None] * np.eye(x.size))[free]
+    h = h[free]
+
+    def gradient(data, at=x):
+        r = residuals(at, data)
+        J = np.column_stack([(residuals(at + e, data) - r) / hj for hj, e in zip(h, steps)])
+        return J.T @ r
+
+    g0 = gradient(frames)
+    # the Hessian by central differences of the gradient: not J^T J alone, whose weak
+    # directions (the tip's height from nearly untilted frames) the residuals' curvature moves
+    H = np.column_stack(
+        [(gradient(frames, x + 10 * e) - gradient(frames, x - 10 * e)) / (20 * hj)
+         for hj, e in zip(h, steps)]
+    )  # fmt: skip
+    d = np.sqrt(np.abs(np.diag(H)))
+    d[d == 0] = 1.0
+    Hs = 0.5 * (H + H.T) / np.outer(d, d)
+    H_inv = np.linalg.pinv(Hs, rcond=1e-12, hermitian=True)
+
+    def moved(data) -> np.ndarray:
+        out = x.copy()
+        out[free] -= (H_inv @ ((gradient(data) - g0) / d)) / d
+        return out
+
+    return moved
 
 
 def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) -> np.ndarray:

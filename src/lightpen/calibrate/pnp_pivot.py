@@ -125,7 +125,7 @@ def _stacked(target: Target, prepared: list) -> np.ndarray:
 
 
 def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray, ts: np.ndarray):
-    """Every frame's pose redone on moved inputs: one Gauss-Newton step from (Rs, ts).
+    """Every frame's pose redone on moved inputs: one Newton step from (Rs, ts).
 
     Parameters
     ----------
@@ -146,16 +146,34 @@ def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray
         (px, the seen points' stacked).
     """
     zero = np.zeros(3)
-    lin0 = linearize(camera, target.leds, zero, ts, Rs, _stacked(target, prepared))
-    seen = np.all(np.isfinite(_stacked(target, prepared)), axis=-1) & lin0.in_front
+    uv0 = _stacked(target, prepared)
+    lin0 = linearize(camera, target.leds, zero, ts, Rs, uv0)
+    seen = np.all(np.isfinite(uv0), axis=-1) & lin0.in_front
     J = np.concatenate([lin0.J_rot, lin0.J_pq[..., 3:]], axis=-1) * seen[..., None, None]
-    JtJ = np.einsum("knai,knaj->kij", J, J)
+
+    def gradient(cam, R, t, uv):
+        lin = linearize(cam, target.leds, zero, t, R, uv)
+        Jx = np.concatenate([lin.J_rot, lin.J_pq[..., 3:]], axis=-1) * seen[..., None, None]
+        return np.einsum("knai,kna->ki", Jx, lin.residuals * seen[..., None]), lin
+
+    # The Hessian of each frame's sum of squares by central differences of its gradient: not
+    # J^T J alone, whose turn about a nearly collinear target's line is too weak for the
+    # residuals' curvature term to be left out.
+    H = np.zeros((len(Rs), 6, 6))
+    for j in range(6):
+        e = np.eye(6)[j] * (1e-6 if j < 3 else 1e-4)  # rad, mm
+        up = gradient(camera, rotvec_to_matrix(np.tile(e[:3], (len(Rs), 1))) @ Rs, ts + e[3:], uv0)
+        down = gradient(
+            camera, rotvec_to_matrix(np.tile(-e[:3], (len(Rs), 1))) @ Rs, ts - e[3:], uv0
+        )
+        H[:, :, j] = (up[0] - down[0]) / (2 * e[j])
+    H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    g0 = gradient(camera, Rs, ts, uv0)[0]
 
     def poses(cam: Camera, moved: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        lin = linearize(cam, target.leds, zero, ts, Rs, _stacked(target, moved))
-        dr = (lin.residuals - lin0.residuals) * seen[..., None]
-        d = -np.linalg.solve(JtJ, np.einsum("knai,kna->ki", J, dr)[..., None])[..., 0]
-        res = lin0.residuals + dr + np.einsum("knai,ki->kna", J, d)
+        g, lin = gradient(cam, Rs, ts, _stacked(target, moved))
+        d = -np.linalg.solve(H, (g - g0)[..., None])[..., 0]
+        res = lin.residuals + np.einsum("knai,ki->kna", J, d)
         R = np.einsum("kij,kjl->kil", rotvec_to_matrix(d[:, :3]), Rs)
         return R, ts + d[:, 3:], res[seen].ravel()
 

@@ -27,6 +27,7 @@ from .declared_inputs import (
     declared_budget,
     declares_inputs,
     homography_residuals,
+    least_squares_response,
     with_declared_inputs,
 )
 from .details import Ref8Details
@@ -137,7 +138,7 @@ def calibrate_ref8(
         return least_squares(
             residuals, np.concatenate([np.zeros(3), T_first]), args=(frames,), method="lm",
             x_scale="jac",
-            xtol=1e-15, ftol=1e-15,
+            xtol=1e-15, ftol=1e-15, gtol=1e-15,
         )  # fmt: skip
 
     sol = solve(use)
@@ -195,17 +196,20 @@ REF8_NOISE = (
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Gauss-Newton step of the LM from its estimate; and the factor on the image
+    response is one Newton step of the LM from its estimate; and the factor on the image
     noise's variance that leaves out their residuals."""
     names = [f.name for f in use]
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
         poses = frame_pose_map(camera, target, frames, names)
 
+    observed = np.ones(sol.x.size, bool)
+    observed[2] = np.isfinite(cov[2, 2])  # (an unobserved dz is held: z is reported as such)
+    fit = least_squares_response(residuals, sol.x, use, observed)
+
     def response(cam, moved):
         by = {f.name: f for f in moved}
-        r = residuals(sol.x, [by[n] for n in names])
-        X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
+        X = fit([by[n] for n in names])
         res = homography_residuals(cam, leds_xy, [by[n] for n in names])
         return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
 

@@ -41,6 +41,7 @@ from .declared_inputs import (
     declared_budget,
     declares_inputs,
     homography_residuals,
+    least_squares_response,
     with_declared_inputs,
 )
 from .details import TwoStepDetails
@@ -349,7 +350,9 @@ def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
         return _step1_residuals(g1, leds_xy, X, opt.pose_method)
 
     X0 = np.concatenate([[0.0, 0.0], T_before[0]])
-    sol = least_squares(residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15)
+    sol = least_squares(
+        residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    )
     cov1 = lm_cov_xyz(sol)
     if not np.all(np.isfinite(cov1[:2, :2])):
         raise DegenerateError(
@@ -394,17 +397,18 @@ def _step1_residuals(g1, leds_xy, X, pose_method: str) -> np.ndarray:
 
 
 def _response(g1, g2, leds_xy, opt, s1):
-    """The two-step tip's correction (dx, dy, dz) on moved inputs, to first order: one
-    Gauss-Newton step of step 1 from its estimate, then step 2's slope (a :data:`Response`
-    of :mod:`.declared_inputs` once turned into the tip)."""
-    sol = s1.sol
+    """The two-step tip's correction (dx, dy, dz) on moved inputs, to first order: one Newton
+    step of step 1 from its estimate, then step 2's slope (a :data:`Response` of
+    :mod:`.declared_inputs` once turned into the tip), and the frames' homography residuals."""
     names1, names2 = [f.name for f in g1], [f.name for f in g2]
+    step1 = least_squares_response(
+        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method), s1.sol.x, g1
+    )
 
     def response(camera, moved) -> tuple[np.ndarray, np.ndarray]:
         by = {f.name: f for f in moved}
         m1, m2 = [by[n] for n in names1], [by[n] for n in names2]
-        r = _step1_residuals(m1, leds_xy, sol.x, opt.pose_method)
-        X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
+        X = step1(m1)
         dz = _slope(m2, leds_xy, X[:2], opt.pose_method)[-1][0]
         return np.array([X[0], X[1], dz]), homography_residuals(camera, leds_xy, m1 + m2)
 
