@@ -52,7 +52,6 @@ __all__ = [
     "Response",
     "declared_budget",
     "declares_inputs",
-    "homography_residuals",
     "least_squares_response",
     "noise_share",
     "with_declared_inputs",
@@ -65,8 +64,8 @@ camera, and its per-frame pose fits' residuals, ndarray of shape (m,), stacked (
 of the image noise the method fits from them)."""
 
 LED_STEP_MM = 1e-3
-"""Forward-difference step of an LED coordinate, mm (a 0.005 px image move at 1900 mm: the
-response is linear there to far better than the 1 % a std needs)."""
+"""Forward-difference step of the layout, mm (a 0.005 px image move at 1900 mm: the response is
+linear there to far better than the 1 % a std needs)."""
 
 INTRINSIC_STEP = 0.1
 """Forward-difference step of an intrinsic parameter, in units of its declared std."""
@@ -79,23 +78,28 @@ def declares_inputs(camera: Camera, target: Target) -> bool:
     return led or cam
 
 
-def _moved_frames(camera: Camera, leds: np.ndarray, prepared: list, poses: dict, i: int, a: int,
-                  h: float) -> list:  # fmt: skip
-    """The frames as they would be if LED i's coordinate a were ``h`` mm off the file."""
-    X0 = leds[i]
-    X1 = X0 + h * np.eye(3)[a]
+def _displaced_frames(camera: Camera, leds: np.ndarray, prepared: list, poses: dict,
+                      delta: np.ndarray) -> list:  # fmt: skip
+    """The frames as they would be if the real LEDs were ``delta`` (N, 3) mm off the file."""
     out = []
     for f in prepared:
-        j = np.flatnonzero(f.index == i)
-        if not j.size or f.name not in poses:  # (a frame without a PnP pose: left as it is)
+        if f.name not in poses:  # (a frame without a PnP pose: left as it is)
             out.append(f)
             continue
         R, t = poses[f.name]
-        shift = camera.project(R @ X1 + t) - camera.project(R @ X0 + t)
-        uv = f.uv.copy()
-        uv[j[0]] += shift
+        X0 = leds[f.index]
+        shift = camera.project((X0 + delta[f.index]) @ R.T + t) - camera.project(X0 @ R.T + t)
+        uv = f.uv + shift
         out.append(dataclasses.replace(f, uv=uv, xn=camera.normalize(uv)))
     return out
+
+
+def _moved_frames(camera: Camera, leds: np.ndarray, prepared: list, poses: dict, i: int, a: int,
+                  h: float) -> list:  # fmt: skip
+    """The frames as they would be if LED i's coordinate a were ``h`` mm off the file."""
+    delta = np.zeros(leds.shape)
+    delta[i, a] = h
+    return _displaced_frames(camera, leds, prepared, poses, delta)
 
 
 def _moved_camera(camera: Camera, j: int, h: float) -> Camera:
@@ -122,25 +126,34 @@ def _shape_only(leds: np.ndarray) -> np.ndarray:
 
 def _layout_part(response, camera, target, prepared, poses, base):
     """The tip's and the residuals' responses to the layout's shape, per unit of declared std:
-    (G (3, 3N), Q (m, 3N), infinite: bool (3,), an axis an unknown coordinate moves)."""
+    (G (3, r), Q (m, r), infinite: bool (3,), an axis an unknown coordinate moves).
+
+    The declared errors' shape part has covariance W W^T, W = P D (P the shape projector, D the
+    declared std): the responses are taken along W's left singular vectors (3N - 7 of them at
+    most, each a move of every LED at once) and scaled by its singular values.
+    """
+    N = target.n_leds
     s = np.broadcast_to(np.asarray(target.led_std, dtype=np.float64), target.leds.shape).ravel()
-    seen = np.zeros(target.n_leds, bool)
+    seen = np.zeros(N, bool)
     for f in prepared:
         seen[f.index] = True
-    S = np.zeros((3, s.size))
-    Q = np.zeros((base[1].size, s.size))
-    for c in np.flatnonzero((s > 0) & np.repeat(seen, 3)):
-        i, a = divmod(int(c), 3)
-        tip, res = response(camera, _moved_frames(camera, target.leds, prepared, poses, i, a,
-                                                  LED_STEP_MM))  # fmt: skip
-        S[:, c] = (tip - base[0]) / LED_STEP_MM
-        Q[:, c] = (res - base[1]) / LED_STEP_MM
-    P = _shape_only(target.leds)
-    S, Q = S @ P, Q @ P
+    s = np.where(np.repeat(seen, 3), s, 0.0)  # (an LED no frame sees moves no image)
     fin = np.isfinite(s)
-    w = np.where(fin, s, 0.0)
-    infinite = np.any(np.abs(S[:, ~fin]) > 1e-9, axis=1) if np.any(~fin) else np.zeros(3, bool)
-    return S * w, Q * w, infinite
+    U, sv, _ = np.linalg.svd(_shape_only(target.leds) * np.where(fin, s, 0.0))
+    keep = sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)
+    G = np.zeros((3, int(keep.sum())))
+    Q = np.zeros((base[1].size, G.shape[1]))
+    for c, (u, w) in enumerate(zip(U[:, keep].T, sv[keep])):
+        delta = LED_STEP_MM * u.reshape(N, 3)
+        tip, res = response(camera, _displaced_frames(camera, target.leds, prepared, poses, delta))
+        G[:, c] = (tip - base[0]) / LED_STEP_MM * w
+        Q[:, c] = (res - base[1]) / LED_STEP_MM * w
+    infinite = np.zeros(3, bool)
+    for c in np.flatnonzero(~fin):  # a coordinate declared unknown: does the tip move with it?
+        i, a = divmod(int(c), 3)
+        moved = _moved_frames(camera, target.leds, prepared, poses, i, a, LED_STEP_MM)
+        infinite |= np.abs(response(camera, moved)[0] - base[0]) > 1e-9
+    return G, Q, infinite
 
 
 def _intrinsics_part(response, camera, prepared, base):
@@ -263,8 +276,9 @@ NEWTON_STEP = 1e-4
 
 
 def least_squares_response(
-    residuals: Callable, x: np.ndarray, frames: list, free: np.ndarray | None = None
-) -> Callable:
+    residuals: Callable, x: np.ndarray, frames: list, free: np.ndarray | None = None,
+    constant: np.ndarray | None = None,
+) -> Callable:  # fmt: skip
     """How a least-squares estimate moves when its data move, to first order.
 
     The estimate ``x`` zeroes the gradient J^T r of its sum of squares. On moved data the
@@ -284,6 +298,9 @@ def least_squares_response(
     free : ndarray of shape (n,) of bool, optional
         The unknowns the step may move (default all): one the data do not determine (ref8's
         tip height from untilted frames) is held, or its flat direction would swamp the rest.
+    constant : ndarray of shape (n,) of bool, optional
+        The unknowns whose column of the Jacobian depends neither on the data nor on ``x``
+        (the pivot point, whose residuals are minus it): differenced once, not per call.
 
     Returns
     -------
@@ -291,21 +308,26 @@ def least_squares_response(
         ``moved(frames) -> ndarray of shape (n,)``: the estimate on moved frames.
     """
     free = np.ones(x.size, bool) if free is None else np.asarray(free, dtype=bool)
+    fixed = np.zeros(x.size, bool) if constant is None else np.asarray(constant, dtype=bool)
     h = NEWTON_STEP * np.maximum(1.0, np.abs(x))
-    steps = (h[:, None] * np.eye(x.size))[free]
-    h = h[free]
+    steps = h[:, None] * np.eye(x.size)
+    r0 = residuals(x, frames)
+    J_fixed = {j: (residuals(x + steps[j], frames) - r0) / h[j] for j in np.flatnonzero(fixed)}
 
     def gradient(data, at=x):
         r = residuals(at, data)
-        J = np.column_stack([(residuals(at + e, data) - r) / hj for hj, e in zip(h, steps)])
+        J = np.column_stack([
+            J_fixed[j] if j in J_fixed else (residuals(at + steps[j], data) - r) / h[j]
+            for j in np.flatnonzero(free)
+        ])  # fmt: skip
         return J.T @ r
 
     g0 = gradient(frames)
     # the Hessian by central differences of the gradient: not J^T J alone, whose weak
     # directions (the tip's height from nearly untilted frames) the residuals' curvature moves
     H = np.column_stack(
-        [(gradient(frames, x + 10 * e) - gradient(frames, x - 10 * e)) / (20 * hj)
-         for hj, e in zip(h, steps)]
+        [(gradient(frames, x + 10 * steps[j]) - gradient(frames, x - 10 * steps[j])) / (20 * h[j])
+         for j in np.flatnonzero(free)]
     )  # fmt: skip
     d = np.sqrt(np.abs(np.diag(H)))
     d[d == 0] = 1.0
@@ -318,45 +340,6 @@ def least_squares_response(
         return out
 
     return moved
-
-
-def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) -> np.ndarray:
-    """Each frame's residuals to its planar homography (the paper's eqs 2-4, the least squares
-    of :func:`lightpen.pose.homography_pose`), px, stacked.
-
-    The homography is fitted in normalized image units; its residuals are scaled by the
-    camera's fx, fy to pixels, so that a moved focal length (which rescales the normalized
-    points, and with them the residuals) does not read as a residual it causes.
-
-    Parameters
-    ----------
-    camera : Camera
-        The camera the frames' normalized points were read with.
-    leds_xy : ndarray of shape (N, 2)
-        The LEDs in the target plane, mm.
-    prepared : list of PreparedFrame
-
-    Returns
-    -------
-    ndarray of shape (sum 2 M_k,)
-    """
-    out = []
-    focal = np.diag(camera.camera_matrix)[:2]
-    for f in prepared:
-        X, Y = leds_xy[f.index, 0], leds_xy[f.index, 1]
-        U, V = f.xn[:, 0], f.xn[:, 1]
-        one, zero = np.ones_like(X), np.zeros_like(X)
-        A = np.empty((2 * X.size, 8))
-        A[0::2] = np.column_stack([X, Y, one, zero, zero, zero, -X * U, -Y * U])
-        A[1::2] = np.column_stack([zero, zero, zero, X, Y, one, -X * V, -Y * V])
-        b = np.column_stack([U, V]).ravel()
-        scale = np.linalg.norm(A, axis=0)
-        scale[scale == 0] = 1.0
-        a = np.linalg.lstsq(A / scale, b, rcond=None)[0] / scale
-        H = np.append(a, 1.0).reshape(3, 3)
-        proj = np.column_stack([X, Y, one]) @ H.T
-        out.append(((proj[:, :2] / proj[:, 2:3] - f.xn) * focal).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
 
 
 def with_declared_inputs(details, budget: Budget, observable: np.ndarray):

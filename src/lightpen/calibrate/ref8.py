@@ -26,7 +26,6 @@ from ..target import Target
 from .declared_inputs import (
     declared_budget,
     declares_inputs,
-    homography_residuals,
     least_squares_response,
     with_declared_inputs,
 )
@@ -37,6 +36,7 @@ from .two_step import (
     TwoStepOptions,
     check_planar,
     frame_pose_map,
+    homography_residuals,
     lm_cov_xyz,
     planar_poses,
     poor_fit_note,
@@ -205,7 +205,8 @@ def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds
 
     observed = np.ones(sol.x.size, bool)
     observed[2] = np.isfinite(cov[2, 2])  # (an unobserved dz is held: z is reported as such)
-    fit = least_squares_response(residuals, sol.x, use, observed)
+    constant = np.array([False, False, False, True, True, True])  # (the pivot's columns: -I)
+    fit = least_squares_response(residuals, sol.x, use, observed, constant)
 
     def response(cam, moved):
         by = {f.name: f for f in moved}

@@ -40,7 +40,6 @@ from .adequacy import MAX_NOISE_PX, check_max_noise
 from .declared_inputs import (
     declared_budget,
     declares_inputs,
-    homography_residuals,
     least_squares_response,
     with_declared_inputs,
 )
@@ -48,7 +47,14 @@ from .details import TwoStepDetails
 from .ml.adequacy import check_session
 from .result import CalibrationResult
 
-__all__ = ["TwoStepOptions", "calibrate_two_step", "planar_poses", "in_plane_angles_deg"]
+__all__ = [
+    "TwoStepOptions",
+    "calibrate_two_step",
+    "planar_poses",
+    "homography_poses",
+    "homography_residuals",
+    "in_plane_angles_deg",
+]
 
 
 @dataclass(frozen=True)
@@ -113,6 +119,8 @@ def planar_poses(
     method : {"homography", "pnp"}
     """
     xy = leds_xy + np.asarray(shift_xy, dtype=np.float64)
+    if method == "homography":
+        return homography_poses([xy[f.index] for f in frames], [f.xn for f in frames])
     out = []
     for f in frames:
         if method == "homography":
@@ -124,6 +132,111 @@ def planar_poses(
                 raise DegenerateError(f"frame {f.name!r}: PnP failed", "observations")
             out.append(pose)
     return out
+
+
+def _homography_batch(xy: np.ndarray, xn: np.ndarray) -> tuple:
+    """The paper's homography (eqs 2-4) of frames with the same number of points, at once.
+
+    Parameters
+    ----------
+    xy : ndarray of shape (K, M, 2)
+    xn : ndarray of shape (K, M, 2)
+
+    Returns
+    -------
+    H : ndarray of shape (K, 3, 3)
+        a33 = 1.
+    d : ndarray of shape (K, M, 2)
+        The homography's residuals, normalized image units.
+    """
+    X, Y = xy[..., 0], xy[..., 1]
+    U, V = xn[..., 0], xn[..., 1]
+    K, M = X.shape
+    one, zero = np.ones_like(X), np.zeros_like(X)
+    rows = np.empty((K, M, 2, 8))
+    rows[:, :, 0] = np.stack([X, Y, one, zero, zero, zero, -X * U, -Y * U], axis=-1)
+    rows[:, :, 1] = np.stack([zero, zero, zero, X, Y, one, -X * V, -Y * V], axis=-1)
+    A = rows.reshape(K, 2 * M, 8)
+    b = xn.reshape(K, 2 * M)
+    # column equilibration only conditions the solve (as homography_pose); QR least squares
+    scale = np.linalg.norm(A, axis=1)
+    scale[scale == 0] = 1.0
+    Q, R = np.linalg.qr(A / scale[:, None, :])
+    a = np.linalg.solve(R, np.einsum("kmi,km->ki", Q, b)[..., None])[..., 0] / scale
+    H = np.concatenate([a, np.ones((K, 1))], axis=1).reshape(K, 3, 3)
+    proj = np.concatenate([xy, one[..., None]], axis=-1) @ np.swapaxes(H, 1, 2)
+    return H, proj[..., :2] / proj[..., 2:3] - xn
+
+
+def homography_poses(xy: list, xn: list) -> list[Pose]:
+    """:func:`lightpen.pose.homography_pose` of many frames, batched by their number of points
+    (the same least squares, eq (4), and SVD orthonormalization; equal to rounding).
+
+    Parameters
+    ----------
+    xy : list of ndarray of shape (M_k, 2)
+        Each frame's LEDs in the target plane, mm.
+    xn : list of ndarray of shape (M_k, 2)
+        Their undistorted normalized image points.
+
+    Returns
+    -------
+    list of Pose
+    """
+    out: list = [None] * len(xy)
+    sizes = np.array([len(p) for p in xy])
+    for m in np.unique(sizes):
+        idx = np.flatnonzero(sizes == m)
+        H, d = _homography_batch(np.array([xy[k] for k in idx]), np.array([xn[k] for k in idx]))
+        h1, h2 = H[:, :, 0], H[:, :, 1]
+        Tz = 1.0 / np.linalg.norm(h1, axis=1)
+        t = H[:, :, 2] * Tz[:, None]
+        t[:, 2] = Tz
+        r1, r2 = h1 * Tz[:, None], h2 * Tz[:, None]
+        r3 = np.stack([r1[:, 1] * r2[:, 2] - r1[:, 2] * r2[:, 1],
+                       r1[:, 2] * r2[:, 0] - r1[:, 0] * r2[:, 2],
+                       r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0]], axis=1)  # fmt: skip
+        Uo, _, Vt = np.linalg.svd(np.stack([r1, r2, r3], axis=2))
+        D = np.ones((len(idx), 3))
+        D[:, 2] = np.linalg.det(Uo @ Vt)
+        R = (Uo * D[:, None, :]) @ Vt
+        rms = np.sqrt(np.mean(np.sum(d * d, axis=2), axis=1))
+        for j, k in enumerate(idx):
+            out[k] = Pose(R[j], t[j], float(rms[j]))
+    return out
+
+
+def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) -> np.ndarray:
+    """Each frame's residuals to its planar homography (:func:`homography_poses`), px, stacked.
+
+    The homography is fitted in normalized image units; its residuals are scaled by the
+    camera's fx, fy to pixels, so that a moved focal length (which rescales the normalized
+    points, and with them the residuals) does not read as a residual it causes.
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera the frames' normalized points were read with.
+    leds_xy : ndarray of shape (N, 2)
+        The LEDs in the target plane, mm.
+    prepared : list of PreparedFrame
+
+    Returns
+    -------
+    ndarray of shape (sum 2 M_k,)
+    """
+    focal = np.diag(camera.camera_matrix)[:2]
+    out: list = [None] * len(prepared)
+    sizes = np.array([f.index.size for f in prepared])
+    for m in np.unique(sizes):
+        idx = np.flatnonzero(sizes == m)
+        _, d = _homography_batch(
+            np.array([leds_xy[prepared[k].index] for k in idx]),
+            np.array([prepared[k].xn for k in idx]),
+        )
+        for j, k in enumerate(idx):
+            out[k] = (d[j] * focal).ravel()
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 def in_plane_angles_deg(poses: list[Pose]) -> np.ndarray:
@@ -242,6 +355,14 @@ def image_noise_var(frames: list[PreparedFrame], leds_xy, shift_xy, method: str)
 
 def _frame_gradient(f: PreparedFrame, xy: np.ndarray, method: str, quantity) -> np.ndarray:
     """Derivative of ``quantity(pose)`` with respect to the frame's image points (flattened)."""
+
+    if method == "homography":  # every difference's homography at once (the same numbers)
+        n = f.xn.size
+        steps = np.eye(n) * FD_STEP
+        x = np.concatenate([f.xn.ravel() + steps, f.xn.ravel() - steps]).reshape(2 * n, -1, 2)
+        poses = homography_poses([xy[f.index]] * (2 * n), list(x))
+        vals = np.array([np.atleast_1d(quantity(p)) for p in poses])
+        return ((vals[:n] - vals[n:]) / (2.0 * FD_STEP)).T
 
     def fun(x):
         moved = dataclasses.replace(f, xn=x.reshape(-1, 2))
@@ -402,7 +523,10 @@ def _response(g1, g2, leds_xy, opt, s1):
     :mod:`.declared_inputs` once turned into the tip), and the frames' homography residuals."""
     names1, names2 = [f.name for f in g1], [f.name for f in g2]
     step1 = least_squares_response(
-        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method), s1.sol.x, g1
+        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method),
+        s1.sol.x,
+        g1,
+        constant=np.array([False, False, True, True, True]),
     )
 
     def response(camera, moved) -> tuple[np.ndarray, np.ndarray]:
