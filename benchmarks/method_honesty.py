@@ -41,7 +41,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tip_calibration's cross
 
-from lightpen.calibrate import METHODS, calibrate  # noqa: E402
+import lightpen.calibrate.pnp_pivot as pnp_pivot  # noqa: E402
+import lightpen.calibrate.ref8 as ref8  # noqa: E402
+import lightpen.calibrate.two_step as two_step  # noqa: E402
+from lightpen.calibrate import METHODS  # noqa: E402
+from lightpen.calibrate.adequacy import MAX_NOISE_PX  # noqa: E402
+from lightpen.calibrate.ml.adequacy import check_session  # noqa: E402
 from lightpen.errors import LightpenError  # noqa: E402
 from lightpen.simulate import preset, simulate_session  # noqa: E402
 from lightpen.simulate.imperfect import REALISTIC, imperfect_spec  # noqa: E402
@@ -81,23 +86,50 @@ SETUPS = {
 DEFAULT_SETUPS = ("experiment", "cross", "far")
 
 
+def _judged_once():
+    """The adequacy test of a session, run once for the three methods that each run it on the
+    same frames (:func:`lightpen.calibrate.ml.adequacy.check_session` is a pure function of
+    them): saves its time, changes no result."""
+    last: list = []  # [(camera, target, frames, max_noise), evidence, error]
+
+    def check(camera, target, frames, max_noise_px=MAX_NOISE_PX):
+        key = (camera, target, frames, max_noise_px)
+        if (
+            not last
+            or any(a is not b for a, b in zip(last[0][:3], key[:3]))
+            or (last[0][3] != max_noise_px)
+        ):
+            last[:] = [key, None, None]
+            try:
+                last[1] = check_session(camera, target, frames, max_noise_px)
+            except LightpenError as exc:
+                last[2] = exc
+        if last[2] is not None:
+            raise last[2]
+        return last[1]
+
+    return check
+
+
 def run_setup(make, methods, n: int, seed) -> dict:
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
-    is not reported), and the sessions refused."""
+    is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
+    for the session's Cramer-Rao bound, which is not used here."""
     out = {m: {"z": [], "z_noise": [], "refused": 0} for m in methods}
+    check = _judged_once()
+    for module in (pnp_pivot, ref8, two_step):
+        module.check_session = check  # type: ignore[attr-defined]
     for child in np.random.SeedSequence(seed).spawn(n):  # seed: [--seed, the setup's index]
         rng = np.random.default_rng(child)
         spec = make(rng)
         s = simulate_session(spec, rng)
-        reference = None
         for m in methods:
             rec = out[m]
             try:
-                r = calibrate(m, spec.camera, spec.target, s.frames, reference=reference)
+                r = METHODS[m](spec.camera, spec.target, s.frames)
             except LightpenError:  # degenerate, or a misfit (issue 23)
                 rec["refused"] += 1
                 continue
-            reference = r if m == "ml" else reference
             total = getattr(r.details, "tip_std_total", None)
             total = np.asarray(r.tip_std if total is None else total, dtype=float)
             ok = np.asarray(r.observable) & np.isfinite(total) & (total > 0)

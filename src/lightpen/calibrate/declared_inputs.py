@@ -262,7 +262,7 @@ def declared_budget(
         Qs.append(Q)
     f = noise_share(base[1], np.concatenate(Qs, axis=1), dof)
     noise = BudgetItem(
-        "image noise", noise_label + f" (net of the declared inputs: x{np.sqrt(f):.2f})", cov * f
+        "image noise", noise_label + f"; net of the declared inputs: x{np.sqrt(f):.2f}", cov * f
     )
     for it in items:
         it.cov[infinite, :] = np.inf

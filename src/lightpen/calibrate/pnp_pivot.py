@@ -182,7 +182,7 @@ def pose_response(camera: Camera, target: Target, prepared: list, Rs: np.ndarray
 
 PIVOT_NOISE = (
     "each frame's PnP pose covariance from the image noise pooled over the frames' "
-    "reprojection residuals (which hold the declared inputs' residuals too)"
+    "reprojection residuals"
 )
 
 

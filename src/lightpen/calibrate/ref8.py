@@ -188,10 +188,7 @@ def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
     return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
 
 
-REF8_NOISE = (
-    "the frames' tip positions' scatter about the pivot, by their own 3 x 3 covariance "
-    "(sandwich; the scatter holds the declared inputs' share too)"
-)
+REF8_NOISE = "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance"
 
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):

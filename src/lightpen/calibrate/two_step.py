@@ -773,7 +773,7 @@ def calibrate_two_step(
 TWO_STEP_NOISE = (
     "x, y: step 1's positions, each through its pose from the image noise pooled over the "
     "frames' pose fits, and group 1's residual tilt; z: group 2's slope through each tilted "
-    "frame's pose (widened where it scatters more)"
+    "frame's pose, widened where it scatters more"
 )
 
 
