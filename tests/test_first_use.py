@@ -177,3 +177,31 @@ def test_the_completion_help_shows_the_instructions(capfd):
     text = " ".join(capfd.readouterr().out.split())
     assert "mkdir -p ~/.local/share/bash-completion/completions &&" in text
     assert '"${fpath[1]}' not in text
+
+
+def test_ref8_shows_no_dz_where_z_is_not_observable(tmp_path, capfd):
+    """The result said "not observable" while its details showed the LM's dz (-0.10 mm)."""
+    import json
+
+    from lightpen.calibrate import ref8
+
+    s = tmp_path / "s"  # the paper's experiment: ref8 on group 1, in-plane rotations only
+    assert main(["simulate", "--preset", "paper-experiment", "--out", str(s)]) == 0
+    out, report = tmp_path / "r.json", tmp_path / "r.html"
+    argv = ["calibrate", "--camera", str(s / "camera.yaml"), "--target", str(s / "target.yaml"),
+            "--observations", str(s / "observations.json"), "--method", "ref8",
+            "--out", str(out), "--report", str(report)]  # fmt: skip
+    main(argv)
+    assert "z of the tip is not observable" in capfd.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["tip"][2] is None and doc["tip_std"][2] is None
+    assert doc["corrections"][2] is None and None not in doc["corrections"][:2]
+    cell = report.read_text().split("corrections (dx, dy, dz)</td>", 1)[1].split("</td>", 1)[0]
+    assert cell.count("not observable") == 1 and cell.count(".") == 2, cell  # dx, dy only
+    spec = preset("paper-experiment", 0)
+    frames = simulate_session(spec, 0).frames
+    r = ref8.calibrate_ref8(spec.camera, spec.target, frames)
+    assert np.isnan(r.details.corrections[2]) and np.isnan(r.tip[2])
+    r2, raw = ref8.calibrate_ref8_with_raw(spec.camera, spec.target, frames)
+    assert np.isfinite(raw).all()  # for the paper's study of the method, not the result
+    np.testing.assert_array_equal(raw[:2], r2.details.corrections[:2])

@@ -294,7 +294,9 @@ class Ref8Details(_Bound, _Ref8):
     ----------
     pose_method : str
     corrections : list of float
-        The raw LM corrections (dx, dy, dz), mm, also where z is flagged not observable.
+        The LM corrections (dx, dy, dz), mm; NaN (``null`` in the file) for an axis the
+        frames cannot observe, as in the tip (the raw values:
+        :func:`~lightpen.calibrate.ref8.calibrate_ref8_with_raw`).
     positions : ndarray of shape (K, 3)
         Each frame's tip position, camera frame, mm.
     repeatability_mm : ndarray of shape (3,)

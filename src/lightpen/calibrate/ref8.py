@@ -10,7 +10,9 @@ z counts as observed only if the frames' normals spread over at least ``min_tilt
 (sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts). The
 normals come from the same noisy poses as T_k, so with little tilt the fit is an
 errors-in-variables regression, biased towards dz = 0, whose residual-based covariance is far
-too optimistic. The raw LM value stays in ``details.corrections``.
+too optimistic. The result then has no number for z, in the tip or in ``details.corrections``;
+:func:`calibrate_ref8_with_raw` also gives the raw LM values, for studies of the method itself
+(the paper's Fig. 4).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from .ml.adequacy import check_session
 from .result import CalibrationResult
 from .two_step import TwoStepOptions, check_planar, lm_cov_xyz, planar_poses, poor_fit_note
 
-__all__ = ["calibrate_ref8", "POORLY_OBSERVED_MM"]
+__all__ = ["calibrate_ref8", "calibrate_ref8_with_raw", "POORLY_OBSERVED_MM"]
 
 POORLY_OBSERVED_MM = 0.5
 """An axis whose standard deviation exceeds this is reported as poorly observed."""
@@ -86,6 +88,8 @@ def calibrate_ref8(
     """Ref. [8] extended to a planar target: position-invariance LM over (dx, dy, dz).
 
     Uses the group-1 frames when the frames carry groups (as the paper does), else all frames.
+    An axis the frames cannot observe has no number: NaN in ``tip`` and in
+    ``details.corrections``, infinite std.
 
     Parameters
     ----------
@@ -95,6 +99,31 @@ def calibrate_ref8(
     frames : list of Frame
     options : TwoStepOptions, optional
         ``pose_method`` and ``min_frames`` apply.
+    """
+    return calibrate_ref8_with_raw(camera, target, frames, options)[0]
+
+
+def calibrate_ref8_with_raw(
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    options: TwoStepOptions | None = None,
+) -> tuple[CalibrationResult, np.ndarray]:
+    """:func:`calibrate_ref8`'s result and the raw LM corrections, for studies of the method.
+
+    Parameters
+    ----------
+    camera, target, frames, options
+        As :func:`calibrate_ref8`.
+
+    Returns
+    -------
+    result : CalibrationResult
+        As :func:`calibrate_ref8` returns it.
+    raw : ndarray of shape (3,)
+        The LM's corrections (dx, dy, dz), mm, as ``details.corrections`` but also for an
+        axis the result leaves out (the paper's Fig. 4: dz cannot be told from the distance on
+        in-plane rotations); never a measurement.
     """
     opt = options or TwoStepOptions()
     plane_z = check_planar(target, "ref8")
@@ -144,15 +173,16 @@ def calibrate_ref8(
     warnings = _axis_warnings(camera, target, use, std, span, ratio, opt)
     T, poses = positions(sol.x, use)
     rms_px = float(np.sqrt(np.mean([p.rms**2 for p in poses])) * camera.pixel_scale())
+    raw = np.array([dx, dy, -dz])
     details = Ref8Details(
         pose_method=opt.pose_method,
-        corrections=[float(dx), float(dy), float(-dz)],
+        corrections=[float(v) if np.isfinite(e) else np.nan for v, e in zip(raw, std)],
         positions=T,
         repeatability_mm=T.std(axis=0, ddof=1),
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    return CalibrationResult(
+    result = CalibrationResult(
         method="ref8",
         tip=tip,
         tip_std=std,
@@ -164,6 +194,7 @@ def calibrate_ref8(
         warnings=tuple(warnings),
         details=details,
     )
+    return result, raw
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:

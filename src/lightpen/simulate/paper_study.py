@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..calibrate.details import Ref8Details, TwoStepDetails
-from ..calibrate.ref8 import calibrate_ref8
+from ..calibrate.details import TwoStepDetails
+from ..calibrate.ref8 import calibrate_ref8_with_raw
 from ..calibrate.two_step import calibrate_two_step
 from ..errors import check_array
 from ..fileio import json_document, read_json, to_jsonable
@@ -153,9 +153,8 @@ def run_paper_study(runs: int = 20, seed: int = 0, n_group1: int = 11, progress=
         g2 = d.group2
         i0, i1 = int(np.argmin(g2["sin_beta"])), int(np.argmax(g2["sin_beta"]))
         ty.append([g2["T_y"][i0], g2["T_y"][i1]])
-        ref = calibrate_ref8(spec.camera, spec.target, session.frames)
-        assert isinstance(ref.details, Ref8Details)
-        r8.append(ref.details.corrections)  # the raw LM values, also where z is flagged
+        ref, raw = calibrate_ref8_with_raw(spec.camera, spec.target, session.frames)
+        r8.append(raw)  # the raw LM values, also where z is flagged (the result has no z)
         flagged += int(any(w.startswith("z of the tip") for w in ref.warnings))
         if progress is not None:
             progress(len(rep), runs)
