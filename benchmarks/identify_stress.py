@@ -49,8 +49,8 @@ import numpy as np
 from lightpen.camera import Camera
 from lightpen.detect import DetectOptions, detect_frame, identify
 from lightpen.simulate import PoseSpec, SceneSpec, preset, simulate_session
+from lightpen.simulate.detections import detected_spots
 from lightpen.simulate.render import RenderOptions, render_frame
-from lightpen.simulate.spots import detected_spots
 from lightpen.target import Target, builtin_target
 
 NOISE_PX = 0.02

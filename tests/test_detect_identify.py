@@ -15,7 +15,7 @@ from lightpen.detect import DetectOptions, identify
 from lightpen.detect.hypotheses import greedy_assign, target_layout
 from lightpen.detect.posefit import ippe_poses, refine_pose
 from lightpen.simulate import PoseSpec, preset, simulate_session
-from lightpen.simulate.spots import detected_spots
+from lightpen.simulate.detections import detected_spots
 from lightpen.target import Target, builtin_target
 
 # Centring noise of these synthetic spots, px (what the detector gives on bright LEDs).

@@ -23,7 +23,7 @@ from lightpen.calibrate.ml.layout_prior import _shape_basis, fit_layout_prior, s
 from lightpen.calibrate.ml.options import MLOptions
 from lightpen.calibrate.result import CalibrationResult
 from lightpen.geometry import matrix_to_rotvec, rotvec_to_matrix
-from lightpen.report.calibration import _numbers
+from lightpen.report.calibration_page import _numbers
 from lightpen.simulate.imperfect import perturbed_layout
 from lightpen.simulate.scene import PoseSpec, preset, simulate_session
 

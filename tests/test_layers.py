@@ -126,7 +126,7 @@ def test_every_module_has_one_layer_and_imports_look_up():
 def test_every_import_form_is_resolved():
     found = imports(PKG / "calibrate" / "ml" / "estimator.py", PKG)
     assert {"model/bundle", "calibrate/result"} <= found  # relative, with a module
-    assert "__init__" in imports(PKG / "report" / "calibration.py", PKG)  # from .. import x
+    assert "__init__" in imports(PKG / "report" / "calibration_page.py", PKG)  # from .. import x
     assert "cli/__init__" in imports(PKG / "cli" / "demo_command.py", PKG)  # from . import x
     cli = imports(PKG / "cli" / "calibrate_command.py", PKG)
     assert "workflows/__init__" in cli  # a package: its __init__

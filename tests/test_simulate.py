@@ -3,7 +3,7 @@ import pytest
 
 from lightpen.errors import InputError
 from lightpen.simulate import PRESETS, preset, simulate_session
-from lightpen.simulate.spots import detected_spots
+from lightpen.simulate.detections import detected_spots
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))

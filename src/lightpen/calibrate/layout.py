@@ -62,7 +62,7 @@ from .details import LayoutDetails
 from .ml import MLFit, MLOptions, fit_ml
 from .ml.adequacy import session_evidence
 from .ml.estimator import result_of_fit
-from .ml.init import _too_few
+from .ml.initial_poses import refuse_too_few
 from .ml.layout_prior import declares_layout, shape_information, sigma_with_prior, with_prior
 from .ml.solver import GAUGE_DEG, solve_damped
 from .result import CalibrationResult
@@ -603,7 +603,7 @@ class TargetFit:
                 changed = True
             n = int(f.st.active.sum())
             if n < self.opt.ml.min_frames:
-                _too_few(n, len(f.st.names), f.rejected, self.opt.ml)
+                refuse_too_few(n, len(f.st.names), f.rejected, self.opt.ml)
         if changed:
             self._gather()
         return changed

@@ -7,7 +7,7 @@ measuring run (``write_measurement_report(path, ...)`` writes it).
 """
 
 from ..renamed import renamed_attributes
-from .calibration import calibration_report, write_calibration_report
+from .calibration_page import calibration_report, write_calibration_report
 from .measurement import RunInfo, measurement_report, write_measurement_report
 from .residuals import FrameFit, SessionResiduals, frame_angles_deg, frame_residuals
 

@@ -302,17 +302,17 @@ def check_session(
         Fewer frames than ml needs for an honest std (5).
     """
     from .estimator import _JointFit  # noqa: PLC0415
-    from .init import _choose_flips, _initialize, _too_few  # noqa: PLC0415
+    from .initial_poses import choose_flips, initialize, refuse_too_few  # noqa: PLC0415
 
     opt = MLOptions()
     prepared, rejected = prepare_frames(camera, frames)
     rejected = dict(rejected)
     if len(prepared) < opt.min_frames:
-        _too_few(len(prepared), len(frames), rejected, opt)
-    st = _initialize(camera, target, prepared, rejected, opt, len(frames))
+        refuse_too_few(len(prepared), len(frames), rejected, opt)
+    st = initialize(camera, target, prepared, rejected, opt, len(frames))
     run = _JointFit(camera, st, opt, target.tip, len(frames), rejected)
     run.refit(opt.loss)
-    if _choose_flips(camera, st, initial=False):
+    if choose_flips(camera, st, initial=False):
         run.refit(opt.loss)
     run.flip_together(opt.loss)
     ev, _, _ = session_evidence(camera, target, st, {f.name: f.group for f in frames}, opt)

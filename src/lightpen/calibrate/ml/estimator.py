@@ -24,7 +24,13 @@ from ..adequacy import Evidence, diagnose
 from ..details import MLDetails
 from ..result import CalibrationResult
 from .adequacy import Adequacy, _adequacy, check_adequacy, session_evidence
-from .init import _ambiguous_frames, _choose_flips, _collective_flip, _initialize, _too_few
+from .initial_poses import (
+    ambiguous_frames,
+    choose_flips,
+    collective_flip,
+    initialize,
+    refuse_too_few,
+)
 from .intervals import with_tip_interval
 from .layout_prior import LayoutPriorFit, declares_layout, fit_layout_prior
 from .options import MLOptions
@@ -120,8 +126,8 @@ def fit_ml(
     prepared, rejected = prepare_frames(camera, frames)
     rejected = dict(rejected)
     if len(prepared) < opt.min_frames:
-        _too_few(len(prepared), len(frames), rejected, opt)
-    st = _initialize(camera, target, prepared, rejected, opt, len(frames))
+        refuse_too_few(len(prepared), len(frames), rejected, opt)
+    st = initialize(camera, target, prepared, rejected, opt, len(frames))
     run = _JointFit(camera, st, opt, target.tip, len(frames), rejected)
     run.target, run.groups = target, {f.name: f.group for f in frames}
     run.judge = judge
@@ -189,18 +195,18 @@ class _JointFit:
             sigma = new
 
     def flip_together(self, loss: str) -> None:
-        """The ambiguous frames' other solutions, all at once (:func:`_collective_flip`)."""
-        if not _ambiguous_frames(self.st):
+        """The ambiguous frames' other solutions, all at once (:func:`collective_flip`)."""
+        if not ambiguous_frames(self.st):
             return
         c = np.inf if loss == "linear" else self.opt.scale * max(self.robust_sigma(), 1e-12)
-        if _collective_flip(self.camera, self.st, loss, c, self.opt):
+        if collective_flip(self.camera, self.st, loss, c, self.opt):
             self.refit(loss)
 
     def after_rejection(self) -> None:
         """Frames or points were removed: enough frames left? the gauge again."""
         n = int(self.st.active.sum())
         if n < self.opt.min_frames:
-            _too_few(n, self.n_frames, self.rejected, self.opt)
+            refuse_too_few(n, self.n_frames, self.rejected, self.opt)
         self.warnings = _set_gauge(self.st, self.nominal, self.opt)
 
     def reject_round(self, sigma: float) -> bool:
@@ -228,7 +234,7 @@ class _JointFit:
         provisionally, refit."""
         loss = self.opt.loss
         self.refit(loss)
-        if _choose_flips(self.camera, self.st, initial=False):
+        if choose_flips(self.camera, self.st, initial=False):
             self.refit(loss)
         self.flip_together(loss)
         self.gather_evidence()
@@ -260,7 +266,7 @@ class _JointFit:
         robust_points = list(self.points)
         self.refit("linear")
         if self.opt.loss == "linear":
-            if _choose_flips(camera, st, initial=False):
+            if choose_flips(camera, st, initial=False):
                 self.refit("linear")
             self.flip_together("linear")
         self.gather_evidence()
