@@ -120,3 +120,15 @@ def pytest_collection_modifyitems(config, items):
                     f"tests/conftest.py SLOW_TESTS names {sorted(missing)} in {module}, "
                     "which has no such test"
                 )
+
+
+@pytest.fixture(scope="session")
+def rendered_session(tmp_path_factory):
+    """``lightpen simulate --preset paper-experiment --images --out session``: a folder with the
+    session's files, its rendered images (group1/, group2/) and truth.json; read only."""
+    from lightpen.cli import main
+
+    out = tmp_path_factory.mktemp("rendered") / "session"
+    args = ["simulate", "--preset", "paper-experiment", "--images", "--out", str(out)]
+    assert main(args) == 0
+    return out

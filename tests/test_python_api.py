@@ -23,10 +23,10 @@ def _api_blocks(page: Path = PAGE) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory):
+def folder(tmp_path_factory, rendered_session):
+    """A folder with ``session/`` in it (``simulate --preset paper-experiment --images``)."""
     d = tmp_path_factory.mktemp("api")
-    args = ["simulate", "--preset", "paper-experiment", "--images", "--out", str(d / "session")]
-    assert main(args) == 0
+    (d / "session").symlink_to(rendered_session, target_is_directory=True)
     return d
 
 

@@ -66,11 +66,20 @@ def calibrate_session(
 
     Examples
     --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
     >>> import lightpen
-    >>> camera = lightpen.load_camera("session/camera.yaml")  # doctest: +SKIP
-    >>> target = lightpen.load_target("session/target.yaml")  # doctest: +SKIP
-    >>> result = lightpen.calibrate_session(camera, target, "session")  # doctest: +SKIP
-    >>> result.tip, result.tip_std  # doctest: +SKIP
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> session = "session/observations.json"  # or the image folder, "session"
+    >>> result = lightpen.calibrate_session(camera, target, session, out="result.json")
+    >>> result.method, result.observable
+    ('ml', array([ True,  True,  True]))
+    >>> truth = lightpen.Truth.load("session/truth.json")  # what the simulator drew
+    >>> bool(np.all(np.abs(result.tip - truth.tip) < 4 * result.tip_std))
+    True
     """
     if pivot_play_mm and method != "ml":
         raise InputError("the uncertainty budget is computed by method ml", "pivot_play_mm")
@@ -104,8 +113,16 @@ def calibrate_layout(
 
     Examples
     --------
-    >>> cal = lightpen.calibrate_layout(camera, target, ["session"])  # doctest: +SKIP
-    >>> lightpen.save_target(cal.target, "calibrated.yaml")  # doctest: +SKIP
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> cal = lightpen.calibrate_layout(camera, target, ["session/observations.json"])
+    >>> cal.target.leds.shape, cal.led_std.shape, len(cal.results)
+    ((8, 3), (8, 3), 1)
+    >>> lightpen.save_target(cal.target, "calibrated.yaml")  # with led_std: measure reads it
     """
     frames = [_session(s, target, camera)[0] for s in sessions]
     return calibrate_target(camera, target, frames, options)

@@ -257,6 +257,18 @@ def load_camera(path: str | os.PathLike) -> Camera:
     ------
     InputError
         If the file is missing, unreadable or malformed, naming the file.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> camera.width, camera.height
+    (2048, 2560)
+    >>> camera.camera_matrix.shape, camera.dist_coeffs.shape
+    ((3, 3), (5,))
     """
     path = os.fspath(path)
     _not_a_picture(path)

@@ -83,6 +83,18 @@ def load_observations(
         Number of LEDs of the target; every frame must list exactly that many points.
     group : int, optional
         Override every frame's group (used by ``--group1`` / ``--group2``).
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> frames = lightpen.load_observations("session/observations.json", n_leds=8)
+    >>> len(frames), frames[0].name, frames[0].group, frames[0].points.shape
+    (22, 'g1-00', 1, (8, 2))
+    >>> sum(f.group == 2 for f in frames)  # the tilted frames (the paper's group 2)
+    11
     """
     path = os.fspath(path)
     doc = read_json(path)

@@ -119,6 +119,16 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     ------
     InputError
         Naming the file and the line, for any malformed content.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --measure square --out run`` wrote a simulated
+    measuring run (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> truth = lightpen.read_points_csv("run/truth-points.csv")  # the points the pen touched
+    >>> truth.names, truth.points.shape
+    (('p1', 'p2', 'p3', 'p4'), (4, 3))
     """
     path = os.fspath(path)
     text = read_text(path)

@@ -219,7 +219,20 @@ def _check_led_std(value, n: int) -> np.ndarray | None:
 
 
 def load_target(path: str | os.PathLike) -> Target:
-    """Read a target YAML file, or a built-in target by name (``paper-table1``)."""
+    """Read a target YAML file, or a built-in target by name (``paper-table1``).
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> target.n_leds, target.leds.shape, target.led_diameter_mm
+    (8, (8, 3), 5.0)
+    >>> print(target.tip)  # the nominal tip, target frame, mm
+    [0. 0. 0.]
+    """
     path = os.fspath(path)
     if path in BUILTIN_TARGETS and not os.path.exists(path):
         return builtin_target(path)

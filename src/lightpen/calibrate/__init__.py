@@ -145,6 +145,21 @@ def calibrate(
         With ``details.crlb_tip_std`` (mm), ``details.crlb_sigma_px`` and
         ``details.crlb_rule`` (:data:`BOUND_RULE`) from :func:`common_bound`; when ml cannot
         fit the frames, ``crlb_rule`` says why and there is no bound.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> frames = lightpen.load_observations("session/observations.json", target.n_leds)
+    >>> result = lightpen.calibrate_tip("two-step", camera, target, frames)
+    >>> result.method, result.tip.shape, len(result.frames_used)
+    ('two-step', (3,), 22)
+    >>> result.details.crlb_tip_std.shape  # the bound, the same for every method
+    (3,)
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; known: {', '.join(METHODS)}", "--method")

@@ -266,6 +266,20 @@ def detect_images(
     ------
     InputError
         If the paths name no image file at all.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> frames, rejected = lightpen.detect_images(["session/group1"], target, camera, group=1)
+    >>> len(frames), rejected, frames[0].name
+    (11, {}, 'g1-00')
+    >>> bool(frames[0].points[:, 0].min() > 0)  # raw pixels, every LED found
+    True
     """
     if group is not None and (isinstance(group, bool) or group not in (1, 2)):
         raise InputError(f"group must be 1, 2 or None, got {group!r}", "group")

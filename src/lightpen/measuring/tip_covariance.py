@@ -54,6 +54,22 @@ def load_tip_covariance(path: str | os.PathLike, target: Target) -> np.ndarray:
     InputError
         If the file is not a calibration result, an axis of its tip was not observable (no
         usable covariance), or its tip is not the target's.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> session = "session/observations.json"
+    >>> result = lightpen.calibrate_session(camera, target, session, out="tip.json")
+    >>> calibrated = target.with_tip(result.tip)
+    >>> cov = lightpen.load_tip_covariance("tip.json", calibrated)  # mm^2
+    >>> cov.shape, bool(np.allclose(cov, cov.T))
+    ((3, 3), True)
     """
     path = os.fspath(path)
     doc = read_json(path)

@@ -584,6 +584,18 @@ def robust_pivot(
         Fewer than 3 distinct poses, or an orientation spread below ``min_spread_deg``.
     InputError
         Arrays of the wrong shape or non-finite; a non-positive threshold.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> truth = lightpen.Truth.load("session/truth.json")  # the session's true poses
+    >>> pivot = lightpen.robust_pivot(truth.rotations, truth.translations)
+    >>> bool(np.allclose(pivot.tip, truth.tip)), bool(np.allclose(pivot.pivot, truth.pivot))
+    (True, True)
     """
     R = check_array(rotations, "rotations", (None, 3, 3), source)
     t = check_array(translations, "translations", (R.shape[0], 3), source)

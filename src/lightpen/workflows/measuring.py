@@ -114,6 +114,24 @@ def measure_run(
     Returns
     -------
     MeasureResult
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --measure square --out run`` wrote a simulated
+    measuring run (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("run/camera.yaml")
+    >>> target = lightpen.load_target("run/target.yaml")  # its tip is the calibrated one
+    >>> run = lightpen.measure_run(camera, target, "run/observations.json")
+    >>> [p.name for p in run.points]
+    ['p1', 'p2', 'p3', 'p4']
+    >>> got = np.array([p.point for p in run.points])  # camera frame, mm
+    >>> std = np.array([np.sqrt(np.diag(p.cov)) for p in run.points])
+    >>> want = lightpen.read_points_csv("run/truth-points.csv").points
+    >>> bool(np.all(np.abs(got - want) < 4 * std))
+    True
     """
     outcomes = measure_frames(source, camera, target, None, sigma_px)
     return measure_points(outcomes, config or StillConfig(), tip_cov)
