@@ -213,3 +213,35 @@ def test_a_renamed_module_still_imports_with_a_warning(old, new, name):
         if m == old.removeprefix("lightpen.").replace(".", "/")
     ]
     assert not bad, "the library imports the old name: " + ", ".join(bad)
+
+
+def long_functions(pkg: pathlib.Path = PKG, limit: int = 100) -> list[str]:
+    """Functions over ``limit`` lines, docstring excluded; compiled kernels (``@jit``, numba's
+    ``@njit``) are exempt (their loops are the point)."""
+    found = []
+    for path in sorted(pkg.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            names = {ast.unparse(d).split("(")[0].split(".")[-1] for d in node.decorator_list}
+            if names & {"jit", "njit"}:
+                continue
+            first = node.body[0]
+            doc = isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
+            skip = first.end_lineno - first.lineno + 1 if doc else 0  # type: ignore[operator]
+            lines = node.end_lineno - node.lineno + 1 - skip  # type: ignore[operator]
+            if lines > limit:
+                found.append(f"{module_key(path, pkg)}::{node.name} {lines} lines")
+    return found
+
+
+def test_no_function_is_over_100_lines():
+    assert not long_functions(), long_functions()
+
+
+def test_the_length_check_finds_a_long_function(tmp_path):
+    copy = tmp_path / "lightpen"
+    copy.mkdir()
+    body = "".join(f"    x{i} = {i}\n" for i in range(101))
+    (copy / "long.py").write_text(f'def f():\n    """Doc."""\n{body}\n\n@jit\ndef g():\n{body}')
+    assert long_functions(copy) == ["long::f 102 lines"]
