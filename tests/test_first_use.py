@@ -126,7 +126,14 @@ def test_no_parser_accepts_an_abbreviated_option(tmp_path, capfd):
         main(["calibrate", "--camera", "c.yaml", "--target", "t.yaml", "--observation", "o.json",
               "--out", str(tmp_path / "r.json")])  # fmt: skip
     assert exc.value.code == 2
-    assert "--observation" in capfd.readouterr().err
+    assert capfd.readouterr().err == (
+        "lightpen calibrate: error: unrecognized argument --observation "
+        "(did you mean --observations?)\n"
+    )  # it said "one of the arguments --observations --group1 is required"
+    with pytest.raises(SystemExit):  # an unknown option where nothing required is missing
+        main(["simulate", "--preset", "paper-experiment", "--out", str(tmp_path / "s"), "--sed",
+              "3"])  # fmt: skip
+    assert "unrecognized arguments: --sed 3" in capfd.readouterr().err
 
 
 def test_a_picture_given_as_camera_is_said_to_be_one(tmp_path, capfd):

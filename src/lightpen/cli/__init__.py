@@ -7,6 +7,7 @@ Each sub-command lives in ``cli/<name>_command.py`` with ``add_parser(subparsers
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import logging
 import os
@@ -46,7 +47,31 @@ class _Parser(argparse.ArgumentParser):
         kwargs["allow_abbrev"] = False
         super().__init__(*args, **kwargs)
 
+    def parse_known_args(self, args=None, namespace=None):
+        self._given = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def _unknown_option(self) -> str | None:
+        """The first ``--word`` given that is none of this command's options, with a hint.
+
+        argparse reports a missing required option before an unknown one, so that
+        ``--observation`` for ``--observations`` was told "--observations is required"."""
+        if any(isinstance(a, argparse._SubParsersAction) for a in self._actions):
+            return None  # the top parser: the sub-command's words are not its own
+        known = [o for a in self._actions for o in a.option_strings]
+        for word in getattr(self, "_given", []):
+            if word == "--":
+                break
+            name = word.split("=", 1)[0]
+            if name.startswith("--") and name not in known:
+                near = difflib.get_close_matches(name, known, n=1)
+                return name + (f" (did you mean {near[0]}?)" if near else "")
+        return None
+
     def error(self, message):  # one line, exit status 2 (argparse's default prints the usage too)
+        unknown = None if "unrecognized arguments" in message else self._unknown_option()
+        if unknown:
+            message = f"unrecognized argument {unknown}"
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
