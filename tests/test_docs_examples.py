@@ -1,16 +1,18 @@
-"""The Python API reference's examples run as doctests (issue 26).
+"""The docstrings' examples run as doctests, the API reference's among them (issue 26).
 
 The reference (docs/api.rst) documents every name of ``lightpen.__all__`` from its docstring.
-Every example there runs here, none skipped, in a folder as its text says: ``session/`` written
-by ``lightpen simulate --preset paper-experiment --images --out session`` and ``run/`` by
-``lightpen simulate --measure square --out run``. The examples compare with the simulator's
-truth where they show a measured number.
+Every example of every module of the package runs here, none skipped, in a folder as its text
+says: ``session/`` written by ``lightpen simulate --preset paper-experiment --images --out
+session`` and ``run/`` by ``lightpen simulate --measure square --out run``. The examples compare
+with the simulator's truth where they show a measured number.
 """
 
 from __future__ import annotations
 
 import doctest
+import importlib
 import inspect
+from pathlib import Path
 
 import pytest
 
@@ -33,20 +35,33 @@ def _examples(name: str) -> list[doctest.DocTest]:
     return [t for t in finder.find(obj, name, module=module, globs={}) if t.examples]
 
 
-PUBLIC = [n for n in lightpen.__all__ if n != "__version__"]
-FOUND = {name: _examples(name) for name in PUBLIC}
+PKG = Path(lightpen.__file__).parent
+# every module with an example in a docstring (the API reference's and any other)
+MODULES = sorted(
+    "lightpen." + ".".join(p.relative_to(PKG).with_suffix("").parts).removesuffix(".__init__")
+    for p in PKG.rglob("*.py")
+    if ">>> " in p.read_text(encoding="utf-8")
+)
+
+
+def _module_examples(name: str) -> list[doctest.DocTest]:
+    module = importlib.import_module(name)
+    return [t for t in doctest.DocTestFinder(exclude_empty=True).find(module) if t.examples]
 
 
 def test_the_names_with_examples():
-    have = {name for name, tests in FOUND.items() if tests}
+    have = {name for name in lightpen.__all__ if name != "__version__" and _examples(name)}
     assert WITH_EXAMPLES <= have, sorted(WITH_EXAMPLES - have)
+    found = {(t.filename, t.lineno) for m in MODULES for t in _module_examples(m)}
+    for name in WITH_EXAMPLES:  # each is run below, with its module's examples
+        assert all((t.filename, t.lineno) in found for t in _examples(name)), name
 
 
 def test_no_example_is_skipped():
     skipped = [
         f"{t.name}: {ex.source.strip()}"
-        for tests in FOUND.values()
-        for t in tests
+        for m in MODULES
+        for t in _module_examples(m)
         for ex in t.examples
         if ex.options.get(doctest.SKIP)
     ]
@@ -61,10 +76,10 @@ def folder(tmp_path_factory, rendered_session):
     return d
 
 
-@pytest.mark.parametrize("name", sorted(n for n, tests in FOUND.items() if tests))
-def test_the_example_runs(name, folder, monkeypatch):
+@pytest.mark.parametrize("module", MODULES)
+def test_the_examples_run(module, folder, monkeypatch):
     monkeypatch.chdir(folder)
     runner, report = doctest.DocTestRunner(optionflags=FLAGS), []
-    for test in FOUND[name]:
+    for test in _module_examples(module):
         runner.run(test, out=report.append)
     assert runner.failures == 0 and runner.tries > 0, "".join(report)
