@@ -55,10 +55,10 @@ COLOURS = {
 }
 RESIDUAL_SCALE = 100.0
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-# zlib level 1, each row filtered against the one above: about twice as fast as OpenCV's
-# defaults on an overlay (benchmarks/report_speed.py), files of about the same size.
+# zlib level 1, rows unfiltered: on an overlay (a dark frame, few marks) the fastest of
+# OpenCV's PNG settings and the smallest file (benchmarks/report_speed.py).
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1] + (
-    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+    [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
     if hasattr(cv2, "IMWRITE_PNG_FILTER")
     else []
 )
