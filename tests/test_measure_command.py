@@ -110,6 +110,31 @@ def test_never_overwrites_without_force_and_appends(run_files, tmp_path):
     assert js.read_text() == "{}"
 
 
+def test_appends_to_a_points_file_of_an_older_version(run_files, tmp_path):
+    # A points CSV written before the ball columns (ball_diameter, ball_diameter_std, axis_x,
+    # axis_y, axis_z) existed: --append adds them, empty (unknown) for the old rows.
+    folder = run_files[0]
+    points = tmp_path / "points.csv"
+    args = [folder / "frames", *_base(run_files), "--points", points, "--window", 5]
+    assert _run(*args) == 0
+    lines = points.read_text().splitlines()
+    cut = len(lines[0].split(",")) - 5
+    assert lines[0].split(",")[cut:] == ["ball_diameter", "ball_diameter_std", "axis_x",
+                                         "axis_y", "axis_z"]  # fmt: skip
+    old = "# an older lightpen's run\n" + "".join(
+        ",".join(line.split(",")[:cut]) + "\n" for line in lines
+    )
+    points.write_text(old)
+    before = read_points_csv(points)
+    assert _run(*args, "--append") == 0
+    pts = read_points_csv(points)
+    assert pts.names == tuple(f"p{k}" for k in range(1, 9))
+    np.testing.assert_array_equal(pts.points[:4], before.points)
+    np.testing.assert_array_equal(pts.covariances[:4], before.covariances)
+    assert pts.extra["axis_x"][:4] == ("",) * 4 and all(pts.extra["axis_x"][4:])
+    assert points.read_text().startswith("# an older lightpen's run\n")
+
+
 def test_outputs_naming_inputs_are_refused(run_files, tmp_path):
     folder = run_files[0]
     image = sorted((folder / "frames").iterdir())[0]

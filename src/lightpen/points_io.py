@@ -336,7 +336,9 @@ class PointsCsvWriter:
         ``new`` refuses an existing file; ``overwrite`` replaces it, but only when the writer
         is closed (the rows go to a hidden ``.NAME.*.partial`` file in the same folder until
         then, and :meth:`discard` keeps the old file); ``append`` adds rows to an existing
-        file whose header must match (or starts a new file).
+        file whose header must match (or starts a new file); a file of an older version,
+        whose header lacks the newer columns at its end, is first rewritten with them (empty
+        cells for its rows: unknown).
     fsync : bool
         Also ``os.fsync`` after every row (survives a power cut, not only a crash).
     """
@@ -361,8 +363,9 @@ class PointsCsvWriter:
         if exists and mode == "new":
             raise InputError("exists; refusing to overwrite it", self.path)
         if exists and mode == "append" and os.path.getsize(self.path) > 0:
-            header = _first_header(self.path)
-            if header != self.columns:
+            header = [h.lower() for h in _first_header(self.path)]
+            older = _older_columns(header, self.columns)
+            if header != self.columns and not older:
                 raise InputError(
                     "cannot append: its columns differ (" + ", ".join(header) + ")", self.path
                 )
@@ -372,6 +375,8 @@ class PointsCsvWriter:
                 fh.seek(-1, os.SEEK_END)
                 if fh.read(1) != b"\n":
                     raise InputError("cannot append: the last line is incomplete", self.path)
+            if older:  # an older version's file: it gains the newer columns, empty for its rows
+                _add_columns(self.path, len(self.columns) - len(header), self.columns)
             self._fh = open(self.path, "a", encoding="utf-8", newline="")
         elif exists:  # overwrite: the old file stays until the new one is complete
             folder = os.path.dirname(os.path.abspath(self.path))
@@ -475,6 +480,29 @@ def _first_header(path: str) -> list:
         if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row):
             return [c.strip() for c in row]
     return []
+
+
+def _older_columns(header: list, columns: list) -> bool:
+    """``header`` is an older version's of ``columns``: the same first columns, the newer ones
+    (``ball_diameter``, ``axis_x`` ... that ``measure`` added) missing at the end."""
+    return 0 < len(header) < len(columns) and header == columns[: len(header)]
+
+
+def _add_columns(path: str, missing: int, columns: list) -> None:
+    """Rewrite ``path`` (atomically) with the header ``columns`` and ``missing`` empty cells at
+    the end of every data row: an older file gains the newer columns, unknown for its rows.
+    Comment and blank lines stay as they are."""
+    text = read_text(path)
+    out, header_done = [], False
+    for line in text.splitlines(keepends=True):
+        body = line.rstrip("\r\n")
+        if not body.strip() or body.lstrip().startswith("#"):
+            out.append(line)
+            continue
+        end = line[len(body) :] or "\n"
+        out.append((_line(columns).rstrip("\n") if not header_done else body + "," * missing) + end)
+        header_done = True
+    atomic_write_text(path, "".join(out))
 
 
 def _has_rows(path: str) -> bool:
