@@ -368,6 +368,22 @@ def plan_session(camera, target, poses, suggest: int = 0, **kwargs) -> PosePlan:
     PosePlan
         Its suggestions' ``tip_std`` (shape (3,), mm) finite on every axis that was finite
         before the suggestion was added.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> from lightpen.session_poses import paper_protocol  # the paper's 11 + 11 poses
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> plan = lightpen.plan_session(camera, target, paper_protocol(), suggest=3, distance=1900)
+    >>> plan.n_poses, plan.tip_std.shape, len(plan.suggestions)
+    (22, (3,), 3)
+    >>> bool(np.all(plan.suggestions[0].tip_std <= plan.tip_std))  # the best extra pose helps
+    True
     """
     poses = tuple(poses)
     plan = plan_poses(camera, target, poses, suggest=suggest, **kwargs)

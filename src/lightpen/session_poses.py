@@ -123,6 +123,14 @@ def load_poses(path: str) -> tuple:
     ------
     InputError
         A line that is not such a pose, naming the file and the line.
+
+    Examples
+    --------
+    >>> import lightpen
+    >>> with open("poses.csv", "w") as f:
+    ...     _ = f.write("group,gamma_deg,beta_deg\\n1,-30,0\\n1,0,0\\n2,0,15\\n")
+    >>> [(p.group, p.gamma_deg, p.beta_deg) for p in lightpen.load_poses("poses.csv")]
+    [(1, -30.0, 0.0), (1, 0.0, 0.0), (2, 0.0, 15.0)]
     """
     poses = []
     for n, raw in enumerate(read_text(path).splitlines(), start=1):
