@@ -23,7 +23,8 @@ from lightpen.cli import main
 WITH_EXAMPLES = {
     "load_camera", "load_target", "load_observations", "read_points_csv", "detect_images",
     "calibrate_session", "calibrate_layout", "calibrate_tip", "robust_pivot", "measure_run",
-    "load_tip_covariance", "plan_session", "load_poses",
+    "load_tip_covariance", "plan_session", "load_poses", "read_poses", "save_camera",
+    "save_target", "save_observations",
 }  # fmt: skip
 FLAGS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
 

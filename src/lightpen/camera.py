@@ -428,7 +428,21 @@ def _node_value(fs, key: str, path: str):
 
 
 def save_camera(camera: Camera, path: str | os.PathLike) -> None:
-    """Write a camera file: OpenCV FileStorage YAML (``.yaml``/``.yml``/``.xml``) or JSON."""
+    """Write a camera file: OpenCV FileStorage YAML (``.yaml``/``.yml``/``.xml``) or JSON.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> lightpen.save_camera(camera, "camera-copy.yaml")
+    >>> again = lightpen.load_camera("camera-copy.yaml")
+    >>> bool(np.array_equal(again.camera_matrix, camera.camera_matrix))
+    True
+    """
     path = os.fspath(path)
     if path.lower().endswith(".json"):
         doc = {

@@ -183,7 +183,19 @@ def flip_note(names: list[str]) -> str:
 
 
 def save_observations(frames: list[Frame], path: str | os.PathLike) -> None:
-    """Write an observations JSON file (atomically)."""
+    """Write an observations JSON file (atomically).
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> frames = lightpen.load_observations("session/observations.json", n_leds=8)
+    >>> lightpen.save_observations([f for f in frames if f.group == 1], "group1.json")
+    >>> len(lightpen.load_observations("group1.json"))
+    11
+    """
     write_json(path, frames_to_json(frames))
 
 

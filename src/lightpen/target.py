@@ -280,7 +280,19 @@ def _inf_from_file(value):
 
 
 def save_target(target: Target, path: str | os.PathLike, comment: str | None = None) -> None:
-    """Write a target YAML file (atomically)."""
+    """Write a target YAML file (atomically).
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> lightpen.save_target(target.with_tip([-19.27, -0.23, -0.97]), "calibrated.yaml")
+    >>> print(lightpen.load_target("calibrated.yaml").tip)
+    [-19.27  -0.23  -0.97]
+    """
     lines = []
     if comment:
         lines += [f"# {c}" for c in comment.splitlines()]

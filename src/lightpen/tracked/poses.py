@@ -189,6 +189,24 @@ def read_poses(path: str | os.PathLike, fmt: str = "auto", transform: str | None
     InputError
         Unreadable file, malformed line, non-unit quaternion, non-rotation, NaN or infinity, an
         absent or ambiguous transform, or no pose at all; the message names the line or frame.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import numpy as np
+    >>> import lightpen
+    >>> truth = lightpen.Truth.load("session/truth.json")  # its true poses, as a tracker's
+    >>> with open("poses.txt", "w") as f:  # one 3 x 4 [R | t] a line
+    ...     for R, t in zip(truth.rotations, truth.translations):
+    ...         _ = f.write(" ".join(f"{v:.9f}" for v in np.c_[R, t].ravel()) + "\\n")
+    >>> poses = lightpen.read_poses("poses.txt")
+    >>> poses.format, poses.rotations.shape, poses.translations.shape
+    ('matrix34', (22, 3, 3), (22, 3))
+    >>> pivot = lightpen.robust_pivot(poses.rotations, poses.translations)
+    >>> bool(np.allclose(pivot.tip, truth.tip, atol=1e-6))  # mm
+    True
     """
     path = os.fspath(path)
     if fmt not in FORMATS:
