@@ -54,10 +54,14 @@ def calibrate_session(
         ``ml`` (default), ``two-step``, ``ref8`` or ``pivot``.
     pivot_play_mm : float
         ml: the tip's play in the cone, for the uncertainty budget.
-    out, write_target, report : path, optional
-        Write the result JSON, the target carrying the calibrated tip (only if every axis is
-        observable) and the HTML report, as ``calibrate --out --write-target --report`` do
-        (the same files: :func:`lightpen.workflows.write_calibration`).
+    out : path, optional
+        Write the result JSON, as ``calibrate --out`` does.
+    write_target : path, optional
+        Write the target carrying the calibrated tip (only if every axis is observable), as
+        ``calibrate --write-target`` does.
+    report : path, optional
+        Write the HTML report, as ``calibrate --report`` does. The three are the command
+        line's files, byte for byte (:func:`lightpen.workflows.write_calibration`).
 
     Returns
     -------
