@@ -186,29 +186,24 @@ def test_the_completion_help_shows_the_instructions(capfd):
     assert '"${fpath[1]}' not in text
 
 
-def test_ref8_shows_no_dz_where_z_is_not_observable(tmp_path, capfd):
+def test_ref8_shows_no_dz_where_z_is_not_observable():
     """The result said "not observable" while its details showed the LM's dz (-0.10 mm)."""
-    import json
-
     from lightpen.calibrate import ref8
+    from lightpen.calibrate.result import CalibrationResult
+    from lightpen.fileio import to_jsonable
+    from lightpen.report import calibration_report
 
-    s = tmp_path / "s"  # the paper's experiment: ref8 on group 1, in-plane rotations only
-    assert main(["simulate", "--preset", "paper-experiment", "--out", str(s)]) == 0
-    out, report = tmp_path / "r.json", tmp_path / "r.html"
-    argv = ["calibrate", "--camera", str(s / "camera.yaml"), "--target", str(s / "target.yaml"),
-            "--observations", str(s / "observations.json"), "--method", "ref8",
-            "--out", str(out), "--report", str(report)]  # fmt: skip
-    main(argv)
-    assert "z of the tip is not observable" in capfd.readouterr().out
-    doc = json.loads(out.read_text())
+    spec = preset("paper-experiment", 0)  # ref8 on group 1: in-plane rotations only
+    frames = simulate_session(spec, 0).frames
+    result, raw = ref8.calibrate_ref8_with_raw(spec.camera, spec.target, frames)
+    assert any(w.startswith("z of the tip is not observable") for w in result.warnings)
+    assert np.isnan(result.tip[2]) and np.isnan(result.details.corrections[2])
+    doc = to_jsonable(result.to_json())  # the result file
     assert doc["tip"][2] is None and doc["tip_std"][2] is None
     assert doc["corrections"][2] is None and None not in doc["corrections"][:2]
-    cell = report.read_text().split("corrections (dx, dy, dz)</td>", 1)[1].split("</td>", 1)[0]
+    assert CalibrationResult.from_json(doc).details.corrections[2] is None  # read back
+    html = calibration_report(result, spec.camera, spec.target, frames)
+    cell = html.split("corrections (dx, dy, dz)</td>", 1)[1].split("</td>", 1)[0]
     assert cell.count("not observable") == 1 and cell.count(".") == 2, cell  # dx, dy only
-    spec = preset("paper-experiment", 0)
-    frames = simulate_session(spec, 0).frames
-    r = ref8.calibrate_ref8(spec.camera, spec.target, frames)
-    assert np.isnan(r.details.corrections[2]) and np.isnan(r.tip[2])
-    r2, raw = ref8.calibrate_ref8_with_raw(spec.camera, spec.target, frames)
     assert np.isfinite(raw).all()  # for the paper's study of the method, not the result
-    np.testing.assert_array_equal(raw[:2], r2.details.corrections[:2])
+    np.testing.assert_array_equal(raw[:2], result.details.corrections[:2])
