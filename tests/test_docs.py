@@ -66,3 +66,39 @@ def test_ci_builds_the_docs_with_warnings_as_errors():
     assert "sphinx-build -W --keep-going" in ci and "-b html docs docs/_build/html" in ci
     extra = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
     assert re.search(r'^docs = \[.*"sphinx', extra, flags=re.M)
+
+
+def _resolve(dotted: str):
+    import importlib
+
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            obj = getattr(obj, attr)
+        return obj
+    raise ImportError(dotted)
+
+
+def test_every_name_the_docs_give_exists():
+    """A rename leaves no page naming what is gone (old names still import, with a warning)."""
+    import warnings
+
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")), ROOT / "docs" / "api.rst"]
+    names = set()
+    for page in pages:
+        if "_build" not in page.parts:
+            names |= set(re.findall(r"`(lightpen(?:\.\w+)+)", page.read_text(encoding="utf-8")))
+    assert len(names) > 30
+    missing = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        for name in sorted(names):
+            try:
+                _resolve(name)
+            except (ImportError, AttributeError):
+                missing.append(name)
+    assert not missing, missing
