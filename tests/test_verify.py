@@ -164,3 +164,29 @@ def test_spat_is_honest_on_realistic_pens():
     p = np.array(p)
     assert abs(p.mean() - 0.5) < 0.29
     assert np.sum(p < 0.05) <= 3
+
+
+def test_spat_noise_is_not_taken_by_the_inputs_weak_directions():
+    # Two realistic sessions (seed 12, sessions 8 and 31) whose frames stop a little short of
+    # their optimum: J_b^T r carried that into the inputs' weakest directions (the focal
+    # length against the depth), the "systematic" part of the residuals exceeded their whole
+    # SSR, the pooled noise fell to its floor (0.4 of the simulated 0.05 px) and the true tip
+    # was rejected (chi2/dof 2.2-2.3, p < 1e-6). With R^T r, the part is a projection of the
+    # residuals: the noise is 0.05 px within 4 of its 10 % se, and the test passes.
+    from lightpen.measuring import measure_observations
+    from lightpen.simulate import preset, simulate_session
+    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+    from lightpen.verify import verify_spat
+    from lightpen.verify.spat import _joint_covariance
+
+    rng = np.random.default_rng(12)
+    for s in range(32):
+        spec = imperfect_spec(preset("paper-simulation", rng), REALISTIC, rng)
+        session = simulate_session(spec, rng)
+        if s not in (8, 31):
+            continue
+        target = spec.target.with_tip(spec.true_tip)
+        ok = [f for f in measure_observations(session.frames, spec.camera, target) if f.ok]
+        s2 = _joint_covariance(ok)[1]
+        assert abs(np.sqrt(s2) / 0.05 - 1.0) < 0.2  # the pixel noise's se: sqrt(1 / (2 199))
+        assert verify_spat(ok).p_value > 1e-3

@@ -187,16 +187,21 @@ def _input_gram(lin, w, J_b, blk, Ainv, P_T):
     G : ndarray of shape (nb, nb)
         J_b^T (I - H) J_b: sum_k (Jb_k^T Jb_k - b_rot,k^T A_k^-1 b_rot,k) - g^T P_T g.
     u : ndarray of shape (nb,)
-        J_b^T sqrt(W) r: the residuals' components along the inputs' (r is orthogonal to the
-        model's columns at the optimum, so H drops out).
+        R^T sqrt(W) r = J_b^T (I - H) sqrt(W) r: the residuals' components along the inputs'.
+        H is not dropped (as if r were orthogonal to the model's columns): a fit stopped a
+        little short of its optimum leaves r a component along them, which J_b^T r would
+        carry into the subspace's weakest directions (a focal length against the depth),
+        where u^T G^+ u then exceeds the whole SSR; with the same R in G and u it is a
+        projection of r, never more than |r|^2.
     """
-    Jb, b_rot, g = _input_parts(lin, w, J_b, blk, Ainv)
+    nb = J_b.shape[-1]
+    r = np.where(w[..., None] > 0, lin.residuals, 0.0)[..., None]
+    # r as one more column of J_b: its block of the Gram matrix is R^T r
+    Jb, b_rot, g = _input_parts(lin, w, np.concatenate([J_b, r], axis=-1), blk, Ainv)
     g = g.sum(axis=0)
     G = np.einsum("kma,kmb->ab", Jb, Jb) - np.einsum("kab,kac,kcd->bd", b_rot, Ainv, b_rot)
     G = G - g.T @ P_T @ g
-    r = (np.sqrt(w)[..., None] * lin.residuals).reshape(w.shape[0], -1)
-    u = np.einsum("km,kmb->b", r, Jb)
-    return 0.5 * (G + G.T), u
+    return 0.5 * (G[:nb, :nb] + G[:nb, :nb].T), G[:nb, nb]
 
 
 def _systematic_part(G: np.ndarray, u: np.ndarray) -> tuple[float, int]:
