@@ -26,6 +26,7 @@ from lightpen.measuring import (
     measure_points,
     to_grey,
 )
+from lightpen.measuring.still import SCATTER_LEVEL
 from lightpen.measuring.tip import TipMeasurement
 from lightpen.observations import Frame
 from lightpen.pose import Pose
@@ -167,13 +168,32 @@ def test_average_of_equal_covariances():
     np.testing.assert_allclose(p.point, xs.mean(axis=0), rtol=0, atol=1e-9)
     np.testing.assert_allclose(p.cov_propagated, C / 12, rtol=1e-9)
     np.testing.assert_allclose(p.cov_empirical, np.cov(xs.T) / 12, rtol=1e-9)
-    # The reported covariance dominates both (PSD differences) and equals one of them per
-    # whitened direction.
-    for other in (p.cov_propagated, p.cov_empirical):
-        assert np.linalg.eigvalsh(p.cov - other).min() > -1e-15
     assert p.scatter_ratio == pytest.approx(
         np.sqrt(np.linalg.eigvals(np.linalg.solve(p.cov_propagated, p.cov_empirical)).real.max())
     )
+    # Frames that scatter as their covariances say: the propagated covariance stands, even
+    # where the noisy scatter of 12 frames happens to exceed it in some direction.
+    assert p.scatter_p_value > SCATTER_LEVEL and p.scatter_ratio > 1.0
+    np.testing.assert_allclose(p.cov, p.cov_propagated, rtol=1e-12)
+
+
+def test_honest_points_keep_the_propagated_covariance():
+    # 400 honest points of 5 frames: the propagated covariance is reported for all but about
+    # one in a thousand (the scatter test's level); its coverage of the truth is 95 %. Taking
+    # the larger of it and the 5 frames' noisy scatter, direction by direction, covered 97-98 %
+    # (binomial se over 1200 coordinates: 0.6 %).
+    rng = np.random.default_rng(3)
+    C = np.diag([0.01, 0.02, 0.3]) ** 2
+    truth = np.array([1.0, 2.0, 1500.0])
+    hits, kept = [], []
+    for _ in range(400):
+        xs = rng.multivariate_normal(truth, C, size=5)
+        p = average_measurements(range(5), [_m(x, C, n=25) for x in xs])
+        z = (p.point - truth) / p.std
+        hits.append(np.abs(z) <= 1.96)
+        kept.append(np.allclose(p.cov, p.cov_propagated, rtol=1e-12))
+    assert np.mean(kept) > 0.99
+    assert abs(np.mean(hits) - 0.95) < 0.015  # 1200 coordinates: se 0.6 % (the old rule: 97.2 %)
 
 
 def test_scatter_beyond_the_model_inflates_the_std():

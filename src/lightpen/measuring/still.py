@@ -12,15 +12,18 @@ s^2 = sum d_k s_k^2 / sum d_k with d_k = 2 n_k - 6 the residual degrees of freed
 that each frame's weight does not hang on its own noisy sigma. The point is the generalized
 least-squares mean x = A^-1 sum W_k x_k, W_k = U_k^-1, A = sum W_k.
 
-**Uncertainty: the larger of the propagated and the observed.** The propagated covariance of the
-mean is P = s^2 A^-1. The observed one is the sandwich (heteroscedasticity-consistent) estimate
-E = n / (n - 1) A^-1 [sum W_k r_k r_k^T W_k] A^-1 with r_k = x_k - x (for equal U_k it is the
-sample covariance over n). The reported covariance takes, direction by direction, the larger:
-with P = L L^T and L^-1 E L^-T = V diag(l) V^T, C = L V diag(max(l, 1)) V^T L^T. It never
-claims less than the per-frame covariances give (few frames make E noisy), and grows when the
-frames scatter more than they should (hand tremor, a probe error that turns with the pen, a
-noise model that is too kind). ``scatter_ratio`` = sqrt(max l) says by how much, in the worst
-direction. A single frame's point is P alone.
+**Uncertainty: the propagated one, checked against the observed.** The propagated covariance of
+the mean is P = s^2 A^-1. The observed one is the sandwich (heteroscedasticity-consistent)
+estimate E = n / (n - 1) A^-1 [sum W_k r_k r_k^T W_k] A^-1 with r_k = x_k - x (for equal U_k it
+is the sample covariance over n). The frames' scatter is tested against P: Q = sum r_k^T W_k r_k
+/ s^2 over 3 (n - 1) is F(3 (n - 1), the window's noise dof) when the frames scatter as their
+noise says (``scatter_p_value``). The reported covariance is P; where the test fails at
+:data:`SCATTER_LEVEL` (hand tremor, a probe error that turns with the pen, a noise model that is
+too kind) it is, direction by direction, the larger of P and E: with P = L L^T and
+L^-1 E L^-T = V diag(l) V^T, C = L V diag(max(l, 1)) V^T L^T. (Taking the larger always, as
+before, widened honest points: few frames make E noisy, and its larger half was kept; the
+length test's intervals covered 97.8 % for 95 %.) ``scatter_ratio`` = sqrt(max l) says by how
+much the scatter exceeds P in the worst direction. A single frame's point is P alone.
 
 **Calibration.** The tip offset's error dp is common to every frame (systematic): it moves the
 mean by G dp with G = A^-1 sum W_k R_k, so a tip covariance T adds G T G^T once, not 1/n of it.
@@ -41,10 +44,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, check_array
-from ..stats import chi2_isf
+from ..stats import chi2_isf, f_sf
 from .tip import TipMeasurement
 
-__all__ = ["StillConfig", "AveragedPoint", "StillAverager", "WindowState", "average_measurements"]
+__all__ = [
+    "StillConfig",
+    "AveragedPoint",
+    "StillAverager",
+    "WindowState",
+    "average_measurements",
+    "SCATTER_LEVEL",
+]
+
+#: A point's frames that fail the scatter test at this level give it the larger of the
+#: propagated and the observed covariance (one honest point in a thousand; the measurement
+#: report flags them at the same level).
+SCATTER_LEVEL = 0.001
 
 
 @dataclass(frozen=True)
@@ -123,14 +138,18 @@ class AveragedPoint:
     point : ndarray of shape (3,)
         Camera frame, mm.
     cov : ndarray of shape (3, 3)
-        Reported covariance, mm^2: the larger of ``cov_propagated`` and ``cov_empirical``
-        direction by direction, plus the calibration's share if one was given.
+        Reported covariance, mm^2: ``cov_propagated`` (where the frames fail the scatter test:
+        the larger of it and ``cov_empirical`` direction by direction), plus the declared
+        inputs' and the calibration's shares.
     cov_propagated : ndarray of shape (3, 3)
         From the frames' covariances (pooled pixel noise).
     cov_empirical : ndarray of shape (3, 3)
         From the frames' scatter; NaN for a single frame.
     scatter_ratio : float
         Observed / propagated std of the mean in the worst direction; NaN for a single frame.
+    scatter_p_value : float
+        The scatter test's p-value (module docstring); NaN for a single frame. Under
+        :data:`SCATTER_LEVEL`, ``cov`` holds the observed scatter.
     frames : tuple of str
         Names of the frames averaged.
     sigma_px : float
@@ -160,6 +179,7 @@ class AveragedPoint:
     cov_inputs: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     cov_calibration: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     axis: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    scatter_p_value: float = float("nan")
 
     @property
     def budget(self) -> dict:
@@ -262,9 +282,13 @@ def _average(frames: _Window, name: str, closed_by: str, tip_cov, stylus=None) -
         Wr = np.einsum("kij,kj->ki", W, x - mean)
         E = n / (n - 1) * Ainv @ (Wr.T @ Wr) @ Ainv
         E = 0.5 * (E + E.T)
-        C, ratio = _combine(P, E)
+        larger, ratio = _combine(P, E)
+        df = 3 * (n - 1)
+        q = float(np.einsum("ki,ki->", Wr, x - mean)) / s2 if s2 > 0 else np.inf
+        p_scatter = float(f_sf(q / df, df, frames.dof))
+        C = larger if p_scatter < SCATTER_LEVEL else P.copy()
     else:
-        E, C, ratio = np.full((3, 3), np.nan), P.copy(), float("nan")
+        E, C, ratio, p_scatter = np.full((3, 3), np.nan), P.copy(), float("nan"), float("nan")
     C_cal = np.zeros((3, 3))
     if tip_cov is not None:
         G = Ainv @ np.einsum("kij,kjl->il", np.array(frames.W), np.array(frames.R))
@@ -279,7 +303,7 @@ def _average(frames: _Window, name: str, closed_by: str, tip_cov, stylus=None) -
         axis = v / np.linalg.norm(v)
     return AveragedPoint(
         name, mean, C, P, E, ratio, tuple(frames.names), float(np.sqrt(s2)), closed_by, C_in,
-        C_cal, axis,
+        C_cal, axis, p_scatter,
     )  # fmt: skip
 
 

@@ -20,7 +20,7 @@ from ..errors import DegenerateError
 from ..features import distance
 from ..fileio import atomic_write_text
 from ..measuring.run import MeasureResult
-from ..measuring.still import StillConfig
+from ..measuring.still import SCATTER_LEVEL, StillConfig
 from ..stats import chi2_sf, f_sf
 from ..target import Target
 from . import html as H
@@ -45,8 +45,8 @@ __all__ = ["RunInfo", "measurement_report", "write_measurement_report", "scatter
 # 0.05 px, sigma fitted per frame; 398 points of 5 frames, 120 of 30, 68 of 30 from one long
 # run): p-values under 0.5 for 50 %, 48 %, 49 % of them, under 0.01 for 1.5 %, 0 %, 1.5 %,
 # under 0.001 for none. (The trace of P^-1 E, the sandwich estimate, flagged 0.5 % at 0.001:
-# with unequal frame covariances its distribution is not chi-square.)
-SCATTER_LEVEL = 0.001
+# with unequal frame covariances its distribution is not chi-square.) A point that fails it
+# carries the observed scatter in its covariance (lightpen.measuring.still.SCATTER_LEVEL).
 # More than this share of frames without a tip is worth a look (lighting, occlusion, focus).
 REJECTED_WARN = 0.25
 ELLIPSE_SIGMA = 2.0
@@ -258,11 +258,11 @@ def _points_section(result: MeasureResult, config: StillConfig, tip_cov, flagged
     blocks.append(
         H.paragraph(
             "Camera frame, mm (x right, y down, z forward). Each point is the generalized "
-            "least-squares mean of its frames; its std is the larger of the propagated image "
-            "noise and the frames' observed scatter, direction by direction. The scatter ratio "
-            "is observed / propagated in the worst direction; it is flagged when the frames fail "
-            f"a test of their scatter (weighted residuals against the noise) at the "
-            f"{SCATTER_LEVEL:g} level. "
+            "least-squares mean of its frames; its std is the propagated image noise, or, where "
+            "the frames fail a test of their scatter (weighted residuals against the noise) at "
+            f"the {SCATTER_LEVEL:g} level (flagged), the larger of it and the frames' observed "
+            "scatter, direction by direction. The scatter ratio is observed / propagated in the "
+            "worst direction. "
             f"sigma: the window's pooled image noise per coordinate. {share}",
             cls="caption",
         )
