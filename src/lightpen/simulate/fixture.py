@@ -133,12 +133,43 @@ class FixtureTruth:
         }
 
 
-def _orientations(rng, base: Rotation, axis: np.ndarray, n: int, lean_deg, azimuth, tilt_deg):
-    """Rotations (n, 3, 3): a lean of its own, a smooth two-axis tilt and a spin about ``axis``."""
+def _lean_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit axis and two unit directions across it (marker frame): the azimuth's 0 and 90."""
     a = axis / np.linalg.norm(axis)
     e1 = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(a, e1)
+    return a, e1, np.cross(a, e1)
+
+
+def _azimuths(fixture: Fixture, base: Rotation, axis: np.ndarray, Rf, offset: float) -> dict:
+    """The azimuth of the stylus's lean at each point, by name.
+
+    A points fixture: evenly spread from ``offset``. A distances fixture (a bar in several
+    positions): at the two cones of each position the stylus leans along the bar, the marker
+    away from the other cone (outward at both ends), so that the two mean contacts move apart
+    with the tip's length (an along-stylus error changes each length by ``2 sin(lean)`` times
+    the bar's share across the stylus); the same lean at both would hide it. A bar of unknown
+    length (``invariant``) cannot tell that change from its length: there every other position
+    leans the same way at both cones, and the tip's length is the contrast between the two.
+    """
+    names = fixture.names
+    if fixture.pairs is None:
+        return {n: offset + 2.0 * np.pi * i / len(names) for i, n in enumerate(names)}
+    a, e1, e2 = _lean_frame(axis)
+    x = _positions(fixture)
+    out: dict = {}
+    for k, (i, j) in enumerate(fixture.pairs):
+        u = base.inv().apply(Rf @ (x[j] - x[i]))  # from A to B, marker frame
+        w = np.cross(a, u - (u @ a) * a)  # the lean that tilts the axis towards u
+        az = float(np.arctan2(w @ e2, w @ e1)) if np.linalg.norm(w) > 1e-9 else offset
+        out.setdefault(names[i], az)  # at A the axis towards B: the marker away from it
+        out.setdefault(names[j], az if fixture.invariant and k % 2 else az + np.pi)
+    return out
+
+
+def _orientations(rng, base: Rotation, axis: np.ndarray, n: int, lean_deg, azimuth, tilt_deg):
+    """Rotations (n, 3, 3): a lean of its own, a smooth two-axis tilt and a spin about ``axis``."""
+    a, e1, e2 = _lean_frame(axis)
     lean = np.radians(lean_deg) * (np.cos(azimuth) * e1 + np.sin(azimuth) * e2)
     s = np.linspace(0.0, 2.0 * np.pi, n) + rng.uniform(0.0, 2.0 * np.pi)
     phase = rng.uniform(0.0, 2.0 * np.pi)
@@ -213,11 +244,10 @@ def simulate_tracker_fixture(
     tf = np.array([150.0, -60.0, -1040.0])
     contacts = _contacts(rng, fixture, Rf, tf, point_error)
     sessions = {}
-    offset = rng.uniform(0.0, 2.0 * np.pi)
-    for i, name in enumerate(fixture.names):
-        azimuth = offset + 2.0 * np.pi * i / len(fixture.names)
+    azimuths = _azimuths(fixture, base, axis, Rf, rng.uniform(0.0, 2.0 * np.pi))
+    for name in fixture.names:
         R, t = _session_poses(
-            rng, base, axis, p, contacts[name], n_poses, lean_deg, azimuth, tilt_deg,
+            rng, base, axis, p, contacts[name], n_poses, lean_deg, azimuths[name], tilt_deg,
             slide_mm_per_rad,
         )  # fmt: skip
         sessions[name] = (R, t + _ar1(rng, n_poses, noise_mm, rho))
@@ -252,11 +282,10 @@ def simulate_light_pen_fixture(
     tf = np.array([-16.0, 280.0, 1930.0]) - Rf @ x.mean(axis=0)
     contacts = _contacts(rng, fixture, Rf, tf, point_error)
     sessions = {}
-    offset = rng.uniform(0.0, 2.0 * np.pi)
-    for i, name in enumerate(fixture.names):
-        azimuth = offset + 2.0 * np.pi * i / len(fixture.names)
+    azimuths = _azimuths(fixture, base, axis, Rf, rng.uniform(0.0, 2.0 * np.pi))
+    for name in fixture.names:
         R, t = _session_poses(
-            rng, base, axis, p, contacts[name], n_frames, lean_deg, azimuth, tilt_deg,
+            rng, base, axis, p, contacts[name], n_frames, lean_deg, azimuths[name], tilt_deg,
             slide_mm_per_rad,
         )  # fmt: skip
         P = np.einsum("kij,nj->kni", R, tgt.leds) + t[:, None, :]

@@ -58,6 +58,7 @@ __all__ = [
     "slide_sensitivity",
     "mean_inflation",
     "pooled_noise",
+    "ar1_pivot",
     "contact_note",
 ]
 
@@ -181,6 +182,9 @@ class PointSession:
         The serial-correlation factor in ``tip_cov``'s variance (``std_inflation`` squared of a
         tracker's pivot), replaced by the pooled one (:func:`pooled_noise`); None: the tip's
         covariance is left as it is (a light pen's ml fit).
+    cross : ndarray of shape (3, 3) or None
+        ``E[dm dp^T]``: the covariance of the mean contact's error with the session tip's, mm^2
+        (:func:`pooled_noise` computes it; None: zero).
     """
 
     name: str
@@ -197,6 +201,7 @@ class PointSession:
     rms_mm: float
     source: str | None = None
     tip_inflation: float | None = None
+    cross: np.ndarray | None = None
 
     def contact(self, tip: np.ndarray) -> np.ndarray:
         """Mean contact position with the tip ``tip``, shape (3,), mm."""
@@ -267,6 +272,8 @@ class FixtureFit:
         Points fixtures: ``fixture2tracker`` rotation and translation.
     length : float or None
         Invariant fixtures: the fitted common length, mm.
+    mean_gain : ndarray of shape (3, 3 S)
+        How the tip moves with each session's mean contact (d tip / d m, sessions in order).
     """
 
     tip: np.ndarray
@@ -281,6 +288,7 @@ class FixtureFit:
     fixture_std_estimated: bool
     pose: dict | None = None
     length: float | None = None
+    mean_gain: np.ndarray | None = None
 
 
 class _Model:
@@ -437,7 +445,8 @@ def fit_fixture(
         "pose noise": (A @ C_pose @ A.T)[:3, :3],
         "fixture": (A @ (s2 * shape) @ A.T)[:3, :3],
     }
-    return _fixture_fit(fixture, model, x, Rf, r, cov, budget, float(r @ W @ r), dof, s2)
+    fit = _fixture_fit(fixture, model, x, Rf, r, cov, budget, float(r @ W @ r), dof, s2)
+    return replace(fit, mean_gain=-(A @ model.residuals(x, Rf)[2])[:3])
 
 
 def _std_for_dof(r, C_pose, shape, dof) -> float:
@@ -648,12 +657,57 @@ def pooled_noise(sessions: list[PointSession]) -> tuple[list[PointSession], np.n
         r = s.residuals[idx]
         k = float(np.sum(r * r) / max(idx.size - 2, 1) / max(1.0 - g / n_mean, 0.5) / np.trace(S))
         scales.append(k)
-        tip_cov = s.tip_cov
+        tip_cov, cross = s.tip_cov, None
         if s.tip_inflation is not None:  # the pooled serial correlation, not the session's own
             c = min(max(raw, 0.0), MAX_RHO)
             tip_cov = tip_cov * ((1.0 + c) / (1.0 - c) / s.tip_inflation)
-        out.append(replace(s, mean_cov=k * S * _lag_sum(rho, idx) / idx.size**2, tip_cov=tip_cov))
+            # the mean's and the tip's errors covary as AR(1) says, at the tip's own scale
+            model_cov, cross = ar1_pivot(s.rotations, idx, k * S, rho)
+            cross = cross * np.sqrt(np.trace(tip_cov) / np.trace(model_cov))
+        out.append(
+            replace(s, mean_cov=k * S * _lag_sum(rho, idx) / idx.size**2, tip_cov=tip_cov,
+                    cross=cross)
+        )  # fmt: skip
     return out, np.array([k * S for k in scales]), rho
+
+
+def ar1_pivot(
+    rotations: np.ndarray, idx: np.ndarray, noise_cov: np.ndarray, rho: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A least-squares pivot's tip covariance under AR(1) pose noise, and its cross-covariance
+    with the session's mean contact.
+
+    The pivot's tip error is ``dp = -M^-1 sum_k (R_k - Rbar)^T e_k`` with
+    ``M = sum_k (R_k - Rbar)^T (R_k - Rbar)``; the mean contact's ``dm = mean_k e_k``. With
+    ``E[e_k e_l^T] = rho^|i_k - i_l| S``: ``Cov(dp) = M^-1 (sum_kl rho^|..| (R_k - Rbar)^T S
+    (R_l - Rbar)) M^-1`` and ``E[dm dp^T] = -(1/n) S (sum_k g_k (R_k - Rbar)) M^-1``,
+    ``g_k = sum_l rho^|i_k - i_l|``: zero for white noise, not for serially correlated poses
+    (the first and last poses weigh less in the sums of their neighbours).
+
+    Parameters
+    ----------
+    rotations : ndarray of shape (n, 3, 3)
+        The used rotations, in recording order.
+    idx : ndarray of shape (n,)
+        Their positions in the recording.
+    noise_cov : ndarray of shape (3, 3)
+        ``S``, the per-pose covariance of the contact's noise, mm^2.
+    rho : float
+        Lag-1 correlation.
+
+    Returns
+    -------
+    tip_cov : ndarray of shape (3, 3)
+    cross : ndarray of shape (3, 3)
+        ``E[dm dp^T]``, mm^2.
+    """
+    dR = rotations - rotations.mean(axis=0)
+    L = _lags(rho, np.asarray(idx))
+    M_inv = np.linalg.inv(np.einsum("kji,kjl->il", dR, dR))
+    middle = np.einsum("kji,jm,kl,lmn->in", dR, noise_cov, L, dR, optimize=True)
+    tip_cov = M_inv @ middle @ M_inv
+    cross = -noise_cov @ np.einsum("k,kij->ij", L.sum(axis=1), dR) @ M_inv / dR.shape[0]
+    return 0.5 * (tip_cov + tip_cov.T), cross
 
 
 def _pool(sessions: list[PointSession]):
@@ -669,9 +723,37 @@ def _pool(sessions: list[PointSession]):
     tip = cov @ sum(i @ s.tip for i, s in zip(infos, sessions))
     chi2 = float(sum((s.tip - tip) @ i @ (s.tip - tip) for i, s in zip(infos, sessions)))
     dof = 3 * (len(sessions) - 1)
-    if dof > 0 and chi2 > dof:
-        cov = cov * (chi2 / dof)
-    return tip, cov, chi2
+    scale = chi2 / dof if dof > 0 and chi2 > dof else 1.0
+    return tip, cov * scale, chi2, [np.sqrt(scale) * cov @ i for i in infos]
+
+
+def _cross(fit: FixtureFit, sessions: list[PointSession], weights) -> np.ndarray:
+    """``E[d tip_fixture d tip_pivot^T]``, shape (3, 3), mm^2: both from the same poses.
+
+    The fixture's tip moves with each mean contact (``fit.mean_gain``), the pivot-only tip is
+    ``sum_i B_i p_i`` (``weights``); sessions are independent of each other, and a session's
+    mean and tip covary by ``cross`` (:func:`ar1_pivot`).
+    """
+    out = np.zeros((3, 3))
+    if fit.mean_gain is None:
+        return out
+    for i, (s, B) in enumerate(zip(sessions, weights)):
+        if s.cross is not None:
+            out += fit.mean_gain[:, 3 * i : 3 * i + 3] @ s.cross @ B.T
+    return out
+
+
+def _combine(fit: FixtureFit, pivot_tip, pivot_cov, cross):
+    """The best linear combination of two correlated estimates of one tip: (tip, cov).
+
+    ``a`` the fixture's (``Ca``), ``b`` the pivot's (``Cb``), ``Cab = E[da db^T]``:
+    ``x = a + K (b - a)``, ``K = (Ca - Cab) Cd^-1``, ``Cd = Ca + Cb - Cab - Cab^T``.
+    """
+    Ca, a = fit.tip_cov, fit.tip
+    Cd = Ca + pivot_cov - cross - cross.T
+    K = (Ca - cross) @ np.linalg.inv(Cd)
+    cov = Ca - K @ (Ca - cross).T
+    return a + K @ (pivot_tip - a), 0.5 * (cov + cov.T)
 
 
 def _lags(rho: float, idx: np.ndarray) -> np.ndarray:
@@ -723,19 +805,18 @@ def calibrate_on_fixture(fixture: Fixture, sessions: dict, *, axis_origin=None) 
     for s in ordered:
         if not np.all(np.isfinite(s.tip_cov)):
             raise DegenerateError(f"point {s.name}: its pivot does not determine the tip", s.source)
-    pivot_tip, pivot_cov, pivot_chi2 = _pool(ordered)
+    pivot_tip, pivot_cov, pivot_chi2, weights = _pool(ordered)
     fit = fit_fixture(fixture, ordered, pivot_tip)
     d = pivot_tip - fit.tip
-    C = fit.tip_cov + pivot_cov
+    cross = _cross(fit, ordered, weights)
+    C = fit.tip_cov + pivot_cov - cross - cross.T
     chi2 = float(d @ np.linalg.solve(C, d))
     consistent = chi2 <= _THRESHOLD
     axis = _axis(fit.tip, axis_origin)
     along = float(d @ axis)
     across = float(np.linalg.norm(d - along * axis))
     if consistent:
-        P = np.linalg.inv(fit.tip_cov) + np.linalg.inv(pivot_cov)
-        cov = np.linalg.inv(P)
-        tip = cov @ (np.linalg.solve(fit.tip_cov, fit.tip) + np.linalg.solve(pivot_cov, pivot_tip))
+        tip, cov = _combine(fit, pivot_tip, pivot_cov, cross)
     else:
         tip, cov = fit.tip, fit.tip_cov
     verdict = _verdict(consistent, chi2, along, across, d, C, axis)
