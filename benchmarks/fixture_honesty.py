@@ -29,6 +29,7 @@ Run: ``.venv/bin/python benchmarks/fixture_honesty.py [--runs 200] [--seed 0]
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import time
 
@@ -87,6 +88,10 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=200, help="runs per pose source and contact")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sources", nargs="+", default=["tracker", "light-pen"])
+    ap.add_argument("--contacts", nargs="+", default=list(CONTACTS), choices=list(CONTACTS))
+    ap.add_argument(
+        "--log", help="append each run's figures to this file as a JSON line, as it ends"
+    )
     args = ap.parse_args()
     print(f"# fixture_honesty --runs {args.runs} --seed {args.seed}, {time.strftime('%Y-%m-%d')}")
     print(f"# {platform.processor() or platform.machine()}, Python {platform.python_version()}")
@@ -95,13 +100,21 @@ def main() -> None:
         f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}"
     )
     for source in args.sources:
-        for contact, slide in CONTACTS.items():
+        for contact in args.contacts:
+            slide = CONTACTS[contact]
             rng = np.random.default_rng([args.seed, len(source), int(slide * 10)])
             rows: dict = {f: [] for f in FIXTURES}
             t0 = time.perf_counter()
             for k in range(args.runs):
                 name = FIXTURES[k % len(FIXTURES)]
                 rows[name].append(one_run(source, name, slide, rng))
+                if args.log:
+                    z, inc, ratio, along = rows[name][-1]
+                    line = {"source": source, "contact": contact, "fixture": name, "run": k,
+                            "z": z.tolist(), "inconsistent": bool(inc), "ratio": ratio.tolist(),
+                            "along_mm": along, "s": time.perf_counter() - t0}  # fmt: skip
+                    with open(args.log, "a", encoding="utf-8") as fh:
+                        fh.write(json.dumps(line) + "\n")
             took = time.perf_counter() - t0
             print(f"\n{source}, {contact} contact ({took:.0f} s)")
             print(head)

@@ -124,20 +124,44 @@ def calibrate_light_pen_on_fixture(
 CALIBRATE_HINT = "lightpen calibrate --fixture F.yaml --observations NAME=OBS ..."
 
 
-def contact_for(result: CalibrationResult, target: Target) -> tuple[dict | None, str | None]:
-    """What a single-session light-pen result's std assumes, and a warning for a small tilt.
+def contact_for(
+    results: list[CalibrationResult], camera: Camera, target: Target, sessions: list[list[Frame]]
+) -> tuple[dict | None, str | None]:
+    """What a light-pen result's std assumes of the contact, and a warning for a small tilt.
 
-    The along-stylus sensitivity (:func:`lightpen.tracked.fixture.slide_sensitivity`) from the
-    result's ``rotation_spread_deg`` (RMS rotation seen by the target's x, y and z axes): the
-    stylus's axis d from the LED centroid to the tip turns by ``sqrt(sum_i d_i^2 s_i^2)``, exact
-    for an axis along a target axis (the paper's target: the probe on the bar's line), an
-    approximation otherwise. (None, None) for a method that reports no spread.
+    Any method, one session or several (``--refine-target``: one tip from them all): the
+    along-stylus sensitivity (:func:`lightpen.tracked.fixture.slide_sensitivity`) from the
+    used frames' own PnP rotations (:func:`lightpen.calibrate.pnp_pivot.frame_poses`), each
+    session's about its own mean, the stylus's axis from the LED centroid to the tip.
+
+    Parameters
+    ----------
+    results : list of CalibrationResult
+        One per session (the tip of the last is the one reported).
+    camera, target
+    sessions : list of list of Frame
+
+    Returns
+    -------
+    note : dict or None
+        The JSON note (``assumes``, ``tip_per_0.1mm_slide_mm``); None where the tip is not
+        determined or no frame has a pose.
+    warning : str or None
     """
-    spread = getattr(result.details, "rotation_spread_deg", None)
-    if spread is None or not np.all(np.isfinite(result.tip)):
+    tip = results[-1].tip
+    if not np.all(np.isfinite(tip)):
         return None, None
-    d = result.tip - target.leds.mean(axis=0)
+    moved = []
+    d = tip - target.leds.mean(axis=0)
     d = d / np.linalg.norm(d)
-    tilt = float(np.sqrt(np.sum(d**2 * np.radians(np.asarray(spread, dtype=float)) ** 2)))
+    for result, frames in zip(results, sessions):
+        used = set(result.frames_used)
+        names, Rs, _, _, _ = frame_poses(camera, target, [f for f in frames if f.name in used])
+        if len(names) >= 2:
+            moved.append(np.einsum("kij,j->ki", Rs - Rs.mean(axis=0), d))
+    if not moved:
+        return None, None
+    m = np.concatenate(moved)
+    tilt = float(np.sqrt(np.mean(np.sum(m * m, axis=1))))
     sensitivity = SLIDE_STEP_MM / tilt if tilt > 0 else np.inf
     return contact_note(sensitivity, CALIBRATE_HINT)

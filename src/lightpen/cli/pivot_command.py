@@ -174,7 +174,7 @@ def run(args) -> int:
     if args.report:
         from ..report.pivot import write_pivot_report  # matplotlib: only when a report is asked
 
-        write_pivot_report(args.report, poses, result, warnings)
+        write_pivot_report(args.report, poses, result, warnings, contact)
     _print_summary(args, poses, result)
     print(
         f"tip std assumes a contact that holds still: a slide of {SLIDE_STEP_MM:g} mm in the "

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import __version__
 from ..calibrate.details import DETAILS, LayoutDetails, TwoStepDetails
+from ..calibrate.fixture import SLIDE_STEP_MM
 from ..calibrate.result import CalibrationResult
 from ..camera import Camera
 from ..fileio import atomic_write_text
@@ -84,7 +85,21 @@ def _detail_value(key: str, value):
     return None
 
 
-def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
+def contact_row(contact: dict | None) -> list:
+    """The key-value row of what the tip's std assumes of the contact (none without a note)."""
+    if contact is None:
+        return []
+    return [
+        [
+            "contact in the cone",
+            f"the std assumes it holds still: {SLIDE_STEP_MM:g} mm of slide moves the tip "
+            f"{fmt_num(contact['tip_per_0.1mm_slide_mm'], 2)} mm along the stylus, unseen in "
+            "the rms and the std (check it on a fixture)",
+        ]
+    ]
+
+
+def _numbers(result: CalibrationResult, truth_tip, frames=(), contact=None) -> list:
     ci = result.tip_ci95
     rows = [
         ["tip, target frame"] + [fmt_num(v) for v in result.tip] + ["mm"],
@@ -143,6 +158,7 @@ def _numbers(result: CalibrationResult, truth_tip, frames=()) -> list:
         ["RMS reprojection error", f"{fmt_num(result.rms_px, 3)} px"],
         ["frames used", f"{len(used)}"],
         ["frames rejected", f"{len(result.frames_rejected)}"],
+        *contact_row(contact),
     ]
     flips = [f.name for f in frames if f.pose_ambiguous and f.name in set(used)]
     if flips:
@@ -440,6 +456,7 @@ def calibration_report(
     residuals: SessionResiduals | None = None,
     overlays: str | None = None,
     page_dir: str | None = None,
+    contact: dict | None = None,
 ) -> str:
     """The HTML report of a calibration.
 
@@ -462,6 +479,9 @@ def calibration_report(
         of those that fitted worst are added, each a link to its full overlay.
     page_dir : str, optional
         The folder the report goes to, for those links (default: the working folder).
+    contact : dict, optional
+        What the tip's std assumes of the contact (the result JSON's ``contact``,
+        :func:`lightpen.calibrate.fixture.contact_for`): a row of the result.
 
     Returns
     -------
@@ -474,7 +494,7 @@ def calibration_report(
     res = residuals if residuals is not None else frame_residuals(result, camera, target, frames)
     K = camera.camera_matrix
     body = list(_warnings(result))
-    body.append(H.section("Result", _numbers(result, truth_tip, frames), "numbers"))
+    body.append(H.section("Result", _numbers(result, truth_tip, frames, contact), "numbers"))
 
     body += _tip_sections(result, res, target, truth_pivot)
     body += _slope_sections(result, res)
@@ -520,6 +540,7 @@ def write_calibration_report(
     frames: list[Frame],
     truth=None,
     overlays: str | None = None,
+    contact: dict | None = None,
 ) -> None:
     """Write :func:`calibration_report` to ``path`` atomically (UTF-8)."""
     atomic_write_text(
@@ -532,5 +553,6 @@ def write_calibration_report(
             truth,
             overlays=overlays,
             page_dir=os.path.dirname(os.path.abspath(path)),
+            contact=contact,
         ),
     )

@@ -21,6 +21,7 @@ from ..fileio import atomic_write_text
 from ..tracked.poses import PoseSet
 from ..tracked.robust import MAHALANOBIS_THRESHOLD, RobustPivotResult, rejected_blocks
 from . import html as H
+from .calibration import contact_row
 from .figures import _figure, to_png
 
 __all__ = [
@@ -211,7 +212,9 @@ def _residual_section(poses: PoseSet, result: RobustPivotResult):
     return H.section("Residual per pose", parts)
 
 
-def pivot_report(poses: PoseSet, result: RobustPivotResult, warnings=()) -> str:
+def pivot_report(
+    poses: PoseSet, result: RobustPivotResult, warnings=(), contact: dict | None = None
+) -> str:
     """The HTML page of a pivot calibration on tracker poses.
 
     Parameters
@@ -222,6 +225,9 @@ def pivot_report(poses: PoseSet, result: RobustPivotResult, warnings=()) -> str:
         The fit on them.
     warnings : sequence of str
         Shown first (the command's warnings: the result's and its own).
+    contact : dict, optional
+        What the tip's std assumes of the contact (the result JSON's ``contact``): a row of
+        the result.
 
     Returns
     -------
@@ -231,7 +237,8 @@ def pivot_report(poses: PoseSet, result: RobustPivotResult, warnings=()) -> str:
     body = []
     if warnings:
         body.append(H.notice("Warnings", list(warnings)))
-    body.append(H.section("Result", [H.table(None, _result_rows(poses, result), cls="kv")]))
+    rows = _result_rows(poses, result) + contact_row(contact)
+    body.append(H.section("Result", [H.table(None, rows, cls="kv")]))
     body.append(_residual_section(poses, result))
 
     s = result.spread
@@ -271,7 +278,8 @@ def pivot_report(poses: PoseSet, result: RobustPivotResult, warnings=()) -> str:
 
 
 def write_pivot_report(
-    path: str | os.PathLike, poses: PoseSet, result: RobustPivotResult, warnings=()
-) -> None:
+    path: str | os.PathLike, poses: PoseSet, result: RobustPivotResult, warnings=(),
+    contact: dict | None = None,
+) -> None:  # fmt: skip
     """Write :func:`pivot_report` to ``path`` atomically (UTF-8)."""
-    atomic_write_text(path, pivot_report(poses, result, warnings))
+    atomic_write_text(path, pivot_report(poses, result, warnings, contact))

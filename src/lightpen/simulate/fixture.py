@@ -112,6 +112,8 @@ class FixtureTruth:
     slide_mm_per_rad : float
     axis : ndarray of shape (3,)
         The stylus's axis, unit, marker frame.
+    poses : dict of str to (ndarray (n, 3, 3), ndarray (n, 3)) or None
+        Light-pen sessions: each point's true target2camera poses (to render its images).
     """
 
     tip: np.ndarray
@@ -120,6 +122,7 @@ class FixtureTruth:
     contacts: dict
     slide_mm_per_rad: float
     axis: np.ndarray
+    poses: dict | None = None
 
     def to_json(self) -> dict:
         return {
@@ -281,10 +284,10 @@ def simulate_light_pen_fixture(
     Rf = Rotation.from_euler("xyz", rng.uniform(-20.0, 20.0, 3), degrees=True).as_matrix()
     tf = np.array([-16.0, 280.0, 1930.0]) - Rf @ x.mean(axis=0)
     contacts = _contacts(rng, fixture, Rf, tf, point_error)
-    sessions = {}
+    sessions, poses = {}, {}
     azimuths = _azimuths(fixture, base, axis, Rf, rng.uniform(0.0, 2.0 * np.pi))
     for name in fixture.names:
-        R, t = _session_poses(
+        R, t = poses[name] = _session_poses(
             rng, base, axis, p, contacts[name], n_frames, lean_deg, azimuths[name], tilt_deg,
             slide_mm_per_rad,
         )  # fmt: skip
@@ -295,4 +298,4 @@ def simulate_light_pen_fixture(
         uv = uv + pixel_noise * rng.standard_normal(uv.shape)
         uv[~seen] = np.nan
         sessions[name] = [Frame(f"{name}-{k:02d}", uv[k]) for k in range(n_frames)]
-    return cam, tgt, sessions, FixtureTruth(p, Rf, tf, contacts, slide_mm_per_rad, axis)
+    return cam, tgt, sessions, FixtureTruth(p, Rf, tf, contacts, slide_mm_per_rad, axis, poses)

@@ -90,7 +90,8 @@ class SessionCalibration:
     contact : dict or None
         What a single session's tip std assumes of the tip's contact in the cone
         (:func:`lightpen.calibrate.fixture.contact_for`), written into the result JSON as
-        ``contact``; None for the layout's calibration or a method without it.
+        ``contact``, for every method and for the layout's calibration (its sessions
+        together); None where the tip is not determined.
     contact_warning : str or None
         Its warning for a session tilted too little, if any.
     """
@@ -205,7 +206,7 @@ def calibrate_frames(
         result = _merge_rejected(result, missed[0])
         # an axis not observable has no value: no target carries it (none is written)
         calibrated = target.with_tip(result.tip) if all(result.observable) else target
-        contact, warning = contact_for(result, target)
+        contact, warning = contact_for([result], camera, target, list(frames))
         return SessionCalibration(
             result, (result,), target, calibrated, frames, None, truth, contact, warning
         )
@@ -213,7 +214,10 @@ def calibrate_frames(
         raise InputError(f"the layout is calibrated by ml, not {method}", "method")
     cal = calibrate_target(camera, target, list(frames), layout)
     results = tuple(_merge_rejected(r, m) for r, m in zip(cal.results, missed))
-    return SessionCalibration(results[-1], results, target, cal.target, frames, cal, truth)
+    contact, warning = contact_for(list(results), camera, cal.target, list(frames))
+    return SessionCalibration(
+        results[-1], results, target, cal.target, frames, cal, truth, contact, warning
+    )
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -250,6 +254,7 @@ def write_report(cal: SessionCalibration, camera: Camera, path, overlays=None) -
         cal.frames,
         cal.truth,
         overlays=None if overlays is None else os.fspath(overlays),
+        contact=cal.contact,
     )
 
 
