@@ -33,6 +33,7 @@ import numpy as np
 from lightpen.calibrate import calibrate_ml
 from lightpen.calibrate.ml.intervals import NONLINEARITY
 from lightpen.errors import LightpenError
+from lightpen.planning import BIAS_LIMIT, plan_poses
 from lightpen.simulate import preset, simulate_session
 from lightpen.simulate.imperfect import perturbed_layout
 from tip_calibration import _wide_cross
@@ -61,6 +62,15 @@ def _experiment(rng):
     return preset("paper-experiment", rng)
 
 
+def _mixed(rng):
+    """The paper's bar at 1250-2600 mm, 0.05-0.3 px, 0-15 % missing, layout 0.02 mm off (declared),
+    each drawn per session."""
+    make = _scene(
+        _experiment, rng.uniform(0.05, 0.3), rng.uniform(0.0, 0.15), 0.02, rng.uniform(0.65, 1.35)
+    )
+    return make(rng)
+
+
 SETUPS = {
     "far": (
         "paper's bar at 1900 mm, 0.15 px, 8 % of LEDs missing, layout 0.02 mm off (declared)",
@@ -86,16 +96,38 @@ SETUPS = {
         "cross target at 800 mm, 0.15 px, 5 % missing, layout 0.02 mm off (declared)",
         _scene(_wide_cross, 0.15, 0.05, 0.02),
     ),
+    "near-noisy": (
+        "paper's bar at 1250 mm, 0.2 px, 10 % missing, layout 0.02 mm off (declared)",
+        _scene(_experiment, 0.2, 0.10, 0.02, distance=0.65),
+    ),
+    "mixed": (
+        "paper's bar at 1250-2600 mm, 0.05-0.3 px, 0-15 % missing, layout 0.02 mm off (declared), "
+        "drawn per session",
+        _mixed,
+    ),
 }
+
+
+def advice_flags(spec) -> bool:
+    """Whether ``lightpen plan`` warns that the session's fit is biased beyond its limit: the
+    planned poses, pivot and centring noise, the pen's tip (known from an earlier calibration to
+    a fraction of a mm; the truth here)."""
+    plan = plan_poses(
+        spec.camera, spec.target, spec.poses, pivot=spec.pivot, sigma_px=spec.pixel_noise,
+        tip=spec.true_tip, base_rotation=spec.base_rotation,
+    )  # fmt: skip
+    return bool(np.any(np.abs(plan.tip_bias) > BIAS_LIMIT * plan.crlb_tip_std))
 
 
 def run_setup(make, n: int, seed: int):
     """Per session: error, the linearised total std, the interval's ends (relative to the
-    truth) and the total std with the nonlinearity; and the sessions refused."""
+    truth), the total std with the nonlinearity and whether the plan's advice flags it; and the
+    sessions refused."""
     rows, refused = [], 0
     for child in np.random.SeedSequence(seed).spawn(n):
         rng = np.random.default_rng(child)
         spec = make(rng)
+        flagged = advice_flags(spec)
         s = simulate_session(spec, rng)
         try:
             r = calibrate_ml(spec.camera, spec.target, s.frames)
@@ -110,8 +142,8 @@ def run_setup(make, n: int, seed: int):
         )
         linear = np.sqrt(total**2 - extra)
         ends = np.asarray(d.tip_interval95) - s.truth.tip[:, None]
-        rows.append(np.concatenate([r.tip - s.truth.tip, linear, ends.ravel(), total]))
-    return np.array(rows).reshape(-1, 15), refused
+        rows.append(np.concatenate([r.tip - s.truth.tip, linear, ends.ravel(), total, [flagged]]))
+    return np.array(rows).reshape(-1, 16), refused
 
 
 def _fmt(v, d=1):
@@ -124,7 +156,7 @@ def report(name: str, n: int, seed: int) -> None:
     a, refused = run_setup(make, n, seed)
     e, lin, ends, tot = a[:, :3], a[:, 3:6], a[:, 6:12].reshape(-1, 3, 2), a[:, 12:15]
     ok = np.all(np.isfinite(lin), axis=1)
-    e, lin, ends, tot = e[ok], lin[ok], ends[ok], tot[ok]
+    e, lin, ends, tot, flag = e[ok], lin[ok], ends[ok], tot[ok], a[ok, 15] > 0
     m = len(e)
     old = 100 * np.mean(np.abs(e) <= Z95 * lin, axis=0)
     new = 100 * np.mean((ends[..., 0] <= 0) & (ends[..., 1] >= 0), axis=0)
@@ -141,6 +173,13 @@ def report(name: str, n: int, seed: int) -> None:
           f" / {_fmt(np.sqrt(np.mean((e / tot) ** 2, 0)), 2)}")  # fmt: skip
     print(f"  mean error / total std (+-{1 / np.sqrt(max(m, 1)):.2f}):  "
           f"{_fmt(np.mean(e / lin, 0), 2)}")  # fmt: skip
+    inside = (ends[..., 0] <= 0) & (ends[..., 1] >= 0)
+    print(f"  plan's advice (bias over {BIAS_LIMIT:g} std) flags {int(flag.sum())} of {m} "
+          f"({100 * np.mean(flag):.1f} %)")  # fmt: skip
+    for label, sel in (("passed", ~flag), ("flagged", flag)):
+        if sel.any():
+            print(f"  tip_interval95 coverage, {label} ({int(sel.sum())}):{'':<{9 - len(label)}}"
+                  f"{_fmt(100 * np.mean(inside[sel], axis=0))} %")  # fmt: skip
 
 
 def main(argv=None) -> int:

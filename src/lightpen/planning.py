@@ -19,9 +19,11 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import special
 
 from .camera import Camera
 from .errors import InputError, check_array
+from .model.bias import second_order_bias
 from .model.bounds import covariance_from_information, fisher_information, frame_fisher_information
 from .model.bundle import axis_spread_deg, rotation_spread, unobservable_message
 from .session_poses import PoseSpec, paper_base_rotation, paper_protocol, pose_rotations
@@ -35,6 +37,8 @@ __all__ = [
     "Suggestion",
     "plan_poses",
     "plan_session",
+    "BIAS_LIMIT",
+    "bias_advice",
     "repeat_counts",
     "paper_protocol",
     "pose_rotations",
@@ -124,6 +128,11 @@ class PosePlan:
     warnings : tuple of str
     suggestions : tuple of Suggestion
         Greedy extra poses, best first.
+    tip_bias : ndarray of shape (3,)
+        The fit's predicted second-order bias per axis, mm (:mod:`lightpen.model.bias`; NaN
+        where it cannot be computed); above ``BIAS_LIMIT`` of ``crlb_tip_std`` on an axis, a
+        warning says that the calibration's 95 % interval is not to be trusted there and what
+        to change.
     """
 
     tip_std: np.ndarray
@@ -135,6 +144,7 @@ class PosePlan:
     rotation_spread_deg: np.ndarray
     warnings: tuple
     suggestions: tuple
+    tip_bias: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
 
     def to_json(self) -> dict:
         from .fileio import to_jsonable
@@ -150,6 +160,7 @@ class PosePlan:
                 "sigma_px": self.sigma_px,
                 "n_poses": self.n_poses,
                 "rotation_spread_deg": self.rotation_spread_deg,
+                "tip_bias": self.tip_bias,
                 "warnings": list(self.warnings),
                 "suggestions": [
                     {
@@ -194,6 +205,9 @@ class PosePlan:
                 ),
                 warnings=tuple(str(w) for w in doc["warnings"]),
                 suggestions=suggestions,
+                tip_bias=array_from_json(doc["tip_bias"], "tip_bias", (3,), source, null=np.nan)
+                if "tip_bias" in doc
+                else np.full(3, np.nan),
             )
 
     @classmethod
@@ -298,6 +312,10 @@ def plan_poses(
     else:
         info = np.zeros((6, 6))
     cov, raw = _tip_cov(info, R, min_rotation_spread_deg)
+    bias = _bias(camera, target, tip, pivot, R, sigma_px, seen)
+    advice = bias_advice(camera, target, tip, pivot, R, sigma_px, seen, bias, raw)
+    if advice is not None:
+        warnings.append(advice)
     U, spread, V = _spread_rule(R, min_rotation_spread_deg)
     if len(R):
         for j in np.flatnonzero(spread < np.deg2rad(min_rotation_spread_deg)):
@@ -321,6 +339,73 @@ def plan_poses(
         rotation_spread_deg=axis_spread_deg(R),
         warnings=tuple(warnings),
         suggestions=suggestions,
+        tip_bias=bias,
+    )
+
+
+# a bias of 0.25 std leaves a Gaussian estimate's 95 % interval (tip -/+ 1.96 std) 94.3 %
+BIAS_LIMIT = 0.25
+_CLOSER = (0.9, 0.8, 0.7, 0.6)  # pivot distances tried by the advice, of the planned one
+
+
+def _bias(camera, target, tip, pivot, R, sigma_px, seen) -> np.ndarray:
+    if len(R) == 0:
+        return np.full(3, np.nan)
+    return second_order_bias(camera, target.leds, tip, pivot, R, sigma_px, seen)[:3]
+
+
+def _bias_ratio(camera, target, tip, pivot, R, sigma_px, seen, bias=None, std=None):
+    """|bias| / std per axis of the planned session (NaN where not computable)."""
+    if bias is None:
+        bias = _bias(camera, target, tip, pivot, R, sigma_px, seen)
+    if std is None:
+        info = fisher_information(camera, target, tip, pivot, R, sigma_px, seen)
+        std = np.sqrt(np.diag(covariance_from_information(info))[:3])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(np.isfinite(std) & (std > 0), np.abs(bias) / std, np.nan)
+
+
+def bias_advice(camera, target, tip, pivot, R, sigma_px, seen, bias, std) -> str | None:
+    """The warning for a planned session whose fit is biased beyond ``BIAS_LIMIT`` of its std
+    on some axis, with what would bring it under: a closer pivot (the LEDs still in the image)
+    or a lower image noise; None if it is under.
+
+    Parameters
+    ----------
+    camera, target, tip, pivot, R, sigma_px, seen
+        The planned session (``R`` of shape (K, 3, 3), ``seen`` (K, N)).
+    bias, std : ndarray of shape (3,)
+        Its predicted bias and bound, mm.
+
+    Returns
+    -------
+    str or None
+    """
+    ratio = _bias_ratio(camera, target, tip, pivot, R, sigma_px, seen, bias, std)
+    if not np.any(ratio > BIAS_LIMIT):
+        return None
+    j = int(np.nanargmax(ratio))
+    worst = float(ratio[j])
+    cover = 100 * (special.ndtr(1.96 - worst) - special.ndtr(-1.96 - worst))
+    text = (
+        f"the calibrated tip will be biased by {worst:.2f} of its std on {'xyz'[j]} at "
+        f"{sigma_px:g} px (predicted to second order; the limit is {BIAS_LIMIT:g}): its 95 % "
+        f"interval would hold about {cover:.0f} % there"
+    )
+    fixes = []
+    for f in _CLOSER:
+        q = np.asarray(pivot, dtype=np.float64) * f
+        seen_f = visible_leds(camera, target, tip, q, R)
+        if np.any(seen_f.sum(axis=1) < seen.sum(axis=1)):
+            break  # LEDs would leave the image
+        r = _bias_ratio(camera, target, tip, q, R, sigma_px, seen_f)
+        if np.all(np.nan_to_num(r) <= BIAS_LIMIT):
+            fixes.append(f"bring the pivot to {np.linalg.norm(q):.0f} mm from the camera")
+            break
+    fixes.append(f"centre the LEDs to {sigma_px * BIAS_LIMIT / worst:.2g} px or better")
+    return (
+        text + "; " + ", or ".join(fixes) + " (more images of these poses do not help: the bias "
+        "does not fall with the number of frames, the std does)"
     )
 
 
