@@ -108,15 +108,36 @@ SETUPS = {
 }
 
 
-def advice_flags(spec) -> bool:
-    """Whether ``lightpen plan`` warns that the session's fit is biased beyond its limit: the
-    planned poses, pivot and centring noise, the pen's tip (known from an earlier calibration to
-    a fraction of a mm; the truth here)."""
+def predicted_bias(spec) -> np.ndarray:
+    """The bias over the bound that ``lightpen plan`` predicts for the session, per axis (it
+    warns above ``BIAS_LIMIT``): from the planned poses, pivot and centring noise, and the pen's
+    tip (known from an earlier calibration to a fraction of a mm; the truth here)."""
     plan = plan_poses(
         spec.camera, spec.target, spec.poses, pivot=spec.pivot, sigma_px=spec.pixel_noise,
         tip=spec.true_tip, base_rotation=spec.base_rotation,
     )  # fmt: skip
-    return bool(np.any(np.abs(plan.tip_bias) > BIAS_LIMIT * plan.crlb_tip_std))
+    return np.asarray(plan.tip_bias) / np.asarray(plan.crlb_tip_std)
+
+
+def advice_flags(spec) -> bool:
+    """Whether the plan's advice flags the session (:func:`predicted_bias` over the limit)."""
+    return bool(np.any(np.abs(predicted_bias(spec)) > BIAS_LIMIT))
+
+
+def advice_only(name: str, n: int, seed: int) -> None:
+    """The plan's prediction for each session of a setup, without simulating or calibrating it
+    (the same sessions as the full run's: the scene is drawn first from each session's rng)."""
+    title, make = SETUPS[name]
+    t0 = time.perf_counter()
+    ratio = np.array([
+        predicted_bias(make(np.random.default_rng(c)))
+        for c in np.random.SeedSequence(seed).spawn(n)
+    ])  # fmt: skip
+    flag = np.any(np.abs(ratio) > BIAS_LIMIT, axis=1)
+    print(f"\n{name}: {title}\n  {n} sessions (seed {seed}); {time.perf_counter() - t0:.0f} s")
+    print(f"  plan's predicted bias / bound, mean (x, y, z): {_fmt(ratio.mean(axis=0), 2)}")
+    print(f"  plan's advice (bias over {BIAS_LIMIT:g} std) flags {int(flag.sum())} of {n} "
+          f"({100 * np.mean(flag):.1f} %)")  # fmt: skip
 
 
 def run_setup(make, n: int, seed: int):
@@ -188,7 +209,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--setup", choices=tuple(SETUPS), action="append",
                     help="only this setup (repeatable; default: all)")  # fmt: skip
+    ap.add_argument("--advice-only", action="store_true",
+                    help="only the plan's prediction and flags, no session calibrated")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.advice_only:
+        for name in args.setup or tuple(SETUPS):
+            advice_only(name, args.sessions, args.seed)
+        return 0
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     print(f"{args.sessions} sessions per setup, default ml; one core")
