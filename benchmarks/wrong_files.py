@@ -157,8 +157,11 @@ def main(argv=None) -> int:
         print(f"{name:<16}{m:<10}{c['right']:>15}{c['other']:>15}{c['honest']:>8}{c['wrong']:>7}")
     total = sum(sum(c.values()) for c in counts.values())
     print(f"confidently wrong: {bad} of {total} runs")
-    clean = clean_table(a.clean, a.seed, a.methods)
     n_all = sum(a.clean for _ in ws.CLEAN)
+    if n_all == 0:
+        print(f"\n({time.perf_counter() - t0:.0f} s)")
+        return 0
+    clean = clean_table(a.clean, a.seed, a.methods)
     print(f"\n## clean sessions: {a.clean} of each setup ({n_all} sessions), every method")
     print(f"{'setup':<18}{'method':<10}{'refused':>9}   RMS error / total std x, y, z")
     refused = {m: 0 for m in a.methods}

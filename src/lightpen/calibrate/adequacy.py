@@ -49,6 +49,7 @@ __all__ = [
     "check_rejections",
     "clusters",
     "pivot_message",
+    "quiet_misfit",
     "suspect_scores",
 ]
 
@@ -97,6 +98,10 @@ class Suspect:
         The residuals' sum of squares it explains, in units of the noise variance.
     dof : int
         Its number of parameters.
+    significant : bool
+        Beyond the false-alarm rate, the least share and the least size that counts.
+    big : bool
+        At least the least size that counts, and no more than a linear correction can name.
     """
 
     cause: str
@@ -106,6 +111,8 @@ class Suspect:
     led: int = 0
     explained: float = 0.0
     dof: int = 1
+    significant: bool = True
+    big: bool = True
 
 
 @dataclass(frozen=True)
@@ -139,6 +146,11 @@ class Evidence:
     split_score : callable or None
         ``split_score(index) -> float``: a cheap misfit of one pivot for a subset of frames (the
         algebraic pivot on their free poses), to rank the places where the tip may have moved.
+    pivot_suspects : callable or None
+        ``pivot_suspects(index) -> list of Suspect``: the camera file's parts and the LEDs'
+        heights scored against the pivot model's residuals of the frames ``index`` (not only
+        against their free poses': a focal length off mimics each frame's distance, which a
+        free pose absorbs, but not the pivot the frames share).
     """
 
     names: list
@@ -153,6 +165,7 @@ class Evidence:
     camera_name: str = "the camera file"
     split_fit: Callable | None = None
     split_score: Callable | None = None
+    pivot_suspects: Callable | None = None
 
     @property
     def threshold(self) -> float:
@@ -238,29 +251,53 @@ def _suspect_message(ev: Evidence, s: Suspect) -> str:
     )
 
 
-def _tip_moved(ev: Evidence) -> str | None:
-    """Two runs of frames (in the order given) that each fit a pivot of their own."""
+PART_ALARM = 1e-3
+"""Chance that a part of a clean session (the frames before or after a cut) does not fit one
+pivot: the parts of a session whose tip moved must each fit theirs."""
+
+@dataclass(frozen=True)
+class _Move:
+    """Where the tip moved: ``log_p`` is the log chance of so large an improvement of the fit
+    by a pivot of its own on each side if the tip had not moved (chi^2(6))."""
+
+    message: str
+    log_p: float
+
+
+def _tip_moved(ev: Evidence, keep: np.ndarray | None = None, search: bool = True):
+    """Two runs of frames (in the order given) that each fit a pivot of their own, or None.
+
+    ``keep``: the frames to judge (indices into ``ev.names``, default all); ``search``: beyond
+    the group boundaries, also the two cuts the cheap score ranks first."""
     split_fit, split_score = ev.split_fit, ev.split_score
     if split_fit is None:
         return None
     K = len(ev.names)
+    keep = np.arange(K) if keep is None else np.asarray(keep, dtype=int)
     g = ev.groups
     tried: dict = {}
 
+    def parts(c: int):
+        return keep[keep < c], keep[keep >= c]
+
     def total(c: int) -> float:  # the two parts' excess; tried[c] says whether each fits
         if c not in tried:
-            ea, eb = split_fit(np.arange(c)), split_fit(np.arange(c, K))
+            a, b = parts(c)
+            if min(a.size, b.size) < 3:
+                tried[c] = (np.inf, False)
+                return np.inf
+            ea, eb = float(split_fit(a).sum()), float(split_fit(b).sum())
             fits = bool(
-                ea.sum() <= chi2_isf(FALSE_ALARM, max(3 * c - 6, 1))
-                and eb.sum() <= chi2_isf(FALSE_ALARM, max(3 * (K - c) - 6, 1))
+                ea <= chi2_isf(PART_ALARM, max(3 * a.size - 6, 1))
+                and eb <= chi2_isf(PART_ALARM, max(3 * b.size - 6, 1))
             )
-            tried[c] = (float(ea.sum() + eb.sum()), fits)
+            tried[c] = (ea + eb, fits)
         return tried[c][0]
 
     between = [k for k in range(3, K - 2) if g[k] != g[k - 1]]
     for c in between:
         total(c)
-    if not any(tried[c][1] for c in between) and split_score is not None and K >= 8:
+    if search and not any(tried[c][1] for c in between) and split_score is not None and K >= 8:
         cuts = range(4, K - 3)  # ranked by the cheap score; the best two refitted
         score = {c: split_score(np.arange(c)) + split_score(np.arange(c, K)) for c in cuts}
         for c in sorted(score, key=lambda c: score[c])[:2]:
@@ -268,22 +305,83 @@ def _tip_moved(ev: Evidence) -> str | None:
     good = [c for c, (_, fits) in tried.items() if fits]
     if not good:
         return None
-    best = (0.0, min(good, key=total))
-    c = best[1]
+    c = min(good, key=total)
+    a, b = parts(c)
+    lr = max(float(split_fit(keep).sum()) - total(c), 0.0)
     where = f"between frames {ev.names[c - 1]!r} and {ev.names[c]!r}"
     if g[c - 1] != g[c] and g[c - 1] is not None and g[c] is not None:
         where = f"between group {g[c - 1]} and group {g[c]} ({where})"
+    return _Move(
+        f"the tip moved {where}: the {a.size} frames before and the {b.size} after each fit "
+        "a pivot of their own, not one together (a knocked or loose probe, or the tip lifted "
+        "out of the cone); take the session again",
+        float(chi2.logsf(lr, 6)),
+    )
+
+
+MISFIT_SHARE = 0.5
+"""A cause named from the pivot model's residuals of a refused session explains at least this
+share of the frames' excess over their free poses (beyond the noise's)."""
+
+
+def group_boundary(groups: list, index) -> int | None:
+    """The position in ``index`` of the first frame after the first change of group with 3
+    frames or more each side (both groups given), or None."""
+    g = [groups[k] for k in index]
+    for c in range(3, len(g) - 2):
+        if g[c] != g[c - 1] and g[c] is not None and g[c - 1] is not None:
+            return c
+    return None
+
+
+def _pivot_cause(ev: Evidence, index: np.ndarray, quiet: bool) -> Suspect | None:
+    """The cause the pivot model's residuals of the frames ``index`` point to, or None.
+
+    ``quiet``: the frames each fit the pivot of the others, and a cause must be significant
+    beyond the noise and the declared std; otherwise (a session refused for its misfit) it must
+    explain :data:`MISFIT_SHARE` of the misfit and be at least the least size that counts."""
+    if ev.pivot_suspects is None or len(index) < 5:
+        return None
+    found = ev.pivot_suspects(np.asarray(index, dtype=int))
+    if quiet:
+        found = [x for x in found if x.significant and x.big]
+    else:
+        misfit = float(np.sum(ev.excess[index])) - (3 * len(index) - 6)
+        found = [x for x in found if x.big and x.explained >= MISFIT_SHARE * misfit > 0]
+    found = _simplest_first(found)
+    return found[0] if found else None
+
+
+def _pivot_suspect_message(ev: Evidence, s: Suspect) -> str:
+    if s.cause == "focal":
+        return (
+            "the frames fit one pivot only with a focal length about "
+            f"{100 * s.size:.2g} % off {ev.camera_name}'s: its camera_matrix does not describe "
+            "this camera (another lens, zoom or resolution?); recalibrate the camera"
+        )
+    return _suspect_message(ev, s)
+
+
+def _quiet_move_message(ev: Evidence, keep: np.ndarray, s: Suspect) -> str:
+    c = group_boundary(ev.groups, keep)
+    assert c is not None  # (the candidate exists only where there is a boundary)
+    a, b = keep[c - 1], keep[c]
     return (
-        f"the tip moved {where}: the {c} frames before and the {K - c} after each fit a pivot "
-        "of their own, not one together (a knocked or loose probe, or the tip lifted out of "
-        "the cone); take the session again"
+        f"the tip moved between group {ev.groups[a]} and group {ev.groups[b]} (between frames "
+        f"{ev.names[a]!r} and {ev.names[b]!r}, by about {s.size:.2g} mm): the {c} frames "
+        f"before and the {len(keep) - c} after fit a pivot of their own better than one "
+        "together (a knocked or loose probe, or the tip lifted out of the cone); take the "
+        "session again"
     )
 
 
 def pivot_message(ev: Evidence, index: np.ndarray, how: str) -> str:
+    cause = _pivot_cause(ev, np.arange(len(ev.names)), quiet=False)
+    if cause is not None and cause.cause != "moved":
+        return _pivot_suspect_message(ev, cause)
     moved = _tip_moved(ev)
     if moved:
-        return moved
+        return moved.message
     rho = spearmanr(ev.excess, ev.view_deg)[0] if np.ptp(ev.view_deg) > 0 else 0.0
     n, K = index.size, len(ev.names)
     order = np.argsort(-ev.view_deg, kind="stable")
@@ -302,6 +400,18 @@ def pivot_message(ev: Evidence, index: np.ndarray, how: str) -> str:
         f"pose to {ev.sigma_free:.2g} px: is this a pivot session (not a measuring run), and "
         "did the tip stay in the cone?"
     )
+
+
+def quiet_misfit(ev: Evidence, keep: np.ndarray) -> str | None:
+    """What the frames ``keep`` (each fitting the pivot of the others) say together: a tip
+    that moved between the groups, or a file part, that the pivot model's residuals point to
+    beyond the noise and the declared std. The refusal's line, or None."""
+    cause = _pivot_cause(ev, keep, quiet=True)
+    if cause is None:
+        return None
+    if cause.cause == "moved":
+        return _quiet_move_message(ev, np.asarray(keep, dtype=int), cause)
+    return _pivot_suspect_message(ev, cause)
 
 
 def diagnose(ev: Evidence, max_noise_px: float = MAX_NOISE_PX) -> np.ndarray:
@@ -346,6 +456,9 @@ def diagnose(ev: Evidence, max_noise_px: float = MAX_NOISE_PX) -> np.ndarray:
     how = "" if flagged.size * 4 >= 3 * K else clusters(ev, flagged)
     if flagged.size * 4 >= K or how:
         raise ModelError(pivot_message(ev, flagged, how))
+    quiet = quiet_misfit(ev, np.flatnonzero(~ev.flagged))
+    if quiet:
+        raise ModelError(quiet)
     return flagged
 
 
@@ -381,12 +494,15 @@ def check_rejections(ev: Evidence, rejected: list, led_points: np.ndarray | None
 
 
 def suspect_scores(
-    A: np.ndarray,
+    A: np.ndarray | None,
     r: np.ndarray,
     w: np.ndarray,
     candidates: dict,
     sigma: float,
     sources: tuple | None = None,
+    project: Callable | None = None,
+    min_share: float = SUSPECT_SHARE,
+    keep_all: bool = False,
 ) -> list[Suspect]:
     """Score test of each candidate file part against the free poses' residuals.
 
@@ -403,16 +519,26 @@ def suspect_scores(
         The free poses' residuals, px.
     w : ndarray of shape (K, N)
         1 for the points in the fit.
-    candidates : dict of str to (C, size_of, led, floor)
+    candidates : dict of str to (C, size_of, led, floor[, ceiling])
         Per candidate: its Jacobian C of shape (K, N, 2, m), the size of a correction (callable
         on the (m,) correction), its LED number (0 if none) and the smallest size that counts
         (a file is not blamed for less than a real pen's tolerances: a layout's hundredths of a
-        millimetre are the ``led_std`` a file declares, or ``--refine-target``'s job).
+        millimetre are the ``led_std`` a file declares, or ``--refine-target``'s job); and
+        optionally the largest size a linear correction can name (``big`` is False beyond).
     sigma : float
         Image noise, px.
     sources : tuple (J_s, std) or None
         The declared uncertain inputs: their Jacobian of shape (K, N, 2, S) and their std of
         shape (S,) (inf: not known at all).
+    project : callable or None
+        ``project(X, Y)`` -> X^T W (I - P) Y summed over the frames, for another model than the
+        free poses (``A`` is then not used): the pivot model's, whose per-frame rotations and
+        shared tip and pivot are projected out.
+    min_share : float
+        The least share of the residuals' sum of squares a suspect must explain.
+    keep_all : bool
+        Return every candidate scored (``significant`` says which pass), not only those that
+        pass.
 
     Returns
     -------
@@ -421,20 +547,22 @@ def suspect_scores(
         residuals, the most significant first.
     """
 
-    def proj(X, Y):  # sum over frames of X^T (I - P_A) Y, weighted
+    def free(X, Y):  # sum over frames of X^T (I - P_A) Y, weighted
         XtY = np.einsum("knia,kn,knib->kab", X, w, Y)
         AtX = np.einsum("knia,kn,knib->kab", A, w, X)
         AtY = np.einsum("knia,kn,knib->kab", A, w, Y)
         return np.sum(XtY - np.swapaxes(AtX, 1, 2) @ Ai @ AtY, axis=0)
 
-    Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", A, w, A), hermitian=True)
+    if project is None:
+        Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", A, w, A), hermitian=True)
+    proj = free if project is None else project
     total = float(np.sum(w * np.sum(r * r, axis=-1)))
     n_tests = max(len(candidates), 1)
     if sources is not None:
         J_s, std_s = sources
         var_s = np.minimum(np.asarray(std_s, dtype=np.float64), 1e3) ** 2
     out = []
-    for name, (C, size_of, led, floor) in candidates.items():
+    for name, (C, size_of, led, floor, *ceiling) in candidates.items():
         G = proj(C, C)
         b = proj(C, r[..., None])[:, 0]
         ev, V = np.linalg.eigh(G)
@@ -452,15 +580,17 @@ def suspect_scores(
         log_p = float(chi2.logsf(stat, int(good.sum())))
         theta = -(Vg @ (bg / eg))
         size = size_of(theta)
-        if (
+        significant = bool(
             log_p < np.log(FALSE_ALARM / n_tests)
-            and explained >= SUSPECT_SHARE * total
+            and explained >= min_share * total
             and size >= floor
-        ):
+        )
+        if significant or keep_all:
             out.append(
                 Suspect(
                     name.split(" ")[0], explained / total, log_p, size, led,
-                    explained / sigma**2, int(good.sum()),
+                    explained / sigma**2, int(good.sum()), significant,
+                    floor <= size <= (ceiling[0] if ceiling else np.inf),
                 )
             )  # fmt: skip
     return _simplest_first(out)

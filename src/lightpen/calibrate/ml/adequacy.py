@@ -16,7 +16,7 @@ from ...camera import Camera
 from ...errors import ModelError
 from ...model.bundle import linearize, refine_frames, refine_pose_candidates
 from ...model.prepare import prepare_frames
-from ...stats import chi2_isf, f_sf
+from ...stats import chi2_isf, chi2_ppf, f_sf
 from ...target import Target
 from ...tracked.pivot import solve_pivot
 from ..adequacy import (
@@ -25,9 +25,11 @@ from ..adequacy import (
     Evidence,
     check_rejections,
     diagnose,
+    group_boundary,
     pivot_message,
     suspect_scores,
 )
+from .init import _choose_flips
 from .options import MLOptions
 from .solver import _lm, _set_gauge, _State
 
@@ -113,13 +115,27 @@ def _ssr(camera, leds, p, q, R, uv, use) -> np.ndarray:
 
 
 def _robust_sigma2(s2: np.ndarray, mask: np.ndarray, K: int) -> float:
-    """Noise variance per coordinate of free poses from their squared residual lengths (the
-    median of chi^2(2) is 2 ln 2; a pose's 6 unknowns take 6 / (2 M / K) of each point's)."""
+    """A first, robust noise variance per coordinate of free poses from their squared residual
+    lengths: a pose's 6 unknowns take 6 / (2 M / K) of each point's 2 degrees of freedom, and
+    the median of a point's squared length is taken as that of chi^2(2 - that)."""
     M = int(mask.sum())
     if M == 0:
         return 0.0
     lev = min(6.0 * K / M, 1.9)
-    return float(np.median(s2[mask]) / (2.0 * np.log(2.0)) * 2.0 / (2.0 - lev))
+    return float(np.median(s2[mask]) / chi2_ppf(0.5, 2.0 - lev))
+
+
+def _free_sigma2(s2: np.ndarray, use: np.ndarray) -> float:
+    """The noise variance per coordinate of free poses on their points kept (outliers left
+    out): their residuals' sum of squares over its degrees of freedom, 2 per point less 6 per
+    frame. Unbiased, where a median of the squared lengths is not (it read 0.84 of the noise
+    on the paper's 8-LED target and 0.81 on a 6-LED cross, so that every excess read 1.4
+    times too large)."""
+    n = use.sum(axis=1)
+    dof = int(np.sum(np.maximum(2 * n - 6, 0)))
+    if dof <= 0:
+        return 0.0
+    return float(np.sum(np.where(use, s2, 0.0)) / dof)
 
 
 # --- the candidate file parts ------------------------------------------------------------------
@@ -207,6 +223,118 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
     return out, (np.concatenate(cols, axis=-1), np.concatenate(std))
 
 
+# --- the pivot model on parts of a session ----------------------------------------------------
+
+_PIVOT_CAUSES = ("focal", "distortion", "heights")  # scored against the pivot model's residuals
+# The largest correction a linear score names (relative, px at the corner, mm, mm): beyond, the
+# residuals are not those of a file part or a move but of no pivot at all (a measuring run).
+_CEILING = {"focal": 0.2, "distortion": 100.0, "heights": 10.0, "moved": 20.0}
+
+
+def pivot_projector(lin, w: np.ndarray, T: np.ndarray):
+    """``project(X, Y)`` = X^T W (I - P) Y summed over frames, P the projector onto the pivot
+    model's Jacobian (each frame's rotation, the shared (p, q) along the free directions T).
+
+    Parameters
+    ----------
+    lin : Linearization
+        The pivot model at a fit of the frames.
+    w : ndarray of shape (K, N)
+        1 for the points in the fit.
+    T : ndarray of shape (6, m)
+        The free directions of (p, q).
+    """
+    Jr, Jx = lin.J_rot, lin.J_pq @ T
+
+    def blk(U, V):
+        return np.einsum("knia,kn,knib->kab", U, w, V)
+
+    Ai = np.linalg.pinv(blk(Jr, Jr), hermitian=True)
+
+    def rotations_out(U, V):  # sum over frames of U^T (I - P_rotation) V
+        return np.sum(blk(U, V) - np.swapaxes(blk(Jr, U), 1, 2) @ Ai @ blk(Jr, V), axis=0)
+
+    Di = np.linalg.pinv(rotations_out(Jx, Jx), hermitian=True)
+
+    def project(X, Y):
+        return rotations_out(X, Y) - rotations_out(X, Jx) @ Di @ rotations_out(Jx, Y)
+
+    return project
+
+
+class _PivotParts:
+    """The pivot model refitted on parts of a session (cached by part): each part's excess over
+    its frames' free poses, and the file parts scored against its residuals.
+
+    Parameters
+    ----------
+    camera, target
+    st : _State
+        The joint fit the evidence is of (copied: the caller's fit goes on).
+    use : ndarray of shape (K, N)
+        The points in the free poses' fit.
+    ssr_free : ndarray of shape (K,)
+        Each frame's free-pose sum of squares, px^2.
+    floor : float
+        The noise variance, px^2.
+    opt : MLOptions
+    """
+
+    def __init__(self, camera, target, st: _State, use, ssr_free, floor: float, opt: MLOptions):
+        self.camera, self.target, self.st = camera, target, copy.deepcopy(st)
+        self.use, self.ssr_free, self.floor = use, ssr_free, floor
+        self.opt = dataclasses.replace(opt, max_iterations=_SPLIT_ITERATIONS)
+        self.cache: dict = {}
+        self.groups: list = []
+
+    def fit(self, sub: np.ndarray) -> _State:
+        key = tuple(int(k) for k in sub)
+        if key not in self.cache:
+            st, camera = self.st, self.camera
+            part = copy.deepcopy(st)
+            part.active = np.zeros(len(st.names), dtype=bool)
+            part.active[np.asarray(sub, dtype=int)] = True
+            _set_gauge(part, self.target.tip, self.opt)
+            c = _HUBER * np.sqrt(self.floor)
+            _lm(camera, part, "huber", c, self.opt, tol=1e-6)
+            if _choose_flips(camera, part, initial=False):
+                _lm(camera, part, "huber", c, self.opt, tol=1e-6)
+            self.cache[key] = part
+        return self.cache[key]
+
+    def excess(self, sub: np.ndarray) -> np.ndarray:
+        """ndarray of shape (len(sub),): each frame's excess at the part's own pivot fit."""
+        st, part = self.st, self.fit(sub)
+        piv = _ssr(self.camera, st.leds, part.p, part.q, part.R[sub], st.uv[sub], self.use[sub])
+        return (piv - self.ssr_free[sub]) / self.floor
+
+    def suspects(self, sub: np.ndarray) -> list:
+        """The camera file's parts and the LEDs' heights, scored against the part's pivot-model
+        residuals beyond what the noise and the declared std give (no least share: a pivot
+        fit's residuals are mostly noise)."""
+        part, camera = self.fit(sub), self.camera
+        R = part.R[sub]
+        lin = linearize(camera, part.leds, part.p, part.q, R, part.uv[sub])
+        w = (self.use[sub] & lin.in_front).astype(float)
+        cands, sources = _candidates(camera, self.target, part.leds, R, part.q - R @ part.p, lin)
+        chosen = {name: cands[name] + (_CEILING[name],) for name in _PIVOT_CAUSES}
+        after = self.after_move(sub)
+        if after is not None:  # the tip and pivot of the frames after the groups' boundary
+            C = np.where(after[:, None, None, None], lin.J_pq, 0.0)
+            size = lambda th: float(np.linalg.norm(th[:3]))  # noqa: E731
+            chosen["moved"] = (C, size, 0, 0.0, _CEILING["moved"])
+        project = pivot_projector(lin, w, part.T)
+        return suspect_scores(
+            None, lin.residuals, w, chosen, np.sqrt(self.floor), sources, project, 0.0, True
+        )
+
+    def after_move(self, sub: np.ndarray) -> np.ndarray | None:
+        """ndarray of shape (len(sub),), bool: the frames of ``sub`` after its first boundary
+        between groups (:func:`lightpen.calibrate.adequacy.group_boundary`), or None."""
+        c = group_boundary(self.groups, sub)
+        return None if c is None else np.arange(len(sub)) >= c
+
+
 # --- the evidence ------------------------------------------------------------------------------
 
 
@@ -241,6 +369,7 @@ def session_evidence(
     outlier = mask & (s2 > chi2_isf(FALSE_ALARM / max(M, 1), 2) * max(sig2, 1e-24))
     use = mask & ~outlier
     ssr_free = np.sum(np.where(use, s2, 0.0), axis=1)
+    sig2 = _free_sigma2(s2, use)
     ssr_piv = _ssr(camera, st.leds, st.p, st.q, st.R, st.uv, use)
     floor = max(sig2, opt.sigma_floor_px**2)
     excess = (ssr_piv - ssr_free) / floor
@@ -257,17 +386,8 @@ def session_evidence(
             A, lin.residuals, use.astype(float), candidates, np.sqrt(sig2), sources
         )
 
-    short = dataclasses.replace(opt, max_iterations=_SPLIT_ITERATIONS)
-    c = _HUBER * np.sqrt(floor)
-
-    def split_fit(sub: np.ndarray) -> np.ndarray:
-        part = copy.deepcopy(st)
-        part.active = np.zeros(K, dtype=bool)
-        part.active[sub] = True
-        _set_gauge(part, target.tip, opt)
-        _lm(camera, part, "huber", c, short, tol=1e-6)
-        piv = _ssr(camera, st.leds, part.p, part.q, part.R[sub], st.uv[sub], use[sub])
-        return (piv - ssr_free[sub]) / floor
+    parts = _PivotParts(camera, target, st, use, ssr_free, floor, opt)
+    parts.groups = [groups.get(n) for n in st.names]
 
     def split_score(sub: np.ndarray) -> float:
         sol = solve_pivot(Rf[sub], tf[sub])
@@ -282,8 +402,9 @@ def session_evidence(
         excess=excess,
         led_outliers=led_outliers,
         suspects=suspects,
-        split_fit=split_fit,
+        split_fit=parts.excess,
         split_score=split_score,
+        pivot_suspects=parts.suspects,
     )
     return ev, Rf, tf
 
