@@ -29,7 +29,7 @@ from ..adequacy import (
     pivot_message,
     suspect_scores,
 )
-from .init import _choose_flips
+from .initial_poses import choose_flips
 from .options import MLOptions
 from .solver import _lm, _set_gauge, _State
 
@@ -297,7 +297,7 @@ class _PivotParts:
             _set_gauge(part, self.target.tip, self.opt)
             c = _HUBER * np.sqrt(self.floor)
             _lm(camera, part, "huber", c, self.opt, tol=1e-6)
-            if _choose_flips(camera, part, initial=False):
+            if choose_flips(camera, part, initial=False):
                 _lm(camera, part, "huber", c, self.opt, tol=1e-6)
             self.cache[key] = part
         return self.cache[key]
