@@ -21,7 +21,7 @@ from ..fileio import atomic_write_text
 from ..tracked.poses import PoseSet
 from ..tracked.robust import MAHALANOBIS_THRESHOLD, RobustPivotResult, rejected_blocks
 from . import html as H
-from .calibration import contact_row
+from .calibration_page import contact_row
 from .figures import _figure, to_png
 
 __all__ = [
