@@ -40,7 +40,7 @@ from ..observations import Frame
 from ..planning import plan_poses
 from ..session_poses import PoseSpec, pose_angles_deg
 from ..target import Target
-from ..workflows import CalibrationFiles, calibrate_frames, write_calibration
+from ..workflows import CalibrationFiles, calibrate_frames, write_calibration, write_report
 
 __all__ = ["ConsoleOptions", "Console", "PivotSession", "CALIBRATION_FILES"]
 
@@ -383,9 +383,8 @@ class Console:
             with self._lock:
                 if self._report is not report:  # written already, or a newer calibration's
                     return
-            from ..report import write_calibration_report  # matplotlib only when needed
-
-            write_calibration_report(report[0], report[1], self.camera, report[2], report[3])
+            path, cal = report
+            write_report(cal, self.camera, path)  # the report of lightpen calibrate --report
             with self._lock:
                 if self._report is report:
                     self._report = None
@@ -663,7 +662,7 @@ class Console:
         files = CalibrationFiles(paths["result"], paths["target"], None, paths["observations"])
         write_calibration(cal, self.camera, files)  # the files of lightpen calibrate
         # The report's figures take seconds to render: only when it is first asked for.
-        report = (paths["report"], result, cal.report_target, cal.frames)
+        report = (paths["report"], cal)
         state["files"] = {k: os.path.basename(p) for k, p in paths.items()}
         state["folder"] = folder
         cov = 0.5 * (result.tip_cov + result.tip_cov.T)
