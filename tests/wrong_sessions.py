@@ -139,11 +139,14 @@ def wrong_focal(rng, setup="cross", rel=0.05) -> Wrong:
     return Wrong(file_cam, spec.target, s.frames, s.truth.tip, "camera", f"focal {rel:+.0%}")
 
 
-def knocked(rng, setup="paper-experiment", shift_mm=1.0) -> Wrong:
+def knocked(rng, setup="paper-experiment", shift_mm=1.0, direction=None) -> Wrong:
     """The probe knocked by ``shift_mm`` between group 1 and group 2 (the tip moved on the
-    target; the cone stays where it was). The truth is group 1's tip."""
+    target, along ``direction`` or a random one; the cone stays where it was). The truth is
+    group 1's tip."""
     spec = _base(setup, rng)
     d = rng.normal(size=3)
+    if direction is not None:
+        d = np.asarray(direction, dtype=np.float64)
     d *= shift_mm / np.linalg.norm(d)
     seed = int(rng.integers(2**31))
     a = simulate_session(spec, seed)

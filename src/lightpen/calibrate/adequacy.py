@@ -255,49 +255,30 @@ PART_ALARM = 1e-3
 """Chance that a part of a clean session (the frames before or after a cut) does not fit one
 pivot: the parts of a session whose tip moved must each fit theirs."""
 
-@dataclass(frozen=True)
-class _Move:
-    """Where the tip moved: ``log_p`` is the log chance of so large an improvement of the fit
-    by a pivot of its own on each side if the tip had not moved (chi^2(6))."""
 
-    message: str
-    log_p: float
-
-
-def _tip_moved(ev: Evidence, keep: np.ndarray | None = None, search: bool = True):
-    """Two runs of frames (in the order given) that each fit a pivot of their own, or None.
-
-    ``keep``: the frames to judge (indices into ``ev.names``, default all); ``search``: beyond
-    the group boundaries, also the two cuts the cheap score ranks first."""
+def _tip_moved(ev: Evidence) -> str | None:
+    """Two runs of frames (in the order given) that each fit a pivot of their own."""
     split_fit, split_score = ev.split_fit, ev.split_score
     if split_fit is None:
         return None
     K = len(ev.names)
-    keep = np.arange(K) if keep is None else np.asarray(keep, dtype=int)
     g = ev.groups
     tried: dict = {}
 
-    def parts(c: int):
-        return keep[keep < c], keep[keep >= c]
-
     def total(c: int) -> float:  # the two parts' excess; tried[c] says whether each fits
         if c not in tried:
-            a, b = parts(c)
-            if min(a.size, b.size) < 3:
-                tried[c] = (np.inf, False)
-                return np.inf
-            ea, eb = float(split_fit(a).sum()), float(split_fit(b).sum())
+            ea, eb = split_fit(np.arange(c)), split_fit(np.arange(c, K))
             fits = bool(
-                ea <= chi2_isf(PART_ALARM, max(3 * a.size - 6, 1))
-                and eb <= chi2_isf(PART_ALARM, max(3 * b.size - 6, 1))
+                ea.sum() <= chi2_isf(PART_ALARM, max(3 * c - 6, 1))
+                and eb.sum() <= chi2_isf(PART_ALARM, max(3 * (K - c) - 6, 1))
             )
-            tried[c] = (ea + eb, fits)
+            tried[c] = (float(ea.sum() + eb.sum()), fits)
         return tried[c][0]
 
     between = [k for k in range(3, K - 2) if g[k] != g[k - 1]]
     for c in between:
         total(c)
-    if search and not any(tried[c][1] for c in between) and split_score is not None and K >= 8:
+    if not any(tried[c][1] for c in between) and split_score is not None and K >= 8:
         cuts = range(4, K - 3)  # ranked by the cheap score; the best two refitted
         score = {c: split_score(np.arange(c)) + split_score(np.arange(c, K)) for c in cuts}
         for c in sorted(score, key=lambda c: score[c])[:2]:
@@ -306,16 +287,13 @@ def _tip_moved(ev: Evidence, keep: np.ndarray | None = None, search: bool = True
     if not good:
         return None
     c = min(good, key=total)
-    a, b = parts(c)
-    lr = max(float(split_fit(keep).sum()) - total(c), 0.0)
     where = f"between frames {ev.names[c - 1]!r} and {ev.names[c]!r}"
     if g[c - 1] != g[c] and g[c - 1] is not None and g[c] is not None:
         where = f"between group {g[c - 1]} and group {g[c]} ({where})"
-    return _Move(
-        f"the tip moved {where}: the {a.size} frames before and the {b.size} after each fit "
-        "a pivot of their own, not one together (a knocked or loose probe, or the tip lifted "
-        "out of the cone); take the session again",
-        float(chi2.logsf(lr, 6)),
+    return (
+        f"the tip moved {where}: the {c} frames before and the {K - c} after each fit a pivot "
+        "of their own, not one together (a knocked or loose probe, or the tip lifted out of "
+        "the cone); take the session again"
     )
 
 
@@ -363,8 +341,7 @@ def _pivot_suspect_message(ev: Evidence, s: Suspect) -> str:
 
 
 def _quiet_move_message(ev: Evidence, keep: np.ndarray, s: Suspect) -> str:
-    c = group_boundary(ev.groups, keep)
-    assert c is not None  # (the candidate exists only where there is a boundary)
+    c = group_boundary(ev.groups, keep) or 0  # (the candidate exists only where there is one)
     a, b = keep[c - 1], keep[c]
     return (
         f"the tip moved between group {ev.groups[a]} and group {ev.groups[b]} (between frames "
@@ -381,7 +358,7 @@ def pivot_message(ev: Evidence, index: np.ndarray, how: str) -> str:
         return _pivot_suspect_message(ev, cause)
     moved = _tip_moved(ev)
     if moved:
-        return moved.message
+        return moved
     rho = spearmanr(ev.excess, ev.view_deg)[0] if np.ptp(ev.view_deg) > 0 else 0.0
     n, K = index.size, len(ev.names)
     order = np.argsort(-ev.view_deg, kind="stable")
@@ -507,9 +484,13 @@ def suspect_scores(
     """Score test of each candidate file part against the free poses' residuals.
 
     Under the null hypothesis the residuals are the image noise plus what the files' declared
-    std (``sources``) allow; a candidate's score b = C^T (I - P_A) r then has the covariance
-    sigma^2 G + X S X^T (G = C^T (I - P_A) C, X = C^T (I - P_A) J_s, S the sources' variances),
-    and b^T (sigma^2 G + X S X^T)^-1 b is chi^2 with the candidate's number of parameters.
+    std (``sources``) allow: the sources enter as nuisance parameters J_s held to 0 by their
+    std S (the generalised least squares of the residuals' covariance
+    sigma^2 I + J_s S J_s^T), so that a candidate's score is net of what they can explain
+    where they can explain it, and at the noise alone elsewhere. With Q the projector out of
+    the model's and the sources' columns (the latter ridge-regularised by sigma^2 S^-1),
+    b = C^T Q r and G = C^T Q C, b^T G^-1 b / sigma^2 is chi^2 with the candidate's number
+    of parameters.
 
     Parameters
     ----------
@@ -547,20 +528,26 @@ def suspect_scores(
         residuals, the most significant first.
     """
 
+    Af = np.zeros((0, 0, 2, 0)) if A is None else np.asarray(A, dtype=np.float64)
+
     def free(X, Y):  # sum over frames of X^T (I - P_A) Y, weighted
         XtY = np.einsum("knia,kn,knib->kab", X, w, Y)
-        AtX = np.einsum("knia,kn,knib->kab", A, w, X)
-        AtY = np.einsum("knia,kn,knib->kab", A, w, Y)
+        AtX = np.einsum("knia,kn,knib->kab", Af, w, X)
+        AtY = np.einsum("knia,kn,knib->kab", Af, w, Y)
         return np.sum(XtY - np.swapaxes(AtX, 1, 2) @ Ai @ AtY, axis=0)
 
     if project is None:
-        Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", A, w, A), hermitian=True)
+        Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", Af, w, Af), hermitian=True)
     proj = free if project is None else project
     total = float(np.sum(w * np.sum(r * r, axis=-1)))
     n_tests = max(len(candidates), 1)
+    ridge = None  # the declared inputs as nuisance parameters held by their std
     if sources is not None:
-        J_s, std_s = sources
-        var_s = np.minimum(np.asarray(std_s, dtype=np.float64), 1e3) ** 2
+        var_s = np.minimum(np.asarray(sources[1], dtype=np.float64), 1e3) ** 2
+        if np.any(var_s > 0):
+            Z = sources[0][..., var_s > 0]
+            H = proj(Z, Z) + sigma**2 * np.diag(1.0 / var_s[var_s > 0])
+            ridge = (Z, np.linalg.pinv(H, hermitian=True), proj(Z, r[..., None])[:, 0])
     out = []
     for name, (C, size_of, led, floor, *ceiling) in candidates.items():
         G = proj(C, C)
@@ -569,14 +556,19 @@ def suspect_scores(
         good = ev > 1e-9 * max(ev.max(), 1e-300)
         if not good.any():
             continue
+        bg = V[:, good].T @ b
+        explained = float(np.sum(bg * bg / ev[good]))  # at the image noise alone
+        if ridge is not None:  # net of what the declared inputs can explain
+            CZ = proj(C, ridge[0])
+            G = G - CZ @ ridge[1] @ CZ.T
+            b = b - CZ @ ridge[1] @ ridge[2]
+        ev, V = np.linalg.eigh(0.5 * (G + G.T))
+        good = ev > 1e-9 * max(ev.max(), 1e-300)
+        if not good.any():
+            continue
         Vg, eg = V[:, good], ev[good]
         bg = Vg.T @ b
-        explained = float(np.sum(bg * bg / eg))
-        cov = sigma**2 * np.diag(eg)
-        if sources is not None and np.any(var_s > 0):
-            X = Vg.T @ proj(C, J_s)
-            cov = cov + (X * var_s) @ X.T
-        stat = float(bg @ np.linalg.solve(cov, bg))
+        stat = float(np.sum(bg * bg / eg)) / sigma**2
         log_p = float(chi2.logsf(stat, int(good.sum())))
         theta = -(Vg @ (bg / eg))
         size = size_of(theta)
