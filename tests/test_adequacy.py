@@ -16,6 +16,7 @@ import pytest
 from lightpen.calibrate import calibrate
 from lightpen.calibrate.layout import calibrate_target
 from lightpen.calibrate.ml import MLOptions, calibrate_ml
+from lightpen.calibrate.ml.adequacy import check_session
 from lightpen.errors import DegenerateError, InputError, ModelError
 from lightpen.geometry import similarity_fit
 from lightpen.observations import Frame
@@ -64,12 +65,51 @@ def test_a_distortion_of_the_wrong_sign_is_blamed_on_the_camera_file():
         assert "distortion" in str(exc) and "camera file" in str(exc), (m, exc)
 
 
-def test_a_knocked_probe_is_found_between_the_groups():
-    # before: pivot 9.8 std off, two-step 6.3 std off, exit 0
-    w = ws.knocked(np.random.default_rng(4), shift_mm=1.0)
+@pytest.mark.parametrize("setup, seed", [("paper-experiment", 4), ("cross", 0)])
+def test_a_knocked_probe_is_found_between_the_groups(setup, seed):
+    # before: pivot 9.8 std off, two-step 6.3 std off, exit 0 (the experiment); the cross was
+    # refused as "the frames do not share one pivot point": its parts' excess read 1.2 times
+    # too large (a noise estimate 0.93 of the truth) and did not each fit a pivot
+    w = ws.knocked(np.random.default_rng(seed), setup, shift_mm=1.0)
     for m, exc in _refusals(w).items():
         assert isinstance(exc, ModelError), m
         assert "tip moved between group 1 and group 2" in str(exc), (m, exc)
+
+
+def test_a_knock_along_the_target_normal_is_found_between_the_groups():
+    # 0.6 mm along z, which group 1 (in-plane rotations) barely sees: no frame is flagged, and
+    # before, ml exited 0 with the tip's z 29 std off group 1's. The frames after the boundary
+    # fit a tip of their own far better than one with those before: a score test of that.
+    w = ws.knocked(np.random.default_rng(1), shift_mm=0.6, direction=(0.0, 0.0, 1.0))
+    for m in ("ml", "two-step"):
+        with pytest.raises(ModelError, match="tip moved between group 1 and group 2"):
+            calibrate(m, w.camera, w.target, w.frames)
+
+
+@pytest.mark.parametrize("setup, seed, rel", [("cross", 0, 0.04), ("paper-experiment", 0, 0.02)])
+def test_a_focal_length_off_is_blamed_on_the_camera_file(setup, seed, rel):
+    # before: every method exited 0, z 6-16 std off (ml): each frame and the pivot fitted the
+    # noise, and the focal candidate's score, its variance widened by what a 0.02 mm layout
+    # tolerance could give, was not significant. Held as nuisance parameters of the residuals'
+    # generalised least squares, the layout explains only its own share of the score.
+    w = ws.wrong_focal(np.random.default_rng(seed), setup, rel)
+    methods = ("ml", "pivot") if setup == "cross" else ALL
+    for m, exc in _refusals(w, methods).items():
+        assert isinstance(exc, ModelError), m
+        assert "focal length" in str(exc) and "camera file" in str(exc), (m, exc)
+
+
+@pytest.mark.parametrize("setup, noise_px", [("paper-experiment", 0.05), ("cross", 0.1)])
+def test_the_free_poses_noise_is_the_image_noise(setup, noise_px):
+    # Every excess is in units of this noise. Before, the median of the points' squared
+    # residuals read 0.96 (8 LEDs) and 0.93 (6 LEDs) of the noise on these sessions; the sum
+    # of squares over its degrees of freedom reads 1.00-1.01. Per session it scatters by about
+    # 2 %, by 1 % over five: 3 % is 3 of that.
+    ratios = []
+    for seed in range(100, 105):
+        camera, target, frames, _ = ws.clean(np.random.default_rng(seed), setup)
+        ratios.append(check_session(camera, target, frames).sigma_free / noise_px)
+    assert abs(np.mean(ratios) - 1.0) < 0.03, ratios
 
 
 def test_a_measuring_run_is_not_a_pivot_session():
