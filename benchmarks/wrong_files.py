@@ -8,7 +8,8 @@ Two tables, measured in one run:
    2 (0.5..2 mm), a measuring run given to calibrate; several setups and seeds each. Per class
    and method (ml, ml --refine-target, pivot, two-step, ref8): how many runs were refused naming
    the right cause, refused naming another, honest (the truth within 3 reported total std on
-   every axis it reports) and **wrong** (neither: a tip far off with a small std, the bug).
+   every axis it reports; a knocked probe's truth is its tip before the knock or after it) and
+   **wrong** (neither: a tip far off with a small std, the bug).
 2. **Clean sessions** (the paper's simulation, its experiment, the cross on a wide-angle lens,
    and a realistic pen with ``led_std`` declared): the share refused per method (goal <= 1 %)
    and the RMS of error / total std (1 if honest).
@@ -103,8 +104,10 @@ def outcome(method, w) -> str:
     ok = np.isfinite(std) & r.observable
     if not np.all(np.isfinite(w.tip)):  # no true tip (a measuring run): any tip is wrong
         return "wrong" if ok.any() else "honest"
-    z = np.abs(r.tip - w.tip)[ok] / std[ok]
-    return "honest" if np.all(z <= 3.0) else "wrong"
+    for tip in (w.tip, w.other_tip):  # (a knocked probe: its tip before or after)
+        if tip is not None and np.all(np.abs(r.tip - tip)[ok] <= 3.0 * std[ok]):
+            return "honest"
+    return "wrong"
 
 
 def wrong_table(runs: int, seed: int, methods=METHODS) -> dict:

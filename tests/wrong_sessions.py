@@ -41,6 +41,8 @@ class Wrong:
     cause : str
         What a refusal must blame (:data:`CAUSES`).
     label : str
+    other_tip : ndarray of shape (3,) or None
+        A second true tip, as true as ``tip`` (a knocked probe's after the knock).
     """
 
     camera: Camera
@@ -49,6 +51,7 @@ class Wrong:
     tip: np.ndarray
     cause: str
     label: str
+    other_tip: np.ndarray | None = None
 
 
 CROSS = Target(
@@ -142,7 +145,8 @@ def wrong_focal(rng, setup="cross", rel=0.05) -> Wrong:
 def knocked(rng, setup="paper-experiment", shift_mm=1.0, direction=None) -> Wrong:
     """The probe knocked by ``shift_mm`` between group 1 and group 2 (the tip moved on the
     target, along ``direction`` or a random one; the cone stays where it was). The truth is
-    group 1's tip."""
+    group 1's tip, or group 2's (``other_tip``): a move along an axis that only one group sees
+    leaves that axis to it."""
     spec = _base(setup, rng)
     d = rng.normal(size=3)
     if direction is not None:
@@ -152,7 +156,8 @@ def knocked(rng, setup="paper-experiment", shift_mm=1.0, direction=None) -> Wron
     a = simulate_session(spec, seed)
     b = simulate_session(dataclasses.replace(spec, true_tip=spec.true_tip + d), seed)
     frames = [f for f in a.frames if f.group == 1] + [f for f in b.frames if f.group == 2]
-    return Wrong(spec.camera, spec.target, frames, a.truth.tip, "moved", f"knocked {shift_mm:g} mm")
+    label = f"knocked {shift_mm:g} mm"
+    return Wrong(spec.camera, spec.target, frames, a.truth.tip, "moved", label, b.truth.tip)
 
 
 def measuring_run(rng, distance=1900.0, side=100.0) -> Wrong:
