@@ -17,9 +17,11 @@ Two tables, measured in one run:
 Usage::
 
     .venv/bin/python benchmarks/wrong_files.py [--runs 6] [--clean 80] [--seed 0]
-        [--methods ml refine pivot two-step ref8]
+        [--methods ml refine pivot two-step ref8] [--focal N]
 
-``--runs 0`` or ``--clean 0`` leaves a table out.
+``--runs 0`` or ``--clean 0`` leaves a table out. ``--focal N`` prints only a third table: ml
+on focal lengths 0.5-2 % off (the cross and the experiment, N sessions of each), with the
+camera file declaring no ``intrinsics_std`` and declaring the error as 1 std.
 """
 
 from __future__ import annotations
@@ -142,14 +144,49 @@ def clean_table(n: int, seed: int, methods=METHODS) -> dict:
     return out
 
 
+FOCAL_ERRORS = (0.005, 0.01, 0.015, 0.02)
+
+
+def focal_table(n: int, seed: int) -> dict:
+    """ml on focal lengths 0.5..2 % off, undeclared and with the error declared as 1 std of
+    ``intrinsics_std``: per (setup, error, declared) the counts of :func:`outcome`."""
+    out: dict = {}
+    for setup in ("cross", "paper-experiment"):
+        for rel in FOCAL_ERRORS:
+            for child in np.random.SeedSequence([seed, 11, int(1e4 * rel)]).spawn(n):
+                for declared in (None, rel):
+                    w = ws.wrong_focal(np.random.default_rng(child), setup, rel, declared)
+                    c = out.setdefault((setup, rel, declared is not None), {})
+                    o = outcome("ml", w)
+                    c[o] = c.get(o, 0) + 1
+    return out
+
+
+def print_focal(n: int, seed: int) -> None:
+    print(f"\n## ml on a focal length 0.5-2 % off: {n} sessions of each (seed {seed})")
+    print(f"{'setup':<18}{'off':>6}  {'intrinsics_std':<15}{'refused':>8}{'honest':>8}{'WRONG':>7}")
+    for (setup, rel, declared), c in focal_table(n, seed).items():
+        refused = c.get("right", 0) + c.get("other", 0)
+        print(f"{setup:<18}{100 * rel:>5.1f}%  {'= the error' if declared else 'none':<15}"
+              f"{refused:>8}{c.get('honest', 0):>8}{c.get('wrong', 0):>7}")  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=6, help="runs of each wrong-file class")
     ap.add_argument("--clean", type=int, default=80, help="clean sessions of each setup")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument(
+        "--focal", type=int, default=0, metavar="N",
+        help="only the table of ml on focal lengths 0.5-2 %% off, N sessions of each",
+    )  # fmt: skip
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
+    if a.focal:
+        print_focal(a.focal, a.seed)
+        print(f"\n({time.perf_counter() - t0:.0f} s)")
+        return 0
     counts = wrong_table(a.runs, a.seed, a.methods)
     print(f"## wrong files: {a.runs} runs of each class (random size and setup, seed {a.seed})")
     print(f"{'class':<16}{'method':<10}{'refused, right':>15}{'refused, other':>15}"

@@ -129,14 +129,16 @@ def wrong_distortion_sign(rng, setup="cross") -> Wrong:
     return Wrong(file_cam, spec.target, s.frames, s.truth.tip, "distortion", "distortion sign")
 
 
-def wrong_focal(rng, setup="cross", rel=0.05) -> Wrong:
-    """The camera file's focal length off by ``rel``."""
+def wrong_focal(rng, setup="cross", rel=0.05, declared=None) -> Wrong:
+    """The camera file's focal length off by ``rel``; ``declared``: the relative std of fx and
+    fy the file declares (its ``intrinsics_std``), None for none."""
     spec = _base(setup, rng)
     real = spec.camera
     K = real.camera_matrix.copy()
     K[0, 0] *= 1 + rel
     K[1, 1] *= 1 + rel
-    file_cam = Camera(K, real.dist_coeffs, real.width, real.height)
+    std = None if declared is None else np.array([K[0, 0], K[1, 1], 0.0, 0.0]) * declared
+    file_cam = Camera(K, real.dist_coeffs, real.width, real.height, intrinsics_std=std)
     spec = dataclasses.replace(spec, camera=file_cam, true_camera=real)
     s = simulate_session(spec, rng)
     return Wrong(file_cam, spec.target, s.frames, s.truth.tip, "camera", f"focal {rel:+.0%}")
