@@ -312,6 +312,12 @@ class _PivotParts:
         """The camera file's parts and the LEDs' heights, scored against the part's pivot-model
         residuals beyond what the noise and the declared std give (no least share: a pivot
         fit's residuals are mostly noise)."""
+        key = ("suspects",) + tuple(int(k) for k in sub)
+        if key not in self.cache:
+            self.cache[key] = self._suspects(sub)
+        return self.cache[key]
+
+    def _suspects(self, sub: np.ndarray) -> list:
         part, camera = self.fit(sub), self.camera
         R = part.R[sub]
         lin = linearize(camera, part.leds, part.p, part.q, R, part.uv[sub])
