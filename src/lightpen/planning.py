@@ -314,8 +314,6 @@ def plan_poses(
     cov, raw = _tip_cov(info, R, min_rotation_spread_deg)
     bias = _bias(camera, target, tip, pivot, R, sigma_px, seen)
     advice = bias_advice(camera, target, tip, pivot, R, sigma_px, seen, bias, raw)
-    if advice is not None:
-        warnings.append(advice)
     U, spread, V = _spread_rule(R, min_rotation_spread_deg)
     if len(R):
         for j in np.flatnonzero(spread < np.deg2rad(min_rotation_spread_deg)):
@@ -329,6 +327,9 @@ def plan_poses(
             candidate_grid() if candidates is None else tuple(candidates),
             base_rotation, min_rotation_spread_deg,
         )  # fmt: skip
+    if advice is not None:
+        more = _suggested_fix(camera, target, tip, pivot, R, sigma_px, suggestions, base_rotation)
+        warnings.append(advice if more is None else f"{advice}; {more}")
     return PosePlan(
         tip_std=np.sqrt(np.diag(cov)),
         tip_cov=cov,
@@ -407,6 +408,21 @@ def bias_advice(camera, target, tip, pivot, R, sigma_px, seen, bias, std) -> str
         text + "; " + ", or ".join(fixes) + " (more images of these poses do not help: the bias "
         "does not fall with the number of frames, the std does)"
     )
+
+
+def _suggested_fix(camera, target, tip, pivot, R, sigma_px, suggestions, base_rotation):
+    """The fewest suggested poses (the first n) that bring the bias under the limit, as text."""
+    if not suggestions:
+        return None
+    Rs = pose_rotations(tuple(s.pose for s in suggestions), base_rotation)
+    for n in range(1, len(suggestions) + 1):
+        Rn = np.concatenate([R, Rs[:n]])
+        seen = visible_leds(camera, target, tip, pivot, Rn)
+        ratio = _bias_ratio(camera, target, tip, pivot, Rn, sigma_px, seen)
+        if np.all(np.nan_to_num(ratio) <= BIAS_LIMIT):
+            what = "the first suggested pose" if n == 1 else f"the first {n} suggested poses"
+            return f"adding {what} brings it to {np.nanmax(ratio):.2f}"
+    return None
 
 
 def _greedy(camera, target, tip, pivot, sigma_px, R, info, n, cands, base_rotation, min_spread):

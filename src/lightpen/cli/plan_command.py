@@ -64,6 +64,14 @@ def add_parser(sub) -> None:
         help="image noise per coordinate, px (default 0.05, the paper's)",
     )
     p.add_argument(
+        "--tip",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="the probe tip, target frame mm (default the target file's; give a calibrated "
+        "one for the bias prediction)",
+    )
+    p.add_argument(
         "--suggest", type=int, default=3, metavar="N", help="extra poses to suggest (default 3)"
     )
     p.add_argument("--out", metavar="FILE.json", help="write the plan as JSON")
@@ -91,6 +99,8 @@ def _check_args(args) -> None:
             raise InputError(
                 f"Z must be positive (in front of the camera), got {args.pivot[2]:g}", "--pivot"
             )
+    if args.tip is not None and not all(math.isfinite(v) and abs(v) <= 1e4 for v in args.tip):
+        raise InputError("must be three finite numbers of mm (up to 1e4)", "--tip")
     if not 0 <= args.suggest <= 100:
         raise InputError(f"must be between 0 and 100, got {args.suggest}", "--suggest")
 
@@ -115,6 +125,7 @@ def run(args) -> int:
         distance=args.distance,
         sigma_px=args.sigma_px,
         suggest=args.suggest,
+        tip=None if args.tip is None else np.array(args.tip),
     )
     if plan.n_poses == 0:
         raise InputError("no planned pose sees 4 LEDs in the image", args.poses or args.preset)
@@ -149,6 +160,15 @@ def summary(plan, n_planned: int, poses=()) -> str:
         + ", ".join(f"{x:.1f}" for x in plan.rotation_spread_deg)
         + " deg",
     ]
+    bias = np.asarray(plan.tip_bias, dtype=np.float64)
+    if np.all(np.isfinite(bias)):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.abs(bias) / np.asarray(plan.crlb_tip_std, dtype=np.float64)
+        lines.append(
+            "bias       "
+            + "  ".join(f"{a} {b:+.4f} mm ({r:.2f} std)" for a, b, r in zip("xyz", bias, ratio))
+            + "  (the fit's, second order)"
+        )
     lines += [f"warning    {w}" for w in plan.warnings]
     if plan.suggestions:
         lines.append("suggested  extra poses, best first (each with the bound once added):")
