@@ -94,7 +94,7 @@ def test_plan_warns_where_the_bias_is_beyond_the_limit_and_says_what_to_change()
     (w,) = [w for w in noisy.warnings if "biased" in w]
     assert "on x at 0.3 px" in w and "95 % interval would hold about 93 %" in w
     assert "centre the LEDs to 0.2 px or better" in w
-    assert "more images of these poses do not help" in w
+    assert "more images of these poses make it worse" in w
     quiet = _plan(0.15)  # half the noise: half the ratio, under the limit
     np.testing.assert_allclose(quiet.tip_bias, noisy.tip_bias / 4, rtol=1e-4)
     assert not [w for w in quiet.warnings if "biased" in w]
@@ -150,3 +150,18 @@ def test_the_plan_command_prints_the_bias_and_takes_a_tip(tmp_path, capsys):
     args = parser.parse_args([*argv, "--tip", "nan", "0", "0"])
     with pytest.raises(InputError, match="--tip"):
         args.func(args)
+
+
+def test_more_images_of_the_same_poses_make_the_bias_over_the_std_worse():
+    # each frame brings its own rotation: twice the frames, the std falls by sqrt(2), the bias
+    # by much less (0.83 here), so their ratio grows (0.37 -> 0.43 on x)
+    once = _plan(0.3)
+    spec = _far(0.3)
+    twice = plan_poses(
+        spec.camera, spec.target, spec.poses + spec.poses, pivot=spec.pivot, sigma_px=0.3,
+        tip=spec.true_tip, base_rotation=spec.base_rotation,
+    )  # fmt: skip
+    np.testing.assert_allclose(twice.crlb_tip_std, once.crlb_tip_std / np.sqrt(2), rtol=1e-6)
+    assert 0.75 < twice.tip_bias[0] / once.tip_bias[0] < 0.9
+    ratio = [abs(p.tip_bias[0]) / p.crlb_tip_std[0] for p in (once, twice)]
+    assert ratio[1] > 1.1 * ratio[0]

@@ -405,8 +405,8 @@ def bias_advice(camera, target, tip, pivot, R, sigma_px, seen, bias, std) -> str
             break
     fixes.append(f"centre the LEDs to {sigma_px * BIAS_LIMIT / worst:.2g} px or better")
     return (
-        text + "; " + ", or ".join(fixes) + " (more images of these poses do not help: the bias "
-        "does not fall with the number of frames, the std does)"
+        text + "; " + ", or ".join(fixes) + " (more images of these poses make it worse: the bias "
+        "falls more slowly than the std)"
     )
 
 

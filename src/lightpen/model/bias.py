@@ -3,15 +3,16 @@
 With Gaussian image noise of std sigma, the least-squares estimate of a nonlinear model is
 biased by b = -1/2 (J^T J)^-1 J^T a to order sigma^2, where a_i = tr(C H_i) is the curvature of
 residual i (its Hessian H_i) over the covariance C = sigma^2 (J^T J)^-1 of every unknown, each
-frame's rotation included. The bias does not shrink as frames are added: each frame brings its
-own rotation, whose uncertainty does not fall with the number of frames (the incidental
-parameters of Neyman and Scott), while the tip's std does. Its ratio to the std therefore grows
-with the number of frames, and with the image noise over the target's size in the image.
+frame's rotation included. The bias shrinks more slowly than the std as frames are added:
+each frame brings its own rotation, whose uncertainty does not fall with the number of frames
+(the incidental parameters of Neyman and Scott), while the tip's std does. Its ratio to the std
+therefore grows with the number of frames, and with the image noise over the target's size in
+the image.
 
 It is a function of the geometry (the true tip, pivot and rotations) and the noise only. At the
 truth it predicts the mean error of the fit (checked in ``tests/test_bias.py``); at a fit's own
-estimate it does not, where the rotations' errors are large enough to change it (the far, noisy
-sessions of ``benchmarks/interval_coverage.py``): it is a planning figure
+estimate it does not, where the rotations' errors are large enough to change it
+(``benchmarks/bias_at_estimate.py``): it is a planning figure
 (:func:`lightpen.planning.plan_poses`), evaluated at the planned poses.
 
 Written by hand: the Hessians are never formed; a_i is a sum of second differences of the
