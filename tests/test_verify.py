@@ -63,6 +63,9 @@ def test_length_errors_are_the_points_distances_and_honest(bar, tmp_path):
     assert doc["mpe"] == [0.3] * 21 and doc["decision"] != DOES_NOT_CONFORM
     assert doc["max_error"] == pytest.approx(np.max(np.abs(own)))
     assert set(doc["decisions"]) <= {CONFORMS, UNDECIDED}
+    # simulate's artefact file names the guideline's 7 positions, each measured 3 times
+    assert doc["positions"][:4] == ["x-1", "x-2", "x-3", "y-1"] and doc["positions"][-1] == "d4-3"
+    assert np.allclose(doc["directions"][6], [0, 0, 1], atol=0.01)  # z-1 along the depth
 
 
 def test_a_focal_length_1_percent_off_does_not_conform(bar, tmp_path):

@@ -14,7 +14,7 @@ from lightpen.verify.report import fig_length_errors, write_verification_report
 from .browser import CHROMIUM, DRIVER, headless_chromium
 
 
-def _test():
+def _raw():
     rng = np.random.default_rng(0)
     a = rng.uniform(-50, 50, (6, 3)) + [0, 0, 1500]
     d = rng.standard_normal((6, 3))
@@ -24,7 +24,11 @@ def _test():
     P = np.empty((12, 3))
     P[0::2], P[1::2] = a, b
     C = np.broadcast_to(np.diag([1e-4, 1e-4, 4e-4]), (12, 3, 3)).copy()
-    pts = PointSet(tuple(f"p{k + 1}" for k in range(12)), P, C, np.arange(12))
+    return PointSet(tuple(f"p{k + 1}" for k in range(12)), P, C, np.arange(12)), err
+
+
+def _test():
+    pts, err = _raw()
     return verify_length(pts, Artefact("length", "bar", 200.0, 0.001), (0.05, 5000.0)), err
 
 
@@ -37,6 +41,33 @@ def test_the_chart_plots_each_error_with_its_u_bar_and_the_mpe():
     assert np.allclose(bars.lines[0].get_ydata(), 1e3 * err, atol=1e-6)
     lines = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
     assert {round(float(ln.get_ydata()[0]), 6) for ln in lines} == {90.0, -90.0}  # 50 + 200/5
+
+
+def test_positions_label_the_chart_and_the_table(tmp_path):
+    # An artefact file naming its positions (3 of them, 2 repeats each: the 6 pairs): the
+    # chart's ticks and the table's rows say which position and repeat, beside the artefact's
+    # and the measured direction; a name is escaped; the wrong count warns and numbers only.
+    from lightpen.verify import load_artefact
+    from lightpen.verify.report import verification_report
+
+    art = tmp_path / "bar.yaml"
+    art.write_text("kind: length\nname: bar\nlength: 200\nu: 0.001\npositions:\n"
+                   "  - {name: x, direction: [2, 0, 0]}\n  - y\n  - {name: '<d1>'}\n"
+                   "repeats: 2\n")  # fmt: skip
+    a = load_artefact(art, "length")
+    assert a.positions[0][0] == "x" and np.allclose(a.positions[0][1], [1, 0, 0])
+    pts, _ = _raw()
+    t = verify_length(pts, a, (0.05, 5000.0))
+    assert t.labels == ("x-1", "x-2", "y-1", "y-2", "<d1>-1", "<d1>-2")
+    assert t.to_json()["positions"] == list(t.labels)
+    assert np.allclose(np.linalg.norm(t.directions, axis=1), 1.0)
+    ticks = [x.get_text() for x in fig_length_errors(t).axes[0].get_xticklabels()]
+    assert ticks == list(t.labels)
+    html = verification_report(t, "points.csv")
+    assert '<td class="num">y-2</td>' in html and "&lt;d1&gt;-1" in html and "<d1>" not in html
+    assert "(1.00, 0.00, 0.00)" in html  # the artefact's direction of x, as a unit vector
+    short = verify_length(pts.subset(range(10)), a)
+    assert short.labels is None and "they are numbered only" in short.warnings[0]
 
 
 @pytest.fixture

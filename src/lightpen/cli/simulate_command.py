@@ -254,7 +254,9 @@ def _artefact_points(kind: str, seed: int):
             for rep in range(1, 4):
                 names += [f"{pos}-{rep}a", f"{pos}-{rep}b"]
                 seats.append(A.bar_touches(a, b, BALL_MM))
-        truth |= {"length": 200.0, "u": ARTEFACT_U_MM}
+        truth |= {"length": 200.0, "u": ARTEFACT_U_MM, "repeats": 3, "positions": [
+            {"name": pos, "direction": (b - a) / np.linalg.norm(b - a)}
+            for pos, a, b in A.scale_bar_positions(centre, 200.0)]}  # fmt: skip
         pts_bar = np.concatenate([p2 for p2, _ in seats])
         return names, pts_bar, np.concatenate([n2 for _, n2 in seats]), styli, truth
     if kind in ("sphere", "cup"):
@@ -276,7 +278,8 @@ def _save_artefact(folder: str, truth: dict) -> None:
     from ..verify.artefact import Artefact, save_artefact
 
     if truth["kind"] == "bar":
-        art = Artefact("length", "bar-200", truth["length"], truth["u"])
+        where = tuple((p["name"], p["direction"]) for p in truth["positions"])
+        art = Artefact("length", "bar-200", truth["length"], truth["u"], where, truth["repeats"])
     elif truth["kind"] in ("sphere", "cup"):
         art = Artefact("sphere", f"{truth['kind']}-{truth['diameter']:g}", truth["diameter"],
                        truth["u"])  # fmt: skip

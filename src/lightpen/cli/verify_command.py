@@ -126,9 +126,11 @@ def _print(doc: dict) -> None:
         print(f"length test: {len(doc['errors'])} measurements of {a['name']} "
               f"(L = {a['length']:.4f} mm, u = {_um(a['u'])})")  # fmt: skip
         decisions = doc["decisions"] or [None] * len(doc["errors"])
+        labels = doc["positions"] or [""] * len(doc["errors"])
         for k, (pair, e, u, dec) in enumerate(zip(doc["pairs"], doc["errors"], doc["u"],
                                                  decisions)):  # fmt: skip
-            print(f"  {k + 1:2d} {pair[0]}-{pair[1]}: E {_um(e)}  U {_um(2 * u)}"
+            where = f" {labels[k]}" if labels[k] else ""
+            print(f"  {k + 1:2d}{where} {pair[0]}-{pair[1]}: E {_um(e)}  U {_um(2 * u)}"
                   + (f"  {dec}" if dec else ""))  # fmt: skip
     elif doc["test"] == "sphere":
         print(f"probing test: D = {doc['diameter']:.4f} mm for {doc['artefact']['diameter']:.4f}")

@@ -47,6 +47,11 @@ class LengthTest:
     mpe_a, mpe_k : float or None
         ``MPE = A + L / K``.
     warnings : tuple of str
+    directions : ndarray of shape (M, 3)
+        Each measurement's direction, unit vector from its first point to its second (the
+        points' frame).
+    labels : tuple of str or None
+        Each measurement's position and repeat ("x-2") where the artefact names its positions.
     """
 
     artefact: Artefact
@@ -61,6 +66,8 @@ class LengthTest:
     mpe_a: float | None
     mpe_k: float | None
     warnings: tuple = ()
+    directions: np.ndarray | None = None
+    labels: tuple | None = None
 
     @property
     def expanded(self) -> np.ndarray:
@@ -82,6 +89,8 @@ class LengthTest:
                 "u": self.artefact.u,
             },  # fmt: skip
             "pairs": [list(p) for p in self.pairs],
+            "positions": None if self.labels is None else list(self.labels),
+            "directions": self.directions,
             "measured": self.measured,
             "errors": self.errors,
             "u": self.u,
@@ -141,9 +150,16 @@ def verify_length(points: PointSet, artefact: Artefact, mpe: tuple | None = None
             f"for {artefact.value:.4g} mm: are the points paired as 1-2, 3-4, ...?"
         )
     pairs = tuple((points.names[i], points.names[j]) for i, j in zip(a, b))
+    labels = artefact.labels(len(pairs))
+    if artefact.positions and labels is None:
+        warnings.append(
+            f"the artefact names {len(artefact.positions)} positions x {artefact.repeats} "
+            f"repeats, the points make {len(pairs)} measurements: they are numbered only"
+        )
+    where = {"directions": d, "labels": labels}
     if mpe is None:
         return LengthTest(artefact, pairs, measured, errors, u, u_points, None, None, None,
-                          None, None, tuple(warnings))  # fmt: skip
+                          None, None, tuple(warnings), **where)  # fmt: skip
     A, K = float(mpe[0]), float(mpe[1])
     if not (np.isfinite(A) and A >= 0 and K > 0):
         raise InputError(f"needs A >= 0 mm and K > 0, got {A:g} {K:g}", "--mpe")
@@ -151,4 +167,4 @@ def verify_length(points: PointSet, artefact: Artefact, mpe: tuple | None = None
     dec = tuple(decide(e, s, lim) if np.isfinite(s) else UNDECIDED
                 for e, s, lim in zip(errors, u, m))  # fmt: skip
     return LengthTest(artefact, pairs, measured, errors, u, u_points, m, dec, overall(dec), A, K,
-                      tuple(warnings))  # fmt: skip
+                      tuple(warnings), **where)  # fmt: skip

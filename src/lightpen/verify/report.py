@@ -9,7 +9,7 @@ import numpy as np
 
 from ..fileio import atomic_write_text
 from ..report.figures import _figure, to_png
-from ..report.html import Raw, image, notice, page, paragraph, section, table
+from ..report.html import Raw, esc, image, notice, page, paragraph, section, table
 from .decision import CONFORMS, DOES_NOT_CONFORM
 from .length import LengthTest
 from .spat import SpatTest
@@ -38,13 +38,19 @@ def fig_length_errors(test: LengthTest):
     x = np.arange(1, len(test.errors) + 1)
     ax.errorbar(x, 1e3 * test.errors, yerr=1e3 * test.expanded, fmt="o", color="C0",
                 capsize=3, label="E with U = 2u")  # fmt: skip
+    if test.labels is not None:  # the positions' names, each position's repeats apart
+        ax.set_xticks(x, test.labels, rotation=90, fontsize=8)
+        for k in range(test.artefact.repeats, len(x), test.artefact.repeats):
+            ax.axvline(k + 0.5, color="0.85", lw=0.8)
     if test.mpe is not None:
         ax.plot(x, 1e3 * test.mpe, "--", color="C3", label="+-MPE")
         ax.plot(x, -1e3 * test.mpe, "--", color="C3")
     ax.axhline(0.0, color="0.6", lw=0.8)
-    ax.set_xlabel("measurement (pair of points, in order)")
+    ax.set_xlabel("measurement (pair of points, in order)" if test.labels is None
+                  else "position and repeat")  # fmt: skip
     ax.set_ylabel("length error E (um)")
-    ax.set_xticks(x)
+    if test.labels is None:
+        ax.set_xticks(x)
     ax.legend(loc="best", fontsize=9)
     return fig
 
@@ -70,7 +76,7 @@ def _fig_values(values, expanded, limit, xlabel: str, ylabel: str):
 def _rows_table(header, rows) -> Raw:
     out = ["<table>", "<tr>" + "".join(f"<th>{h}</th>" for h in header) + "</tr>"]
     for row in rows:
-        cells = [c.html if isinstance(c, Raw) else f'<td class="num">{c}</td>' for c in row]
+        cells = [c.html if isinstance(c, Raw) else f'<td class="num">{esc(c)}</td>' for c in row]
         out.append("<tr>" + "".join(cells) + "</tr>")
     return Raw("\n".join(out + ["</table>"]))
 
@@ -79,15 +85,28 @@ def _um(v) -> str:
     return f"{1e3 * float(v):.1f}" if v is not None and np.isfinite(v) else "-"
 
 
+def _vec(d) -> str:
+    return "-" if d is None or not np.all(np.isfinite(d)) else "(" + ", ".join(
+        f"{round(float(c), 2) + 0.0:.2f}" for c in d) + ")"  # fmt: skip
+
+
 def _length(test: LengthTest) -> list:
     rows = []
+    n = len(test.pairs)
+    nominal = test.artefact.directions(n)
     for k, (pair, m, e, u) in enumerate(zip(test.pairs, test.measured, test.errors, test.u)):
         mpe = None if test.mpe is None else test.mpe[k]
         dec = None if test.decisions is None else test.decisions[k]
-        rows.append([str(k + 1), f"{pair[0]}-{pair[1]}", f"{m:.4f}", _um(e), _um(u), _um(2 * u),
-                     _um(mpe), _decision_cell(dec)])  # fmt: skip
-    head = ["#", "points", "measured (mm)", "E (um)", "u (um)", "U = 2u (um)", "MPE (um)",
-            "decision"]  # fmt: skip
+        where = [str(k + 1)] if test.labels is None else [str(k + 1), test.labels[k]]
+        if nominal is not None:
+            where.append(_vec(nominal[k]))
+        where.append(_vec(None if test.directions is None else test.directions[k]))
+        rows.append(where + [f"{pair[0]}-{pair[1]}", f"{m:.4f}", _um(e), _um(u), _um(2 * u),
+                             _um(mpe), _decision_cell(dec)])  # fmt: skip
+    head = ["#"] + ([] if test.labels is None else ["position"])
+    head += ([] if nominal is None else ["direction (artefact)"]) + ["direction (measured)"]
+    head += ["points", "measured (mm)", "E (um)", "u (um)", "U = 2u (um)", "MPE (um)",
+             "decision"]  # fmt: skip
     formula = "" if test.mpe_a is None else f"MPE = {test.mpe_a:g} mm + L / {test.mpe_k:g}. "
     return [
         section("Length measurement error", [
