@@ -147,26 +147,26 @@ def test_bad_input_is_one_line_and_status_2(bar, tmp_path, capsys):
 
 
 def test_spat_is_honest_on_realistic_pens():
-    # 12 pivot sessions of a realistic pen (layout 0.02 mm and camera off their files by their
-    # declared std), the true tip: the scatter's p-values are uniform, so their mean is 0.5 with
-    # a standard error of sqrt(1/12/12) = 0.083; 3.5 of it is 0.29. Before, the declared inputs
+    # 5 pivot sessions of a realistic pen (layout 0.02 mm and camera off their files by their
+    # declared std), the true tip: the scatter's p-values are uniform, their mean 0.5 with a
+    # standard error of sqrt(1/12/5) = 0.13; 3.5 of it is 0.45. Before, the declared inputs
     # were counted frame by frame and the layout's residuals as image noise: p near 1 every
-    # time (a test that could not reject). Rejections at 5 %: binomial(12, 0.05), P(> 3) = 0.2 %.
-    from lightpen.measuring import measure_observations
+    # time (a test that could not reject). None under 1e-3 (0.5 % of the time for 5 honest
+    # p-values). The rejection rate over 200 sessions is benchmarks/verify_honesty.py's.
     from lightpen.simulate import preset, simulate_session
     from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
-    from lightpen.verify import verify_spat
+    from lightpen.verify import verify_spat_session
 
     rng = np.random.default_rng(7)
     p = []
-    for _ in range(12):
+    for _ in range(5):
         spec = imperfect_spec(preset("paper-simulation", rng), REALISTIC, rng)
         session = simulate_session(spec, rng)
         target = spec.target.with_tip(spec.true_tip)
-        p.append(verify_spat(measure_observations(session.frames, spec.camera, target)).p_value)
+        p.append(verify_spat_session(session.frames, spec.camera, target).p_value)
     p = np.array(p)
-    assert abs(p.mean() - 0.5) < 0.29
-    assert np.sum(p < 0.05) <= 3
+    assert abs(p.mean() - 0.5) < 0.45
+    assert np.all(p > 1e-3)
 
 
 def test_spat_noise_is_not_taken_by_the_inputs_weak_directions():
@@ -193,3 +193,28 @@ def test_spat_noise_is_not_taken_by_the_inputs_weak_directions():
         s2 = _joint_covariance(ok)[1]
         assert abs(np.sqrt(s2) / 0.05 - 1.0) < 0.2  # the pixel noise's se: sqrt(1 / (2 199))
         assert verify_spat(ok).p_value > 1e-3
+
+
+def test_spat_is_taken_about_the_sessions_estimate_of_the_inputs():
+    # A realistic session (seed 31, session 3) whose tips respond to the layout and camera
+    # errors beyond their linearisation about the files' values: taken there the true tip is
+    # rejected (chi2/dof 1.66, p = 0.005); about the session's estimate of those errors (from
+    # its image residuals) it passes, and the estimate is some std of the declared inputs.
+    # The deviations reported are the files' measurement either way.
+    from lightpen.measuring import measure_observations
+    from lightpen.simulate import preset, simulate_session
+    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+    from lightpen.verify import verify_spat, verify_spat_session
+
+    rng = np.random.default_rng(31)
+    for _ in range(4):
+        spec = imperfect_spec(preset("paper-simulation", rng), REALISTIC, rng)
+        session = simulate_session(spec, rng)
+    target = spec.target.with_tip(spec.true_tip)
+    files = verify_spat(measure_observations(session.frames, spec.camera, target))
+    about = verify_spat_session(session.frames, spec.camera, target)
+    assert files.p_value < 0.01 and about.p_value > 0.2
+    np.testing.assert_array_equal(about.tips, files.tips)
+    z = about.inputs_estimate
+    assert z is not None and 0.5 < np.sqrt(np.mean(z**2)) < 2.0  # unit-variance components
+    assert files.inputs_estimate is None

@@ -83,15 +83,14 @@ def _test(args):
         test = verify_sphere(pts, art, args.mpe_form, args.mpe_size, ball, args.side)
         return test, args.points
     from ..camera import load_camera
-    from ..measuring import measure_observations
     from ..observations import load_observations
     from ..target import load_target
-    from ..verify import verify_spat
+    from ..verify import verify_spat_session
 
     camera, target = load_camera(args.camera), load_target(args.target)
     frames = load_observations(args.session, target.n_leds)
     try:
-        return verify_spat(measure_observations(frames, camera, target), args.mpe), args.session
+        return verify_spat_session(frames, camera, target, args.mpe), args.session
     except InputError as exc:
         raise InputError(exc.message, args.session) from None
 

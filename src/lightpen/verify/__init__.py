@@ -11,7 +11,7 @@ the user guide's (``docs/guide/verification.md``).
 from .artefact import Artefact, load_artefact
 from .decision import CONFORMS, DOES_NOT_CONFORM, UNDECIDED, decide, length_mpe, overall
 from .length import LengthTest, verify_length
-from .spat import SpatTest, verify_spat
+from .spat import SpatTest, verify_spat, verify_spat_session
 from .sphere import SphereTest, verify_sphere
 
 __all__ = [
@@ -29,4 +29,5 @@ __all__ = [
     "verify_sphere",
     "SpatTest",
     "verify_spat",
+    "verify_spat_session",
 ]

@@ -13,6 +13,11 @@ what this test is for. The frames' joint covariance counts the declared layout a
 once for the session (frames k, l covary by S_k S_l^T) and the pooled noise with the dof its
 subspace leaves, the p-value from F(3 (n - 1), those dof). ``u(max_deviation)`` is the RMS std
 per axis of the deviations from the mean (:data:`U_INCLUDES`).
+
+:func:`verify_spat_session` measures the session itself and, where the files declare those
+inputs, takes the test (not the deviations, which are the files' measurement) about the
+session's estimate of their error (:mod:`.spat_inputs`): the tips respond to a real pen's
+error beyond their linearisation about the files' values.
 """
 
 from __future__ import annotations
@@ -23,11 +28,13 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from ..errors import InputError
+from ..measuring import measure_observations
 from ..model.budget import _systematic_part
 from ..stats import f_sf
 from .decision import COVERAGE, decide
+from .spat_inputs import relinearised
 
-__all__ = ["SpatTest", "verify_spat", "U_INCLUDES"]
+__all__ = ["SpatTest", "verify_spat", "verify_spat_session", "U_INCLUDES"]
 
 #: What ``u`` (and ``two_rms_expected``) include.
 U_INCLUDES = (
@@ -58,6 +65,9 @@ class SpatTest:
     rejected : dict of str to str
         Frames without a tip.
     warnings : tuple of str
+    inputs_estimate : ndarray of shape (m,) or None
+        The declared inputs' error (in units of their std) that the test was taken about
+        (:func:`verify_spat_session`); None: about the files' values.
     """
 
     names: tuple
@@ -75,6 +85,7 @@ class SpatTest:
     decision: str | None
     rejected: dict
     warnings: tuple = ()
+    inputs_estimate: np.ndarray | None = None
 
     def to_json(self) -> dict:
         return {
@@ -98,10 +109,48 @@ class SpatTest:
             "max_error": self.max_deviation,
             "frames_rejected": self.rejected,
             "warnings": list(self.warnings),
+            "inputs_estimate_std": self.inputs_estimate,
         }
 
 
-def verify_spat(measurements, mpe: float | None = None) -> SpatTest:
+def verify_spat_session(frames, camera, target, mpe: float | None = None) -> SpatTest:
+    """The articulation test of a pivot session's frames, measured with ``camera`` and
+    ``target``; where they declare ``intrinsics_std`` or ``led_std``, the test is taken about
+    the session's estimate of those inputs' error (module docstring).
+
+    Parameters
+    ----------
+    frames : iterable of Frame
+        The session's observations.
+    camera : Camera
+    target : Target
+        With the calibrated tip.
+    mpe : float, optional
+        Maximum permissible ``max_deviation``, mm.
+    """
+    frames = list(frames)
+    measured = list(measure_observations(frames, camera, target))
+    again, z = relinearised(frames, camera, target, measured, lambda ok: _joint_covariance(ok)[1])
+    return verify_spat(measured, mpe, None if again is None else (again, z))
+
+
+def _scatter_test(ok, z) -> tuple[float, float, np.ndarray]:
+    """chi2, its noise dof and the frames' joint covariance S (3n, 3n); the tips taken less
+    their response to ``z`` (the inputs' error they were measured at, None: 0)."""
+    X = np.array([f.tip.tip_in_camera for f in ok])
+    S, _, dof_noise = _joint_covariance(ok)
+    n = len(X)
+    x = X.ravel()
+    if z is not None:  # measured at inputs moved by z: the prior of their error is still 0
+        sens = np.concatenate([f.tip.input_sensitivity for f in ok], axis=0)
+        x = x - np.where(np.isfinite(sens), sens, 0.0) @ z
+    W = np.linalg.inv(S)
+    H = np.kron(np.ones((n, 1)), np.eye(3))
+    rg = x - H @ np.linalg.solve(H.T @ W @ H, H.T @ W @ x)
+    return float(rg @ W @ rg), dof_noise, S
+
+
+def verify_spat(measurements, mpe: float | None = None, at_inputs=None) -> SpatTest:
     """The articulation test of a pivot session's measured frames.
 
     Parameters
@@ -110,6 +159,10 @@ def verify_spat(measurements, mpe: float | None = None) -> SpatTest:
         E.g. :func:`lightpen.measuring.measure_observations` of the session.
     mpe : float, optional
         Maximum permissible ``max_deviation``, mm.
+    at_inputs : (list of FrameMeasurement, ndarray), optional
+        The frames measured again with the declared inputs moved by the estimate of their
+        error (in std) and that estimate: the test is taken about it
+        (:func:`verify_spat_session`); the deviations stay ``measurements``'.
 
     Raises
     ------
@@ -122,7 +175,13 @@ def verify_spat(measurements, mpe: float | None = None) -> SpatTest:
     if len(ok) < 3:
         raise InputError(f"{len(ok)} frames with a tip: the articulation test needs 3 or more")
     X = np.array([f.tip.tip_in_camera for f in ok])
-    S, s2, dof_noise = _joint_covariance(ok)
+    ok_test, z = ok, None
+    if at_inputs is not None:
+        again = [f for f in at_inputs[0] if f.ok]
+        if len(again) >= 3:
+            ok_test, z = again, np.asarray(at_inputs[1], dtype=np.float64)
+    chi2, dof_noise, S = _scatter_test(ok_test, z)
+    dof = 3 * (len(ok_test) - 1)
     n = len(X)
     m = X.mean(axis=0)
     r = X - m
@@ -130,15 +189,11 @@ def verify_spat(measurements, mpe: float | None = None) -> SpatTest:
     two_rms = 2.0 * float(np.sqrt(np.sum(d**2) / (n - 1)))
     # the deviations from the mean: the centred covariance, where what moves every frame alike
     # cancels
+    if S.shape[0] != 3 * n:  # the test's frames are not these: the deviations' own
+        S = _joint_covariance(ok)[0]
     Pc = np.kron(np.eye(n) - 1.0 / n, np.eye(3))
     D = Pc @ S @ Pc
     expected = 2.0 * float(np.sqrt(np.trace(D) / (n - 1)))
-    W = np.linalg.inv(S)
-    H = np.kron(np.ones((n, 1)), np.eye(3))
-    gls = np.linalg.solve(H.T @ W @ H, H.T @ W @ X.ravel())
-    rg = X.ravel() - H @ gls
-    chi2 = float(rg @ W @ rg)
-    dof = 3 * (n - 1)
     # the noise is the pooled estimate, not known: chi2 / dof over it is F(dof, its dof)
     p = float(f_sf(chi2 / dof, dof, dof_noise))
     u = float(np.sqrt(np.trace(D) / (3.0 * n)))
@@ -152,7 +207,7 @@ def verify_spat(measurements, mpe: float | None = None) -> SpatTest:
     dec = None if mpe is None else decide(float(d.max()), u, float(mpe))
     return SpatTest(tuple(f.name for f in ok), X, m, d, float(d.max()), float(pdist(X).max()),
                     two_rms, expected, chi2 / dof, p, u, mpe, dec, rejected,
-                    tuple(warnings))  # fmt: skip
+                    tuple(warnings), z)  # fmt: skip
 
 
 def _joint_covariance(ok) -> tuple[np.ndarray, float, float]:
