@@ -19,11 +19,22 @@ points through ``measure``'s still windows to the fits):
 
 Each coverage prints beside its nominal 95 % and its binomial standard error.
 
-Run: ``.venv/bin/python benchmarks/verify_honesty.py [--runs 50] [--length-runs 200]
+Each point is the average of ``STILL_FRAMES`` still frames (the bar's ``BAR_FRAMES``): the
+coverage of an honest interval does not hang on the number of frames, and the run's cost does.
+NumPy's BLAS runs on one thread (``OPENBLAS_NUM_THREADS`` and the like, unless set): its small
+matrices gain nothing from more, and on a shared 2-core machine threads fight.
+
+Run: ``.venv/bin/python -P benchmarks/verify_honesty.py [--runs 50] [--length-runs 200]
 [--spat-runs 200] [--wrong-runs 10] [--seed 0] [--only features|length|spat|align ...]``.
 """
 
 from __future__ import annotations
+
+# ruff: noqa: E402 (the BLAS threads are set before NumPy is imported)
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before NumPy is imported
 
 import argparse
 import dataclasses
@@ -42,10 +53,12 @@ from lightpen.points_io import PointSet
 from lightpen.simulate import artefacts as A
 from lightpen.simulate import preset, simulate_session
 from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
-from lightpen.verify import Artefact, verify_length, verify_spat, verify_sphere
+from lightpen.verify import Artefact, verify_length, verify_spat_session, verify_sphere
 
 CENTRE = np.array([0.0, 100.0, 1600.0])
 BALL = 3.0
+STILL_FRAMES = 4  # frames per touched point of the features
+BAR_FRAMES = 4  # frames per seat of the bar
 
 
 def _points(res):
@@ -68,7 +81,7 @@ def features_runs(runs: int, rng) -> dict:
                   "verify sphere: size error": []}  # fmt: skip
     for _ in range(runs):
         pts, nn = A.sphere_touches(CENTRE, 25.4, 25, rng)
-        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=6))
+        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=STILL_FRAMES))
         f = F.compensate_ball(F.fit_sphere(P, C), P, X, BALL, 0.001)
         hits["ball 25.4 mm (outside)"].append(abs(f.diameter - 25.4) <= 1.96 * f.diameter_std)
         n = len(P)
@@ -78,17 +91,18 @@ def features_runs(runs: int, rng) -> dict:
         t = verify_sphere(ps, Artefact("sphere", "s", 25.4, 0.0))
         hits["verify sphere: size error"].append(abs(t.size_error) <= 2 * t.size_u)
         pts, nn = A.sphere_touches(CENTRE, 40.0, 12, rng, inside=True)
-        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=6))
+        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=STILL_FRAMES))
         f = F.compensate_ball(F.fit_sphere(P, C), P, X, BALL, 0.001)
         hits["cup 40 mm (inside)"].append(abs(f.diameter - 40.0) <= 1.96 * f.diameter_std)
         axis = np.array([1.0, 0.0, 0.2]) / np.linalg.norm([1.0, 0.0, 0.2])
         pts, nn, st = A.cylinder_touches(CENTRE, axis, 20.0, 30.0, 14, rng)
-        P, C, X = _points(A.measure_touches(pts, nn, target, rng, 6, styli=st, cone_deg=12.0))
+        P, C, X = _points(A.measure_touches(pts, nn, target, rng, STILL_FRAMES, styli=st,
+                                             cone_deg=12.0))  # fmt: skip
         f = F.compensate_ball(F.fit_cylinder(P, C), P, X, BALL, 0.001)
         hits["bore 20 mm (cylinder)"].append(abs(f.diameter - 20.0) <= 1.96 * f.diameter_std)
         normal = np.array([0.0, -0.5, -0.8]) / np.linalg.norm([0.0, -0.5, -0.8])
         pts, nn = A.plane_touches(CENTRE, normal, 80.0, 8, rng)
-        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=6))
+        P, C, X = _points(A.measure_touches(pts, nn, target, rng, still_frames=STILL_FRAMES))
         f = F.compensate_ball(F.fit_plane(P, C), P, X, BALL, 0.001)
         off = float((CENTRE - f.point) @ f.normal)
         hits["plane (offset)"].append(abs(off) <= 1.96 * f.offset_std_at(CENTRE))
@@ -113,12 +127,12 @@ def length_runs(runs: int, wrong_runs: int, rng) -> tuple:
 
     target = A.ball_target(BALL, 0.001)
     art = Artefact("length", "bar", 200.0, 0.0)
-    hits, dnc, dnc_wrong, worst_u = [], [], [], []
+    hits, dnc, dnc_wrong, worst_u, skipped = [], [], [], [], []
     for r in range(runs):
         names, pts, nn = _bar_points(target, rng)
         seed = int(rng.integers(2**62))
-        spec = TouchSpec(paper_camera(), target, pts, still_frames=5, pixel_noise=0.05,
-                         normals=nn)  # fmt: skip
+        spec = TouchSpec(paper_camera(), target, pts, still_frames=BAR_FRAMES,
+                         pixel_noise=0.05, normals=nn)  # fmt: skip
         spec = dataclasses.replace(spec, camera=camera_around(spec, 10500.0, rng=seed))
         run = simulate_touches(spec, seed)
         cams = [spec.camera]
@@ -128,11 +142,15 @@ def length_runs(runs: int, wrong_runs: int, rng) -> tuple:
             K[1, 1] *= 1.01
             cams.append(Camera(K, spec.camera.dist_coeffs, spec.camera.width, spec.camera.height))
         for j, cam in enumerate(cams):
-            cfg = StillConfig(window=None, min_motion_mm=0.1 if j == 0 else 5.0)
+            # the wrong camera makes the tip wander as the pen pivots: moves under 5 mm are
+            # kept still, and a seat of 2 frames is a point
+            cfg = StillConfig(window=None, min_motion_mm=0.1 if j == 0 else 5.0,
+                              min_frames=3 if j == 0 else 2)  # fmt: skip
             res = measure_points(measure_observations(run.frames, cam, target), cfg,
                                  stylus=target.stylus)  # fmt: skip
             P, C, _ = _points(res)
-            if len(P) != len(pts):
+            if len(P) != len(pts):  # a seat not taken as one point: counted, not used
+                skipped.append((r, j))
                 continue
             ps = PointSet(tuple(names), P, C, np.arange(len(P)))
             t = verify_length(ps, art, (0.3, np.inf))
@@ -142,7 +160,7 @@ def length_runs(runs: int, wrong_runs: int, rng) -> tuple:
                 worst_u.append(float(t.u.max()))
             else:
                 dnc_wrong.append(t.decision == "does not conform")
-    return hits, dnc, dnc_wrong, worst_u
+    return hits, dnc, dnc_wrong, worst_u, skipped
 
 
 def spat_runs(runs: int, rng, realistic: bool = False) -> list:
@@ -153,7 +171,7 @@ def spat_runs(runs: int, rng, realistic: bool = False) -> list:
             spec = imperfect_spec(spec, REALISTIC, rng)
         session = simulate_session(spec, rng)
         target = spec.target.with_tip(spec.true_tip)
-        t = verify_spat(measure_observations(session.frames, spec.camera, target))
+        t = verify_spat_session(session.frames, spec.camera, target)
         ok.append(t.p_value >= 0.05)
     return ok
 
@@ -189,15 +207,18 @@ def main() -> None:
     args = ap.parse_args()
     parts = set(args.only or ("features", "length", "spat", "align"))
     rng = np.random.default_rng(args.seed)
-    print(f"verify_honesty: {time.strftime('%Y-%m-%d')}, {platform.node()}, "
-          f"{platform.processor() or platform.machine()}, seed {args.seed}")  # fmt: skip
+    print(f"verify_honesty: {time.strftime('%Y-%m-%d %H:%M')}, {platform.node()}, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, seed "
+          f"{args.seed}, load average {os.getloadavg()[0]:.2f}")  # fmt: skip
     t0 = time.perf_counter()
     if "features" in parts:
         print("features, ball compensated (truth within +-1.96 std):")
         for name, h in features_runs(args.runs, rng).items():
             _line(name, h)
     if "length" in parts:
-        hits, dnc, dnc_wrong, worst_u = length_runs(args.length_runs, args.wrong_runs, rng)
+        hits, dnc, dnc_wrong, worst_u, skipped = length_runs(args.length_runs, args.wrong_runs, rng)
+        if skipped:
+            print(f"  runs whose seats were not all taken as points (left out): {skipped}")
         print("verify length (7 x 3 bar, 200 mm; truth's E = 0 within +-2u):")
         _line("E within U = 2u", hits, f"; largest u {1e3 * np.median(worst_u):.0f} um (median)")
         print(f"  'does not conform' at MPE 0.3 mm: right camera {sum(dnc)} of {len(dnc)} runs, "
@@ -211,7 +232,9 @@ def main() -> None:
         print("align (best fit, 8 points, random poses):")
         _line("transform chi2(6) <= 95 % quantile", tr)
         _line("deviation x within +-1.96 std", dev)
-    print(f"time {time.perf_counter() - t0:.0f} s")
+    print(
+        f"time {time.perf_counter() - t0:.0f} s, load average {os.getloadavg()[0]:.2f} at the end"
+    )
 
 
 if __name__ == "__main__":
