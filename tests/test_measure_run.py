@@ -105,11 +105,11 @@ def test_max_std_closes_early(rendered):
 
 def test_observations_path_is_honest_over_many_runs():
     # 30 runs of the same square from noisy LED points (0.05 px, sigma fitted per frame): the
-    # distance errors over their reported stds. The rule (the larger of propagated and observed
-    # per direction) is conservative with 5 frames: E[z^2] is about 0.7 for the right noise
-    # model (measured here: 0.73; the propagated covariance alone gives 0.90). A std
-    # under-reported by 1.5x would give about 1.6-2; 180 z values (6 per run, correlated) know
-    # the mean to about +-0.15.
+    # distance errors over their reported stds. The propagated covariance (the observed scatter
+    # only where the frames fail their test at 0.001) gives E[z^2] about 0.9 (the larger of
+    # propagated and observed per direction, always, gave 0.73 with 5 frames: conservative). A
+    # std under-reported by 1.5x would give about 1.6-2; 180 z values (6 per run, correlated)
+    # know the mean to about +-0.15.
     z = []
     for seed in range(30):
         camera, target, session = touch_run(seed, noise=0.05)

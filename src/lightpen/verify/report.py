@@ -149,10 +149,15 @@ def _spat(test: SpatTest) -> list:
             ["2 RMS the images explain", _um(test.two_rms_expected), "", "", "",
              Raw("<td></td>")]]  # fmt: skip
     fig = _fig_values(test.deviations, None, test.mpe, "frame", "deviation from the mean (um)")
+    z = test.inputs_estimate
+    about = "" if z is None else (
+        " The test is taken about the session's estimate of the declared layout's and "
+        f"intrinsics' error (RMS {np.sqrt(np.mean(z**2)):.2g} of their std), the deviations "
+        "as measured with the files.")  # fmt: skip
     return [
         section("Single-point articulation", [
             paragraph(f"{len(test.names)} frames; scatter chi2/dof {test.chi2_reduced:.3g} "
-                      f"(p = {test.p_value:.2g})."),
+                      f"(p = {test.p_value:.2g}).{about}"),
             _rows_table(["quantity", "value (um)", "u (um)", "U (um)", "MPE (um)", "decision"],
                         rows),
             image(to_png(fig), "deviations", "Each frame's tip: distance from the mean."),
