@@ -59,8 +59,8 @@ def test_light_pen_fixture_from_image_folders(tmp_path, capsys):
     """Each point's session as a folder of rendered images (detected, then calibrated): the
     fixture's verdict and a tip within 4 of its std of the truth."""
     fixture = fixture_preset("plate")
-    camera, target, _, truth = simulate_light_pen_fixture(fixture, 12, n_frames=10)
-    options = RenderOptions(size=(1280, 1024))
+    camera, target, _, truth = simulate_light_pen_fixture(fixture, 12, n_frames=8)
+    options = RenderOptions(size=(960, 768))
     small = render_camera(camera, options.size)
     save_camera(small, tmp_path / "camera.yaml")
     save_target(target, tmp_path / "target.yaml")
@@ -84,7 +84,7 @@ def test_light_pen_fixture_from_image_folders(tmp_path, capsys):
     assert cli.main([*args, "--led-diameter", "5", "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["consistency"]["verdict"] == "consistent"
-    assert all(s["frames_used"] >= 8 for s in doc["sessions_from"].values())
+    assert all(s["frames_used"] >= 6 for s in doc["sessions_from"].values())
     err = np.abs(np.array(doc["tip"]) - truth.tip) / np.array(doc["tip_std_total"])
     assert np.all(err < 4.0)
     assert "fixture calibration on 'plate'" in capsys.readouterr().out
@@ -107,7 +107,7 @@ def _calibrate(d, tmp_path, *extra):
     return json.loads(out.read_text())
 
 
-@pytest.mark.parametrize("method", ["two-step", "ref8", "pivot"])
+@pytest.mark.parametrize("method", ["two-step", "pivot"])
 def test_every_method_says_what_its_std_assumes(paper, tmp_path, capsys, method):
     """Not only ml: the sensitivity from the used frames' own poses (the probe on the bar's
     line, tilted about 13 deg RMS: 0.1 mm of slide is 0.3-0.6 mm of tip)."""

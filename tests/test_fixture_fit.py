@@ -35,3 +35,48 @@ def test_scale_bar_of_unknown_length(slide, consistent):
 def test_same_lean_at_every_point_is_degenerate():
     with pytest.raises(DegenerateError, match="leaned the same way at every point"):
         _calibrate(fixture_preset("plate"), 1, lean_deg=0.0)
+
+
+def test_ar1_pivot_covariances_against_monte_carlo():
+    """The least-squares pivot's tip and the session's mean contact under AR(1) noise (lag-1
+    0.9, as a tracker's): their covariances from ``ar1_pivot`` against 3000 draws of the noise
+    on one session's rotations (the cross term is what the consistency test and the
+    combination use; zero for white noise, not for serially correlated poses)."""
+    from lightpen.simulate.fixture import _ar1
+    from lightpen.tracked.fixture import ar1_pivot
+
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    # a swing whose ends lean the same way (the mean contact then covaries with the tip: the
+    # ends' noise counts less in the mean than in the pivot's sums)
+    s = np.linspace(0.0, 1.0, 60)
+    w = np.column_stack([0.3 * (4.0 * (s - 0.5) ** 2), 0.2 * np.sin(2 * np.pi * s), 0.0 * s])
+    R = Rotation.from_rotvec(w).as_matrix()
+    dR = R - R.mean(axis=0)
+    M = np.einsum("kji,kjl->il", dR, dR)
+    draws = []
+    for _ in range(3000):
+        e = _ar1(rng, 60, 0.1, 0.9)
+        dp = -np.linalg.solve(M, np.einsum("kji,kj->i", dR, e))
+        draws.append(np.concatenate([e.mean(axis=0), dp]))
+    mc = np.cov(np.array(draws).T)
+    tip_cov, cross = ar1_pivot(R, np.arange(60), 0.01 * np.eye(3), 0.9)
+    scale = np.sqrt(np.outer(np.diag(mc)[:3], np.diag(mc)[3:]))
+    # each entry to 0.1 of the scale of the pair's stds (3000 draws: the Monte Carlo's own
+    # error on a correlation is about 0.02), the tip's variances to 10 %
+    np.testing.assert_allclose(cross / scale, mc[:3, 3:] / scale, atol=0.1)
+    np.testing.assert_allclose(np.diag(tip_cov), np.diag(mc)[3:], rtol=0.1)
+    assert np.max(np.abs(mc[:3, 3:] / scale)) > 0.15  # the term is not negligible here
+
+
+def test_scale_bar_session_sees_the_tip_along_the_stylus():
+    """The simulated bar's protocol (the stylus leaning along the bar, outward at both cones):
+    the test finds an along-stylus offset under 0.5 mm 95 % of the time, so a 1 mm/rad slide
+    is found (with the leans spread round the points instead it was about 1.2 mm)."""
+    fixture = fixture_preset("scale-bar")
+    for seed in (1, 2, 3):
+        sessions, _ = simulate_tracker_fixture(fixture, seed, lean_deg=15.0)
+        points = {n: session_from_poses(n, R, t, robust=False) for n, (R, t) in sessions.items()}
+        result = calibrate_on_fixture(fixture, points)
+        assert result.detectable_along_mm < 0.5 and result.consistent

@@ -521,6 +521,8 @@ class FixtureResult:
     axis : ndarray of shape (3,)
         The stylus's axis used, unit, marker frame.
     warnings : tuple of str
+    cross_cov : ndarray of shape (3, 3)
+        ``E[d fixture.tip d pivot_tip^T]``, mm^2 (both from the same poses).
     """
 
     tip: np.ndarray
@@ -538,6 +540,7 @@ class FixtureResult:
     sessions: tuple
     axis: np.ndarray
     warnings: tuple = field(default=())
+    cross_cov: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     @property
     def tip_std_total(self) -> np.ndarray:
@@ -590,6 +593,7 @@ class FixtureResult:
                 "along_stylus_mm": self.along_mm,
                 "across_stylus_mm": self.across_mm,
                 "detectable_along_stylus_mm": self.detectable_along_mm,
+                "cross_cov": self.cross_cov,
                 "explanation": self.verdict,
             },
             "stylus_axis": self.axis,
@@ -664,10 +668,8 @@ def pooled_noise(sessions: list[PointSession]) -> tuple[list[PointSession], np.n
             # the mean's and the tip's errors covary as AR(1) says, at the tip's own scale
             model_cov, cross = ar1_pivot(s.rotations, idx, k * S, rho)
             cross = cross * np.sqrt(np.trace(tip_cov) / np.trace(model_cov))
-        out.append(
-            replace(s, mean_cov=k * S * _lag_sum(rho, idx) / idx.size**2, tip_cov=tip_cov,
-                    cross=cross)
-        )  # fmt: skip
+        mean_cov = k * S * _lag_sum(rho, idx) / idx.size**2
+        out.append(replace(s, mean_cov=mean_cov, tip_cov=tip_cov, cross=cross))
     return out, np.array([k * S for k in scales]), rho
 
 
@@ -845,7 +847,7 @@ def calibrate_on_fixture(fixture: Fixture, sessions: dict, *, axis_origin=None) 
         pivot_chi2=pivot_chi2, chi2=chi2, consistent=consistent, along_mm=along,
         across_mm=across, detectable_along_mm=detectable, verdict=verdict,
         sessions=tuple(ordered), axis=axis,
-        warnings=tuple(warnings),
+        warnings=tuple(warnings), cross_cov=cross,
     )  # fmt: skip
 
 
