@@ -71,6 +71,12 @@ def one_run(source: str, fixture_name: str, slide: float, rng: np.random.Generat
     return z, not result.consistent, ratio, along
 
 
+HEAD = (
+    f"{'source / contact / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
+    f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}"
+)
+
+
 def _line(label: str, rows) -> str:
     z = np.array([r[0] for r in rows])
     cover = np.mean(np.abs(z) <= 1.96, axis=0)
@@ -92,13 +98,18 @@ def main() -> None:
     ap.add_argument(
         "--log", help="append each run's figures to this file as a JSON line, as it ends"
     )
+    ap.add_argument(
+        "--from-log",
+        nargs="+",
+        metavar="LOG",
+        help="print the tables of the runs these --log files hold (as many as were done), "
+        "instead of running",
+    )
     args = ap.parse_args()
+    if args.from_log:
+        return _tables_from_logs(args.from_log)
     print(f"# fixture_honesty --runs {args.runs} --seed {args.seed}, {time.strftime('%Y-%m-%d')}")
     print(f"# {platform.processor() or platform.machine()}, Python {platform.python_version()}")
-    head = (
-        f"{'source / contact / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
-        f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}"
-    )
     for source in args.sources:
         for contact in args.contacts:
             slide = CONTACTS[contact]
@@ -115,12 +126,34 @@ def main() -> None:
                             "along_mm": along, "s": time.perf_counter() - t0}  # fmt: skip
                     with open(args.log, "a", encoding="utf-8") as fh:
                         fh.write(json.dumps(line) + "\n")
-            took = time.perf_counter() - t0
-            print(f"\n{source}, {contact} contact ({took:.0f} s)")
-            print(head)
-            for name in FIXTURES:
-                print(_line(f"  {name}", rows[name]))
-            print(_line("  all", [r for f in FIXTURES for r in rows[f]]))
+            _table(f"{source}, {contact} contact ({time.perf_counter() - t0:.0f} s)", rows)
+
+
+def _table(title: str, rows: dict) -> None:
+    print(f"\n{title}")
+    print(HEAD)
+    for name in FIXTURES:
+        if rows[name]:
+            print(_line(f"  {name}", rows[name]))
+    print(_line("  all", [r for f in FIXTURES for r in rows[f]]))
+
+
+def _tables_from_logs(paths: list[str]) -> None:
+    """The tables of the logged runs, per pose source and contact, with their wall time."""
+    runs: dict = {}
+    for path in paths:
+        with open(path, encoding="utf-8") as fh:
+            for line in fh:
+                d = json.loads(line)
+                runs.setdefault((d["source"], d["contact"]), []).append(d)
+    for (source, contact), done in runs.items():
+        rows: dict = {f: [] for f in FIXTURES}
+        for d in done:
+            rows[d["fixture"]].append(
+                (np.array(d["z"]), d["inconsistent"], np.array(d["ratio"]), d["along_mm"])
+            )
+        wall = max(d["s"] for d in done)
+        _table(f"{source}, {contact} contact ({len(done)} runs logged, {wall:.0f} s)", rows)
 
 
 if __name__ == "__main__":

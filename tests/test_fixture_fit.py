@@ -42,10 +42,10 @@ def test_ar1_pivot_covariances_against_monte_carlo():
     0.9, as a tracker's): their covariances from ``ar1_pivot`` against 3000 draws of the noise
     on one session's rotations (the cross term is what the consistency test and the
     combination use; zero for white noise, not for serially correlated poses)."""
+    from scipy.spatial.transform import Rotation
+
     from lightpen.simulate.fixture import _ar1
     from lightpen.tracked.fixture import ar1_pivot
-
-    from scipy.spatial.transform import Rotation
 
     rng = np.random.default_rng(3)
     # a swing whose ends lean the same way (the mean contact then covaries with the tip: the

@@ -274,6 +274,10 @@ class FixtureFit:
         Invariant fixtures: the fitted common length, mm.
     mean_gain : ndarray of shape (3, 3 S)
         How the tip moves with each session's mean contact (d tip / d m, sessions in order).
+    birge : float
+        ``chi2 / dof`` where the residuals scatter more than their declared covariance says
+        (``tip_cov`` and the budget are scaled by it: the pose noise is estimated from few
+        independent poses, and the scatter of the points is a second estimate of it), else 1.
     """
 
     tip: np.ndarray
@@ -289,6 +293,7 @@ class FixtureFit:
     pose: dict | None = None
     length: float | None = None
     mean_gain: np.ndarray | None = None
+    birge: float = 1.0
 
 
 class _Model:
@@ -445,8 +450,13 @@ def fit_fixture(
         "pose noise": (A @ C_pose @ A.T)[:3, :3],
         "fixture": (A @ (s2 * shape) @ A.T)[:3, :3],
     }
-    fit = _fixture_fit(fixture, model, x, Rf, r, cov, budget, float(r @ W @ r), dof, s2)
-    return replace(fit, mean_gain=-(A @ model.residuals(x, Rf)[2])[:3])
+    chi2 = float(r @ W @ r)
+    birge = chi2 / dof if model.declared and dof > 0 and chi2 > dof else 1.0
+    if birge > 1.0:  # the residuals scatter more than the covariances say: widen by the ratio
+        cov = cov * birge
+        budget = {k: v * birge for k, v in budget.items()}
+    fit = _fixture_fit(fixture, model, x, Rf, r, cov, budget, chi2, dof, s2)
+    return replace(fit, mean_gain=-(A @ model.residuals(x, Rf)[2])[:3], birge=birge)
 
 
 def _std_for_dof(r, C_pose, shape, dof) -> float:
@@ -581,6 +591,7 @@ class FixtureResult:
                 "dof": f.dof,
                 "std_mm": f.fixture_std,
                 "std_estimated": f.fixture_std_estimated,
+                "std_scaled_by": float(np.sqrt(f.birge)),
             },
             "consistency": {
                 "mahalanobis": float(np.sqrt(self.chi2)),
