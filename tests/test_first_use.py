@@ -126,7 +126,14 @@ def test_no_parser_accepts_an_abbreviated_option(tmp_path, capfd):
         main(["calibrate", "--camera", "c.yaml", "--target", "t.yaml", "--observation", "o.json",
               "--out", str(tmp_path / "r.json")])  # fmt: skip
     assert exc.value.code == 2
-    assert "--observation" in capfd.readouterr().err
+    assert capfd.readouterr().err == (
+        "lightpen calibrate: error: unrecognized argument --observation "
+        "(did you mean --observations?)\n"
+    )  # it said "one of the arguments --observations --group1 is required"
+    with pytest.raises(SystemExit):  # an unknown option where nothing required is missing
+        main(["simulate", "--preset", "paper-experiment", "--out", str(tmp_path / "s"), "--sed",
+              "3"])  # fmt: skip
+    assert "unrecognized arguments: --sed 3" in capfd.readouterr().err
 
 
 def test_a_picture_given_as_camera_is_said_to_be_one(tmp_path, capfd):
@@ -177,3 +184,26 @@ def test_the_completion_help_shows_the_instructions(capfd):
     text = " ".join(capfd.readouterr().out.split())
     assert "mkdir -p ~/.local/share/bash-completion/completions &&" in text
     assert '"${fpath[1]}' not in text
+
+
+def test_ref8_shows_no_dz_where_z_is_not_observable():
+    """The result said "not observable" while its details showed the LM's dz (-0.10 mm)."""
+    from lightpen.calibrate import ref8
+    from lightpen.calibrate.result import CalibrationResult
+    from lightpen.fileio import to_jsonable
+    from lightpen.report import calibration_report
+
+    spec = preset("paper-experiment", 0)  # ref8 on group 1: in-plane rotations only
+    frames = simulate_session(spec, 0).frames
+    result, raw = ref8.calibrate_ref8_with_raw(spec.camera, spec.target, frames)
+    assert any(w.startswith("z of the tip is not observable") for w in result.warnings)
+    assert np.isnan(result.tip[2]) and np.isnan(result.details.corrections[2])
+    doc = to_jsonable(result.to_json())  # the result file
+    assert doc["tip"][2] is None and doc["tip_std"][2] is None
+    assert doc["corrections"][2] is None and None not in doc["corrections"][:2]
+    assert CalibrationResult.from_json(doc).details.corrections[2] is None  # read back
+    html = calibration_report(result, spec.camera, spec.target, frames)
+    cell = html.split("corrections (dx, dy, dz)</td>", 1)[1].split("</td>", 1)[0]
+    assert cell.count("not observable") == 1 and cell.count(".") == 2, cell  # dx, dy only
+    assert np.isfinite(raw).all()  # for the paper's study of the method, not the result
+    np.testing.assert_array_equal(raw[:2], result.details.corrections[:2])

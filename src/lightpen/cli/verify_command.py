@@ -83,15 +83,14 @@ def _test(args):
         test = verify_sphere(pts, art, args.mpe_form, args.mpe_size, ball, args.side)
         return test, args.points
     from ..camera import load_camera
-    from ..measuring import measure_observations
     from ..observations import load_observations
     from ..target import load_target
-    from ..verify import verify_spat
+    from ..verify import verify_spat_session
 
     camera, target = load_camera(args.camera), load_target(args.target)
     frames = load_observations(args.session, target.n_leds)
     try:
-        return verify_spat(measure_observations(frames, camera, target), args.mpe), args.session
+        return verify_spat_session(frames, camera, target, args.mpe), args.session
     except InputError as exc:
         raise InputError(exc.message, args.session) from None
 
@@ -126,9 +125,11 @@ def _print(doc: dict) -> None:
         print(f"length test: {len(doc['errors'])} measurements of {a['name']} "
               f"(L = {a['length']:.4f} mm, u = {_um(a['u'])})")  # fmt: skip
         decisions = doc["decisions"] or [None] * len(doc["errors"])
+        labels = doc["positions"] or [""] * len(doc["errors"])
         for k, (pair, e, u, dec) in enumerate(zip(doc["pairs"], doc["errors"], doc["u"],
                                                  decisions)):  # fmt: skip
-            print(f"  {k + 1:2d} {pair[0]}-{pair[1]}: E {_um(e)}  U {_um(2 * u)}"
+            where = f" {labels[k]}" if labels[k] else ""
+            print(f"  {k + 1:2d}{where} {pair[0]}-{pair[1]}: E {_um(e)}  U {_um(2 * u)}"
                   + (f"  {dec}" if dec else ""))  # fmt: skip
     elif doc["test"] == "sphere":
         print(f"probing test: D = {doc['diameter']:.4f} mm for {doc['artefact']['diameter']:.4f}")
