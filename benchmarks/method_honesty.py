@@ -111,7 +111,7 @@ def _judged_once():
     return check
 
 
-def run_setup(make, methods, n: int, seed) -> dict:
+def run_setup(make, methods, n: int, seed, every: int = 0, show=None) -> dict:
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
     is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
     for the session's Cramer-Rao bound, which is not used here."""
@@ -119,7 +119,9 @@ def run_setup(make, methods, n: int, seed) -> dict:
     check = _judged_once()
     for module in (pnp_pivot, ref8, two_step):
         module.check_session = check  # type: ignore[attr-defined]
-    for child in np.random.SeedSequence(seed).spawn(n):  # seed: [--seed, the setup's index]
+    for k, child in enumerate(np.random.SeedSequence(seed).spawn(n)):  # [--seed, setup index]
+        if every and k and k % every == 0 and show is not None:
+            show(out, k)
         rng = np.random.default_rng(child)
         spec = make(rng)
         s = simulate_session(spec, rng)
@@ -149,7 +151,7 @@ def _fmt(v, d=2) -> str:
 
 
 def report(name: str, title: str, res: dict, n: int) -> None:
-    print(f"\n## {name}: {title}, {n} sessions")
+    print(f"\n## {name}: {title}, {n} sessions", flush=True)
     print(f"{'method':<10}{'RMS error/total std':<22}{'covered 95 %':<20}"
           f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}refused")  # fmt: skip
     for m, rec in res.items():
@@ -175,6 +177,8 @@ def main(argv=None) -> int:
                     help=f"default: {', '.join(DEFAULT_SETUPS)}")  # fmt: skip
     ap.add_argument("--methods", nargs="+", default=["ml", "two-step", "ref8", "pivot"],
                     choices=sorted(METHODS))  # fmt: skip
+    ap.add_argument("--every", type=int, default=0,
+                    help="also print the tables every N sessions (0: at the end only)")  # fmt: skip
     a = ap.parse_args(argv)
     methods = ["ml"] + [m for m in a.methods if m != "ml"] if "ml" in a.methods else a.methods
     t0 = time.perf_counter()
@@ -183,7 +187,13 @@ def main(argv=None) -> int:
     for name in a.setup or DEFAULT_SETUPS:
         title, make = SETUPS[name]
         seed = [a.seed, list(SETUPS).index(name)]
-        report(name, title, run_setup(make, methods, a.sessions, seed), a.sessions)
+
+        def show(res, k, name=name, title=title):
+            report(name, f"{title} (the first {k}: partial)", res, k)
+            print(f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+        res = run_setup(make, methods, a.sessions, seed, a.every, show)
+        report(name, title, res, a.sessions)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 
