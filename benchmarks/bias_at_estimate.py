@@ -2,8 +2,9 @@
 error; at each session's estimate (its fitted tip, pivot and rotations).
 
 One geometry of ``interval_coverage.py``'s far-noisy setup (the paper's bar at 1900 mm, 0.3 px,
-the poses as planned, every LED seen), sessions that differ only by their noise, each fitted by ``ml``'s joint
-fit (:func:`lightpen.calibrate.ml.estimator.fit_ml`, default options). Printed per axis, in
+the poses as planned, every LED seen), sessions that differ only by their noise, each fitted by
+``ml``'s joint fit (:func:`lightpen.calibrate.ml.estimator.fit_ml`, default options, not judged:
+the fit is studied, not its adequacy). Printed per axis, in
 units of the fit's linearised std at the truth:
 
 - the mean error of the sessions (the bias, with its sampling error);
@@ -54,7 +55,7 @@ def main(argv=None) -> int:
     rows = []
     for child in np.random.SeedSequence(args.seed).spawn(args.sessions):
         s = simulate_session(spec, np.random.default_rng(child))
-        st = fit_ml(spec.camera, spec.target, s.frames, MLOptions()).st
+        st = fit_ml(spec.camera, spec.target, s.frames, MLOptions(), judge=False).st
         idx = np.flatnonzero(st.active)
         R, ok = st.R[idx], st.mask[idx]
         at_est = second_order_bias(spec.camera, st.leds, st.p, st.q, R, sigma, ok)[:3]
