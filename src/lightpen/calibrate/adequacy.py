@@ -22,6 +22,11 @@ the pattern of the misfit to name its likely cause:
    refused, and the refusal says where the tip moved (two runs of frames that each fit a pivot
    of their own), or that the misfit grows with the tilt (the target's layout), or that the
    frames share no pivot at all (not a pivot session).
+4. **The frames together.** When every frame fits the pivot of the others, the pivot model's
+   residuals of them all are scored, as in 1, for the camera file's focal length and
+   distortion, the LEDs' heights, and a tip and pivot of their own for the frames after the
+   group boundary (a tip knocked along an axis one group barely sees): a focal length off is
+   absorbed by each free pose's distance, not by the pivot the frames share.
 
 This module holds the diagnosis, on arrays; :mod:`lightpen.calibrate.ml.adequacy` gathers the
 evidence from a joint fit and runs it for every method.
