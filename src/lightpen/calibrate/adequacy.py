@@ -24,8 +24,8 @@ the pattern of the misfit to name its likely cause:
    frames share no pivot at all (not a pivot session).
 4. **The frames together.** When every frame fits the pivot of the others, the pivot model's
    residuals of them all are scored, as in 1, for the camera file's focal length and
-   distortion, the LEDs' heights, and a tip and pivot of their own for the frames after the
-   group boundary (a tip knocked along an axis one group barely sees): a focal length off is
+   distortion, the LEDs' heights, and a tip of their own for the frames after the group
+   boundary (a tip knocked along an axis one group barely sees): a focal length off is
    absorbed by each free pose's distance, not by the pivot the frames share.
 
 This module holds the diagnosis, on arrays; :mod:`lightpen.calibrate.ml.adequacy` gathers the
@@ -302,6 +302,12 @@ def _tip_moved(ev: Evidence) -> str | None:
     )
 
 
+MOVE_ALARM = 1e-3
+"""Chance that a clean session is said, in the frames together, to have a tip of its own after
+the group boundary. Stricter than :data:`FALSE_ALARM`: the move's score has weakly determined
+directions (y in the tilts, z in the in-plane rotations), and on 40 clean sessions of the
+paper's experiment (tests/test_fuzz_runs.py) 2 scored below 0.005, where a chi^2 gives 0.2."""
+
 MISFIT_SHARE = 0.5
 """A cause named from the pivot model's residuals of a refused session explains at least this
 share of the frames' excess over their free poses (beyond the noise's)."""
@@ -327,7 +333,10 @@ def _pivot_cause(ev: Evidence, index: np.ndarray, quiet: bool) -> Suspect | None
         return None
     found = ev.pivot_suspects(np.asarray(index, dtype=int))
     if quiet:
-        found = [x for x in found if x.significant and x.big]
+        found = [
+            x for x in found
+            if x.significant and x.big and (x.cause != "moved" or x.log_p < np.log(MOVE_ALARM))
+        ]  # fmt: skip
     else:
         misfit = float(np.sum(ev.excess[index])) - (3 * len(index) - 6)
         found = [x for x in found if x.big and x.explained >= MISFIT_SHARE * misfit > 0]
@@ -351,7 +360,7 @@ def _quiet_move_message(ev: Evidence, keep: np.ndarray, s: Suspect) -> str:
     return (
         f"the tip moved between group {ev.groups[a]} and group {ev.groups[b]} (between frames "
         f"{ev.names[a]!r} and {ev.names[b]!r}, by about {s.size:.2g} mm): the {c} frames "
-        f"before and the {len(keep) - c} after fit a pivot of their own better than one "
+        f"before and the {len(keep) - c} after fit a tip of their own better than one "
         "together (a knocked or loose probe, or the tip lifted out of the cone); take the "
         "session again"
     )

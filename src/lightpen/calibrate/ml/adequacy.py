@@ -325,8 +325,8 @@ class _PivotParts:
         cands, sources = _candidates(camera, self.target, part.leds, R, part.q - R @ part.p, lin)
         chosen = {name: cands[name] + (_CEILING[name],) for name in _PIVOT_CAUSES}
         after = self.after_move(sub)
-        if after is not None:  # the tip and pivot of the frames after the groups' boundary
-            C = np.where(after[:, None, None, None], lin.J_pq, 0.0)
+        if after is not None:  # a tip of their own for the frames after the groups' boundary
+            C = np.where(after[:, None, None, None], lin.J_pq[..., :3], 0.0)
             size = lambda th: float(np.linalg.norm(th[:3]))  # noqa: E731
             chosen["moved"] = (C, size, 0, 0.0, _CEILING["moved"])
         project = pivot_projector(lin, w, part.T)
