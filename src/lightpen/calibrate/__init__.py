@@ -145,6 +145,21 @@ def calibrate(
         With ``details.crlb_tip_std`` (mm), ``details.crlb_sigma_px`` and
         ``details.crlb_rule`` (:data:`BOUND_RULE`) from :func:`common_bound`; when ml cannot
         fit the frames, ``crlb_rule`` says why and there is no bound.
+
+    Examples
+    --------
+    In a folder where ``lightpen simulate --preset paper-experiment --images --out session``
+    wrote a simulated session (the examples run as doctests: tests/test_docs_examples.py):
+
+    >>> import lightpen
+    >>> camera = lightpen.load_camera("session/camera.yaml")
+    >>> target = lightpen.load_target("session/target.yaml")
+    >>> frames = lightpen.load_observations("session/observations.json", target.n_leds)
+    >>> result = lightpen.calibrate_tip("two-step", camera, target, frames)
+    >>> result.method, result.tip.shape, len(result.frames_used)
+    ('two-step', (3,), 22)
+    >>> result.details.crlb_tip_std.shape  # the bound, the same for every method
+    (3,)
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; known: {', '.join(METHODS)}", "--method")
@@ -152,9 +167,6 @@ def calibrate(
     check_options(method, options)
     frames, screened = screen_frames(camera, frames)
     result = fn(camera, target, frames, options)
-    left_out = undeclared_inputs_warning(method, camera, target)
-    if left_out:
-        result = dataclasses.replace(result, warnings=(*result.warnings, left_out))
     if screened:
         result = dataclasses.replace(
             result, frames_rejected={**screened, **dict(result.frames_rejected)}
@@ -223,26 +235,3 @@ def common_bound(camera, target, frames, reference: CalibrationResult | None = N
         "crlb_frames": len(reference.frames_used),
         "crlb_rule": BOUND_RULE,
     }
-
-
-def undeclared_inputs_warning(method: str, camera: Camera, target: Target) -> str | None:
-    """What a method without an uncertainty budget leaves out of its std, if the files declare it.
-
-    ml propagates the target file's ``led_std`` and the camera file's ``intrinsics_std`` into
-    its total std; two-step, ref8 and pivot report the image-noise part only, which on a real
-    pen is too small. Returns the warning that says so, or None (ml, or nothing declared).
-    """
-    if method == "ml":
-        return None
-    parts = []
-    if target.led_std is not None and np.any(np.asarray(target.led_std) > 0):
-        parts.append("the target file's led_std")
-    if camera.intrinsics_std is not None and np.any(np.asarray(camera.intrinsics_std) > 0):
-        parts.append("the camera file's intrinsics_std")
-    if not parts:
-        return None
-    return (
-        f"{method}'s std is the image noise's only: it leaves out {' and '.join(parts)}, which "
-        "ml propagates into its total std; on a real pen this std is too small (use --method ml "
-        "for an uncertainty that includes them)"
-    )

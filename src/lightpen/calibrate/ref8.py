@@ -10,7 +10,9 @@ z counts as observed only if the frames' normals spread over at least ``min_tilt
 (sqrt(12) times their RMS angle about the mean normal: the span, for evenly spread tilts). The
 normals come from the same noisy poses as T_k, so with little tilt the fit is an
 errors-in-variables regression, biased towards dz = 0, whose residual-based covariance is far
-too optimistic. The raw LM value stays in ``details.corrections``.
+too optimistic. The result then has no number for z, in the tip or in ``details.corrections``;
+:func:`calibrate_ref8_with_raw` also gives the raw LM values, for studies of the method itself
+(the paper's Fig. 4).
 """
 
 from __future__ import annotations
@@ -23,12 +25,26 @@ from ..errors import DegenerateError
 from ..model.prepare import prepare_frames
 from ..observations import Frame
 from ..target import Target
+from .declared_inputs import (
+    declared_budget,
+    declares_inputs,
+    least_squares_response,
+    with_declared_inputs,
+)
 from .details import Ref8Details
 from .ml.adequacy import check_session
 from .result import CalibrationResult
-from .two_step import TwoStepOptions, check_planar, lm_cov_xyz, planar_poses, poor_fit_note
+from .two_step import (
+    TwoStepOptions,
+    check_planar,
+    frame_pose_map,
+    homography_residuals,
+    lm_cov_xyz,
+    planar_poses,
+    poor_fit_note,
+)
 
-__all__ = ["calibrate_ref8", "POORLY_OBSERVED_MM"]
+__all__ = ["calibrate_ref8", "calibrate_ref8_with_raw", "POORLY_OBSERVED_MM"]
 
 POORLY_OBSERVED_MM = 0.5
 """An axis whose standard deviation exceeds this is reported as poorly observed."""
@@ -86,6 +102,8 @@ def calibrate_ref8(
     """Ref. [8] extended to a planar target: position-invariance LM over (dx, dy, dz).
 
     Uses the group-1 frames when the frames carry groups (as the paper does), else all frames.
+    An axis the frames cannot observe has no number: NaN in ``tip`` and in
+    ``details.corrections``, infinite std.
 
     Parameters
     ----------
@@ -95,6 +113,31 @@ def calibrate_ref8(
     frames : list of Frame
     options : TwoStepOptions, optional
         ``pose_method`` and ``min_frames`` apply.
+    """
+    return calibrate_ref8_with_raw(camera, target, frames, options)[0]
+
+
+def calibrate_ref8_with_raw(
+    camera: Camera,
+    target: Target,
+    frames: list[Frame],
+    options: TwoStepOptions | None = None,
+) -> tuple[CalibrationResult, np.ndarray]:
+    """:func:`calibrate_ref8`'s result and the raw LM corrections, for studies of the method.
+
+    Parameters
+    ----------
+    camera, target, frames, options
+        As :func:`calibrate_ref8`.
+
+    Returns
+    -------
+    result : CalibrationResult
+        As :func:`calibrate_ref8` returns it.
+    raw : ndarray of shape (3,)
+        The LM's corrections (dx, dy, dz), mm, as ``details.corrections`` but also for an
+        axis the result leaves out (the paper's Fig. 4: dz cannot be told from the distance on
+        in-plane rotations); never a measurement.
     """
     opt = options or TwoStepOptions()
     plane_z = check_planar(target, "ref8")
@@ -114,17 +157,17 @@ def calibrate_ref8(
     leds_xy = target.leds[:, :2] - target.tip[:2]
 
     def positions(X, frames):
-        poses = planar_poses(frames, leds_xy, X[:2], opt.pose_method)
-        return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
+        return _positions(frames, leds_xy, X, opt.pose_method)
+
+    def residuals(X, frames):
+        return (positions(X, frames)[0] - X[3:]).ravel()
 
     def solve(frames):
-        def residuals(X):
-            return (positions(X, frames)[0] - X[3:]).ravel()
-
         T_first = positions(np.zeros(3), frames[:1])[0][0]
         return least_squares(
-            residuals, np.concatenate([np.zeros(3), T_first]), method="lm", x_scale="jac",
-            xtol=1e-15, ftol=1e-15,
+            residuals, np.concatenate([np.zeros(3), T_first]), args=(frames,), method="lm",
+            x_scale="jac",
+            xtol=1e-15, ftol=1e-15, gtol=1e-15,
         )  # fmt: skip
 
     sol = solve(use)
@@ -144,15 +187,18 @@ def calibrate_ref8(
     warnings = _axis_warnings(camera, target, use, std, span, ratio, opt)
     T, poses = positions(sol.x, use)
     rms_px = float(np.sqrt(np.mean([p.rms**2 for p in poses])) * camera.pixel_scale())
+    raw = np.array([dx, dy, -dz])
     details = Ref8Details(
         pose_method=opt.pose_method,
-        corrections=[float(dx), float(dy), float(-dz)],
+        corrections=[float(v) if np.isfinite(e) else np.nan for v, e in zip(raw, std)],
         positions=T,
         repeatability_mm=T.std(axis=0, ddof=1),
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    return CalibrationResult(
+    details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
+    cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
+    result = CalibrationResult(
         method="ref8",
         tip=tip,
         tip_std=std,
@@ -164,6 +210,41 @@ def calibrate_ref8(
         warnings=tuple(warnings),
         details=details,
     )
+    return result, raw
+
+
+def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
+    """Each frame's tip position T_k(dx, dy) - dz n_k (K, 3), camera frame, mm, and its pose."""
+    poses = planar_poses(frames, leds_xy, X[:2], pose_method)
+    return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
+
+
+REF8_NOISE = "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance"
+
+
+def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
+    response is one Newton step of the LM from its estimate; and the factor on the image
+    noise's variance that leaves out their residuals."""
+    names = [f.name for f in use]
+    poses = {}
+    if declares_inputs(camera, target):  # (else the budget is the image noise alone)
+        poses = frame_pose_map(camera, target, frames, names)
+
+    observed = np.ones(sol.x.size, bool)
+    observed[2] = np.isfinite(cov[2, 2])  # (an unobserved dz is held: z is reported as such)
+    constant = np.array([False, False, False, True, True, True])  # (the pivot's columns: -I)
+    fit = least_squares_response(residuals, sol.x, use, observed, constant)
+
+    def response(cam, moved):
+        by = {f.name: f for f in moved}
+        X = fit([by[n] for n in names])
+        res = homography_residuals(cam, leds_xy, [by[n] for n in names])
+        return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
+
+    dof = sum(2 * f.index.size - 8 for f in use)
+    budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
+    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:
