@@ -29,7 +29,8 @@ def add_fixture_arguments(p, what) -> None:
         "--fixture",
         choices=sorted(FIXTURE_PRESETS),
         help="fixture sessions, one pivot a point, the stylus leaning a different way at each "
-        "(see --pose-source, --slide): calibrate them with pivot/calibrate --fixture",
+        "(on the scale bar along the bar, outward at both cones; see --pose-source, --slide): "
+        "calibrate them with pivot/calibrate --fixture",
     )
     g = p.add_argument_group("fixture sessions (--fixture)")
     g.add_argument(
