@@ -41,7 +41,12 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # tip_calibration's cross
 
-from lightpen.calibrate import METHODS, calibrate  # noqa: E402
+import lightpen.calibrate.pnp_pivot as pnp_pivot  # noqa: E402
+import lightpen.calibrate.ref8 as ref8  # noqa: E402
+import lightpen.calibrate.two_step as two_step  # noqa: E402
+from lightpen.calibrate import METHODS  # noqa: E402
+from lightpen.calibrate.adequacy import MAX_NOISE_PX  # noqa: E402
+from lightpen.calibrate.ml.adequacy import check_session  # noqa: E402
 from lightpen.errors import LightpenError  # noqa: E402
 from lightpen.simulate import preset, simulate_session  # noqa: E402
 from lightpen.simulate.imperfect import REALISTIC, imperfect_spec  # noqa: E402
@@ -81,23 +86,52 @@ SETUPS = {
 DEFAULT_SETUPS = ("experiment", "cross", "far")
 
 
-def run_setup(make, methods, n: int, seed) -> dict:
+def _judged_once():
+    """The adequacy test of a session, run once for the three methods that each run it on the
+    same frames (:func:`lightpen.calibrate.ml.adequacy.check_session` is a pure function of
+    them): saves its time, changes no result."""
+    last: list = []  # [(camera, target, frames, max_noise), evidence, error]
+
+    def check(camera, target, frames, max_noise_px=MAX_NOISE_PX):
+        key = (camera, target, frames, max_noise_px)
+        if (
+            not last
+            or any(a is not b for a, b in zip(last[0][:3], key[:3]))
+            or (last[0][3] != max_noise_px)
+        ):
+            last[:] = [key, None, None]
+            try:
+                last[1] = check_session(camera, target, frames, max_noise_px)
+            except LightpenError as exc:
+                last[2] = exc
+        if last[2] is not None:
+            raise last[2]
+        return last[1]
+
+    return check
+
+
+def run_setup(make, methods, n: int, seed, every: int = 0, show=None) -> dict:
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
-    is not reported), and the sessions refused."""
+    is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
+    for the session's Cramer-Rao bound, which is not used here."""
     out = {m: {"z": [], "z_noise": [], "refused": 0} for m in methods}
-    for child in np.random.SeedSequence(seed).spawn(n):  # seed: [--seed, the setup's index]
+    check = _judged_once()
+    for module in (pnp_pivot, ref8, two_step):
+        module.check_session = check  # type: ignore[attr-defined]
+    for k, child in enumerate(np.random.SeedSequence(seed).spawn(n)):  # [--seed, setup index]
+        if every and k and k % every == 0 and show is not None:
+            show(out, k)
         rng = np.random.default_rng(child)
         spec = make(rng)
         s = simulate_session(spec, rng)
-        reference = None
         for m in methods:
             rec = out[m]
             try:
-                r = calibrate(m, spec.camera, spec.target, s.frames, reference=reference)
+                r = METHODS[m](spec.camera, spec.target, s.frames)
             except LightpenError:  # degenerate, or a misfit (issue 23)
                 rec["refused"] += 1
                 continue
-            reference = r if m == "ml" else reference
             total = getattr(r.details, "tip_std_total", None)
             total = np.asarray(r.tip_std if total is None else total, dtype=float)
             ok = np.asarray(r.observable) & np.isfinite(total) & (total > 0)
@@ -117,7 +151,7 @@ def _fmt(v, d=2) -> str:
 
 
 def report(name: str, title: str, res: dict, n: int) -> None:
-    print(f"\n## {name}: {title}, {n} sessions")
+    print(f"\n## {name}: {title}, {n} sessions", flush=True)
     print(f"{'method':<10}{'RMS error/total std':<22}{'covered 95 %':<20}"
           f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}refused")  # fmt: skip
     for m, rec in res.items():
@@ -143,6 +177,8 @@ def main(argv=None) -> int:
                     help=f"default: {', '.join(DEFAULT_SETUPS)}")  # fmt: skip
     ap.add_argument("--methods", nargs="+", default=["ml", "two-step", "ref8", "pivot"],
                     choices=sorted(METHODS))  # fmt: skip
+    ap.add_argument("--every", type=int, default=0,
+                    help="also print the tables every N sessions (0: at the end only)")  # fmt: skip
     a = ap.parse_args(argv)
     methods = ["ml"] + [m for m in a.methods if m != "ml"] if "ml" in a.methods else a.methods
     t0 = time.perf_counter()
@@ -151,7 +187,13 @@ def main(argv=None) -> int:
     for name in a.setup or DEFAULT_SETUPS:
         title, make = SETUPS[name]
         seed = [a.seed, list(SETUPS).index(name)]
-        report(name, title, run_setup(make, methods, a.sessions, seed), a.sessions)
+
+        def show(res, k, name=name, title=title):
+            report(name, f"{title} (the first {k}: partial)", res, k)
+            print(f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+        res = run_setup(make, methods, a.sessions, seed, a.every, show)
+        report(name, title, res, a.sessions)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 

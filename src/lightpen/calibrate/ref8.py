@@ -28,7 +28,7 @@ from ..target import Target
 from .declared_inputs import (
     declared_budget,
     declares_inputs,
-    homography_residuals,
+    least_squares_response,
     with_declared_inputs,
 )
 from .details import Ref8Details
@@ -38,6 +38,7 @@ from .two_step import (
     TwoStepOptions,
     check_planar,
     frame_pose_map,
+    homography_residuals,
     lm_cov_xyz,
     planar_poses,
     poor_fit_note,
@@ -166,7 +167,7 @@ def calibrate_ref8_with_raw(
         return least_squares(
             residuals, np.concatenate([np.zeros(3), T_first]), args=(frames,), method="lm",
             x_scale="jac",
-            xtol=1e-15, ftol=1e-15,
+            xtol=1e-15, ftol=1e-15, gtol=1e-15,
         )  # fmt: skip
 
     sol = solve(use)
@@ -218,25 +219,26 @@ def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
     return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
 
 
-REF8_NOISE = (
-    "the frames' tip positions' scatter about the pivot, by their own 3 x 3 covariance "
-    "(sandwich; the scatter holds the declared inputs' share too)"
-)
+REF8_NOISE = "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance"
 
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Gauss-Newton step of the LM from its estimate; and the factor on the image
+    response is one Newton step of the LM from its estimate; and the factor on the image
     noise's variance that leaves out their residuals."""
     names = [f.name for f in use]
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
         poses = frame_pose_map(camera, target, frames, names)
 
+    observed = np.ones(sol.x.size, bool)
+    observed[2] = np.isfinite(cov[2, 2])  # (an unobserved dz is held: z is reported as such)
+    constant = np.array([False, False, False, True, True, True])  # (the pivot's columns: -I)
+    fit = least_squares_response(residuals, sol.x, use, observed, constant)
+
     def response(cam, moved):
         by = {f.name: f for f in moved}
-        r = residuals(sol.x, [by[n] for n in names])
-        X = sol.x - np.linalg.lstsq(sol.jac, r - sol.fun, rcond=None)[0]
+        X = fit([by[n] for n in names])
         res = homography_residuals(cam, leds_xy, [by[n] for n in names])
         return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
 

@@ -274,6 +274,10 @@ class FixtureFit:
         Invariant fixtures: the fitted common length, mm.
     mean_gain : ndarray of shape (3, 3 S)
         How the tip moves with each session's mean contact (d tip / d m, sessions in order).
+    birge : float
+        ``chi2 / dof`` where the residuals scatter more than their declared covariance says
+        (``tip_cov`` and the budget are scaled by it: the pose noise is estimated from few
+        independent poses, and the scatter of the points is a second estimate of it), else 1.
     """
 
     tip: np.ndarray
@@ -289,6 +293,7 @@ class FixtureFit:
     pose: dict | None = None
     length: float | None = None
     mean_gain: np.ndarray | None = None
+    birge: float = 1.0
 
 
 class _Model:
@@ -445,8 +450,13 @@ def fit_fixture(
         "pose noise": (A @ C_pose @ A.T)[:3, :3],
         "fixture": (A @ (s2 * shape) @ A.T)[:3, :3],
     }
-    fit = _fixture_fit(fixture, model, x, Rf, r, cov, budget, float(r @ W @ r), dof, s2)
-    return replace(fit, mean_gain=-(A @ model.residuals(x, Rf)[2])[:3])
+    chi2 = float(r @ W @ r)
+    birge = chi2 / dof if model.declared and dof > 0 and chi2 > dof else 1.0
+    if birge > 1.0:  # the residuals scatter more than the covariances say: widen by the ratio
+        cov = cov * birge
+        budget = {k: v * birge for k, v in budget.items()}
+    fit = _fixture_fit(fixture, model, x, Rf, r, cov, budget, chi2, dof, s2)
+    return replace(fit, mean_gain=-(A @ model.residuals(x, Rf)[2])[:3], birge=birge)
 
 
 def _std_for_dof(r, C_pose, shape, dof) -> float:
@@ -521,6 +531,8 @@ class FixtureResult:
     axis : ndarray of shape (3,)
         The stylus's axis used, unit, marker frame.
     warnings : tuple of str
+    cross_cov : ndarray of shape (3, 3)
+        ``E[d fixture.tip d pivot_tip^T]``, mm^2 (both from the same poses).
     """
 
     tip: np.ndarray
@@ -538,6 +550,7 @@ class FixtureResult:
     sessions: tuple
     axis: np.ndarray
     warnings: tuple = field(default=())
+    cross_cov: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     @property
     def tip_std_total(self) -> np.ndarray:
@@ -578,6 +591,7 @@ class FixtureResult:
                 "dof": f.dof,
                 "std_mm": f.fixture_std,
                 "std_estimated": f.fixture_std_estimated,
+                "std_scaled_by": float(np.sqrt(f.birge)),
             },
             "consistency": {
                 "mahalanobis": float(np.sqrt(self.chi2)),
@@ -590,6 +604,7 @@ class FixtureResult:
                 "along_stylus_mm": self.along_mm,
                 "across_stylus_mm": self.across_mm,
                 "detectable_along_stylus_mm": self.detectable_along_mm,
+                "cross_cov": self.cross_cov,
                 "explanation": self.verdict,
             },
             "stylus_axis": self.axis,
@@ -664,10 +679,8 @@ def pooled_noise(sessions: list[PointSession]) -> tuple[list[PointSession], np.n
             # the mean's and the tip's errors covary as AR(1) says, at the tip's own scale
             model_cov, cross = ar1_pivot(s.rotations, idx, k * S, rho)
             cross = cross * np.sqrt(np.trace(tip_cov) / np.trace(model_cov))
-        out.append(
-            replace(s, mean_cov=k * S * _lag_sum(rho, idx) / idx.size**2, tip_cov=tip_cov,
-                    cross=cross)
-        )  # fmt: skip
+        mean_cov = k * S * _lag_sum(rho, idx) / idx.size**2
+        out.append(replace(s, mean_cov=mean_cov, tip_cov=tip_cov, cross=cross))
     return out, np.array([k * S for k in scales]), rho
 
 
@@ -845,7 +858,7 @@ def calibrate_on_fixture(fixture: Fixture, sessions: dict, *, axis_origin=None) 
         pivot_chi2=pivot_chi2, chi2=chi2, consistent=consistent, along_mm=along,
         across_mm=across, detectable_along_mm=detectable, verdict=verdict,
         sessions=tuple(ordered), axis=axis,
-        warnings=tuple(warnings),
+        warnings=tuple(warnings), cross_cov=cross,
     )  # fmt: skip
 
 
