@@ -41,7 +41,8 @@ def test_invariant_bar_through_the_command_line(tmp_path, capsys, slide, verdict
         parse_fixture(BAR, "bar.yaml"), 21, slide_mm_per_rad=slide
     )
     out = tmp_path / "r.json"
-    args = ["pivot", "--fixture", str(tmp_path / "bar.yaml"), *_pose_files(tmp_path, sessions)]
+    args = ["pivot", "--fixture", str(tmp_path / "bar.yaml"), "--trials", "100"]
+    args += _pose_files(tmp_path, sessions)
     assert cli.main([*args, "--out", str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["consistency"]["verdict"] == verdict
