@@ -20,10 +20,10 @@ is the sample covariance over n). The frames' scatter is tested against P: Q = s
 noise says (``scatter_p_value``). The reported covariance is P; where the test fails at
 :data:`SCATTER_LEVEL` (hand tremor, a probe error that turns with the pen, a noise model that is
 too kind) it is, direction by direction, the larger of P and E: with P = L L^T and
-L^-1 E L^-T = V diag(l) V^T, C = L V diag(max(l, 1)) V^T L^T. (Taking the larger always, as
-before, widened honest points: few frames make E noisy, and its larger half was kept; the
-length test's intervals covered 97.8 % for 95 %.) ``scatter_ratio`` = sqrt(max l) says by how
-much the scatter exceeds P in the worst direction. A single frame's point is P alone.
+L^-1 E L^-T = V diag(l) V^T, C = L V diag(max(l, 1)) V^T L^T. (Not always the larger: few
+frames make E noisy, and keeping its larger half would widen honest points' intervals.)
+``scatter_ratio`` = sqrt(max l) says by how much the scatter exceeds P in the worst direction.
+A single frame's point is P alone.
 
 **Calibration.** The tip offset's error dp is common to every frame (systematic): it moves the
 mean by G dp with G = A^-1 sum W_k R_k, so a tip covariance T adds G T G^T once, not 1/n of it.

@@ -4,11 +4,10 @@ linearises the tips.
 The articulation test (:mod:`.spat`) models each frame's tip as linear in the declared LED
 layout and camera intrinsics (the files' ``led_std``, ``intrinsics_std``) about the files'
 values. A real pen's inputs are off by about their std, and on the paper's nearly collinear bar
-the tips respond to that by up to millimetres, not linearly: taken about the files' values the
-test rejected a true tip 12-15 % of the time at 5 %, on the sessions whose error was furthest
-from linear. The session's image residuals hold most of that error (the part the inputs can
-cause was ten times the image noise's there), so the test is linearised about their estimate
-instead: with ``z`` the inputs' error in units of their std (the columns of the frames'
+the tips respond to that by up to millimetres, not linearly: about the files' values the test
+rejects a true tip too often. The session's image residuals hold most of that error, so the
+test is linearised about their estimate instead: with ``z`` the inputs' error in units of their
+std (the columns of the frames'
 ``input_sensitivity``), ``D`` the raw inputs' change per unit of ``z`` (the layout's projected
 onto its shape, as the budget does), ``(G, u)`` the frames' pooled Gram matrix of the residuals
 the inputs can cause (:func:`lightpen.model.budget._input_gram`) and ``s^2`` the pooled pixel
