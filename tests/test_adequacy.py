@@ -196,3 +196,16 @@ def test_refine_target_recovers_heights_off_by_millimetres(height_mm):
     err = cal.target.leds - (s * real @ R.T + t)
     assert np.max(np.abs(err)) < 0.05
     assert np.all(np.abs(r.tip - w.tip) < 3 * r.details["tip_std_total"])
+
+
+def test_refine_target_judges_the_slips_of_every_round_together():
+    # A realistic pen's clean session (benchmarks/wrong_files.py's 42nd): the layout's judgement
+    # rejected frames of group 1 a few at a time, the second round's were never refitted (a
+    # traceback: arrays of 17 and 18 frames), and with them refitted the tip was 6.5 of its
+    # std off. Rejections over every round are judged together: a run of 3 of group 1's frames
+    # is a misfit, refused with the frames named, not slips.
+    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
+    camera, target, frames, tip = ws.clean(np.random.default_rng(child), "realistic")
+    with pytest.raises(ModelError, match=r"do not fit the pivot of the others") as exc:
+        calibrate_target(camera, target, [frames])
+    assert "g1-00, g1-01, g1-02" in exc.value.message

@@ -57,7 +57,7 @@ from ..model.bundle import (
 from ..observations import Frame
 from ..stats import chi2_isf
 from ..target import Target
-from .adequacy import CAMERA_CAUSES, diagnose
+from .adequacy import CAMERA_CAUSES, check_rejections, diagnose
 from .details import LayoutDetails
 from .ml import MLFit, MLOptions, fit_ml
 from .ml.adequacy import session_evidence
@@ -373,9 +373,8 @@ def calibrate_target(
         )
     run = TargetFit(camera, target, sessions, opt)
     run.fit_layout()
-    if run.judge():  # slipped frames rejected: the layout again without them
+    while run.judge():  # slipped frames rejected: the layout again without them, judged again
         run.fit_layout()
-        run.judge()
     return run.calibration()
 
 
@@ -412,6 +411,10 @@ class TargetFit:
             tips = tips.mean(axis=0, keepdims=True)
         self.x = lay.pack(tips, [f.st.q for f in self.fits], self.nominal)
         self.evidence: list = [None] * S
+        # each session's evidence on every frame (the first judgement) and the frames judged
+        # slipped since: rejections over several rounds are judged together
+        self.first_evidence: list = [None] * S
+        self.slipped: list[list[str]] = [[] for _ in range(S)]
         self.iterations, self.converged = 0, True
         file_std = target.led_std
         self.L_file = (
@@ -592,8 +595,11 @@ class TargetFit:
             ev = dataclasses.replace(ev, suspects=camera)
             slips = diagnose(ev, self.opt.ml.max_noise_px)
             self.evidence[s] = ev
+            if self.first_evidence[s] is None:
+                self.first_evidence[s] = ev
             for j in slips:
                 k = active[j]
+                self.slipped[s].append(st.names[k])
                 f.st.active[k] = False
                 f.rejected[st.names[k]] = (
                     "does not fit the pivot of the others at the refined layout "
@@ -601,6 +607,8 @@ class TargetFit:
                     "cone or the frame is corrupt"
                 )
                 changed = True
+            if len(slips):  # a quarter of the session, or clustered, over every round
+                check_rejections(self.first_evidence[s], self.slipped[s])
             n = int(f.st.active.sum())
             if n < self.opt.ml.min_frames:
                 refuse_too_few(n, len(f.st.names), f.rejected, self.opt.ml)
