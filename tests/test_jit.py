@@ -279,3 +279,15 @@ def test_a_first_run_compiles_nothing_and_the_next_loads_the_background_compile(
         raise AssertionError("the background compile did not finish within 600 s")
     second = run()
     assert second["compiled"] > 0 and second["misses"] == 0 and second["hits"] > 0
+
+
+def test_the_background_compile_starts_when_its_starter_has_already_exited():
+    # A quick first command exits before the background compile's imports are done: the
+    # compile then has init as its parent and must start at once, not wait its 300 s
+    # (it waited, so the next run still found no compiled kernels).
+    import os
+
+    from lightpen.detect._warm import wait_for_parent
+
+    assert wait_for_parent(os.getppid() + 10**6, 30.0) < 1.0  # a starter gone: no wait
+    assert 0.3 <= wait_for_parent(os.getppid(), 0.4) < 2.0  # a starter still there: waits

@@ -263,6 +263,7 @@ def start_background_compile() -> bool:
                 lock,
                 _record_path(folder),
                 str(_state["wait_s"]),
+                str(os.getpid()),
             ],  # fmt: skip
             env=env,
             stdin=subprocess.DEVNULL,

@@ -1,12 +1,13 @@
 """The background compile of detection's kernels (started by :mod:`lightpen.detect._jit`).
 
-``python -m lightpen.detect._warm LOCK RECORD [WAIT_S]`` (with ``LIGHTPEN_JIT=compile``):
-waits until the process that started it exits, or ``WAIT_S`` seconds (default 300: a command is
-not slowed down by the compile competing for the cores; the console asks for less, so that it
-switches to the compiled kernels soon), then detects small
-simulated frames, 8- and 16-bit, with each centring, from scratch and seeded, so that numba
-compiles (and caches) each kernel with the argument types detection gives it; then writes the
-names of the compiled kernels to RECORD (atomically) and removes LOCK.
+``python -m lightpen.detect._warm LOCK RECORD [WAIT_S [PARENT]]`` (with
+``LIGHTPEN_JIT=compile``): waits until the process that started it (PARENT, its process id)
+exits, or ``WAIT_S`` seconds (default 300: a command is not slowed down by the compile
+competing for the cores; the console asks for less, so that it switches to the compiled
+kernels soon), then detects small simulated frames, 8- and 16-bit, with each centring, from
+scratch and seeded, so that numba compiles (and caches) each kernel with the argument types
+detection gives it; then writes the names of the compiled kernels to RECORD (atomically) and
+removes LOCK.
 """
 
 from __future__ import annotations
@@ -67,6 +68,20 @@ def compile_kernels() -> list[str]:
     return [k.name for k in _jit._KERNELS if len(k.dispatcher.signatures) > 0]
 
 
+def wait_for_parent(parent: int, wait_s: float) -> float:
+    """Sleep while ``parent`` (the starter's process id, as it gave it) is this process's
+    parent, at most ``wait_s`` seconds; the seconds waited.
+
+    The starter's id comes from the starter: a command that exits before this process's
+    imports are done has already left it to init, and waiting for ``os.getppid()`` to change
+    from what it reads then would wait the whole ``wait_s``.
+    """
+    start = time.monotonic()
+    while os.getppid() == parent and time.monotonic() - start < wait_s:
+        time.sleep(0.2)
+    return time.monotonic() - start
+
+
 def main(argv: list[str]) -> int:
     lock, record = argv[:2]
     wait_s = float(argv[2]) if len(argv) > 2 else WAIT_S
@@ -74,9 +89,7 @@ def main(argv: list[str]) -> int:
         os.nice(10)
     except (AttributeError, OSError):
         pass
-    parent, start = os.getppid(), time.monotonic()
-    while os.getppid() == parent and time.monotonic() - start < wait_s:
-        time.sleep(0.2)
+    wait_for_parent(int(argv[3]) if len(argv) > 3 else os.getppid(), wait_s)
     try:
         names = compile_kernels()
         tmp = f"{record}.{os.getpid()}.tmp"
