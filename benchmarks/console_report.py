@@ -5,7 +5,7 @@ simulated pen's pivot frames (a real pen, full-size frames rendered as fast as t
 until its session holds ``--frames`` frames; then it is told to calibrate, as the page's
 button does. Printed: the seconds from the calibration's result (its state turning ``done``)
 to the report being on disk (the console writes it in the background, with the other files),
-side by side with :func:`lightpen.report.write_calibration_report` writing the same report
+side by side with :func:`lightpen.workflows.write_report` writing the same report
 of the same frames alone in this process. Issue 25's target: within 5 s for 300 frames.
 
     .venv/bin/python -P benchmarks/console_report.py [--frames 300]
@@ -23,10 +23,10 @@ import tempfile  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
-from lightpen.report import write_calibration_report  # noqa: E402
 from lightpen.serve import Console, ConsoleOptions  # noqa: E402
 from lightpen.simulate.pen import SimulatedPen  # noqa: E402
 from lightpen.simulate.render import RenderOptions  # noqa: E402
+from lightpen.workflows import write_report  # noqa: E402
 
 
 def _load() -> str:
@@ -94,11 +94,9 @@ def main(argv=None) -> int:
             engine.join(60)
         in_console = written - done
         # The same report, of the same frames, written alone.
-        path, result, target, kept = console.report_args
+        path, cal = console.report_args
         t = time.perf_counter()
-        write_calibration_report(
-            os.path.join(folder, "alone.html"), result, scene.camera, target, kept
-        )
+        write_report(cal, scene.camera, os.path.join(folder, "alone.html"))
         alone = time.perf_counter() - t
         print(
             f"console: report of {frames} frames on disk {in_console:.2f} s after the calibration "
