@@ -56,3 +56,12 @@ def pivot_poses(rng, n, noise_mm=0.25, outlier_fraction=0.0, rho=0.0, kind="slip
         R[bad] = Rotation.random(n_out, random_state=rng).as_matrix()
         t[bad] = t[bad].mean(axis=0) + rng.uniform(-200.0, 200.0, size=(n_out, 3))
     return R, t, bad
+
+
+def write_pose_file(path, R: np.ndarray, t: np.ndarray) -> str:
+    """A tracker pose file (rows x y z qx qy qz qw) of the poses (R (K, 3, 3), t (K, 3) mm)
+    at ``path``; its path as a string."""
+    q = Rotation.from_matrix(R).as_quat()
+    rows = "\n".join(" ".join(f"{x:.10g}" for x in row) for row in np.hstack([t, q]))
+    path.write_text(rows + "\n", encoding="utf-8")
+    return str(path)

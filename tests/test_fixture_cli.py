@@ -7,7 +7,6 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import lightpen.cli as cli
 from lightpen.camera import save_camera
@@ -16,16 +15,15 @@ from lightpen.simulate.fixture import fixture_preset, simulate_light_pen_fixture
 from lightpen.simulate.render import RenderOptions, render_camera, render_frame
 from lightpen.target import save_target
 
+from .pivot_sim import write_pose_file
+
 BAR = "invariant: true\ndistances: [[A1, B1], [A2, B2], [A3, B3], [A4, B4], [A5, B5], [A6, B6]]\n"
 
 
 def _pose_files(tmp_path, sessions) -> list[str]:
     args = []
     for name, (R, t) in sessions.items():
-        q = Rotation.from_matrix(R).as_quat()
-        rows = "\n".join(" ".join(f"{x:.10g}" for x in row) for row in np.hstack([t, q]))
-        (tmp_path / f"{name}.txt").write_text(rows + "\n", encoding="utf-8")
-        args.append(f"{name}={tmp_path / f'{name}.txt'}")
+        args.append(f"{name}={write_pose_file(tmp_path / f'{name}.txt', R, t)}")
     return args
 
 
@@ -137,9 +135,7 @@ def test_pivot_report_shows_the_contact_note(tmp_path):
     from .pivot_sim import pivot_poses
 
     R, t, _ = pivot_poses(np.random.default_rng(4), 120, amplitude_deg=20.0)
-    q = Rotation.from_matrix(R).as_quat()
-    rows = "\n".join(" ".join(f"{x:.10g}" for x in row) for row in np.hstack([t, q]))
-    (tmp_path / "p.txt").write_text(rows + "\n", encoding="utf-8")
+    write_pose_file(tmp_path / "p.txt", R, t)
     out, report = tmp_path / "p.json", tmp_path / "p.html"
     args = ["pivot", str(tmp_path / "p.txt"), "--out", str(out), "--report", str(report)]
     assert cli.main(args) == 0

@@ -8,10 +8,11 @@ import os
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 import lightpen.cli as cli
 from lightpen.simulate.fixture import FIXTURE_PRESETS, fixture_preset, simulate_tracker_fixture
+
+from .pivot_sim import write_pose_file
 
 DATA = os.path.join(os.path.dirname(__file__), "data", "plus-phantom-landmarks")
 
@@ -22,10 +23,7 @@ def _write_sessions(tmp_path, slide, seed=3):
     (tmp_path / "plate.yaml").write_text(FIXTURE_PRESETS["plate"], encoding="utf-8")
     args = []
     for name, (R, t) in sessions.items():
-        q = Rotation.from_matrix(R).as_quat()
-        rows = "\n".join(" ".join(f"{x:.10g}" for x in row) for row in np.hstack([t, q]))
-        (tmp_path / f"{name}.txt").write_text(rows + "\n", encoding="utf-8")
-        args.append(f"{name}={tmp_path / f'{name}.txt'}")
+        args.append(f"{name}={write_pose_file(tmp_path / f'{name}.txt', R, t)}")
     return str(tmp_path / "plate.yaml"), args, truth
 
 
@@ -112,9 +110,7 @@ def test_single_pivot_says_what_its_std_assumes(tmp_path, capsys, amplitude, war
     from .pivot_sim import pivot_poses
 
     R, t, _ = pivot_poses(np.random.default_rng(4), 200, amplitude_deg=amplitude)
-    q = Rotation.from_matrix(R).as_quat()
-    rows = "\n".join(" ".join(f"{x:.10g}" for x in row) for row in np.hstack([t, q]))
-    (tmp_path / "p.txt").write_text(rows + "\n", encoding="utf-8")
+    write_pose_file(tmp_path / "p.txt", R, t)
     out = tmp_path / "p.json"
     assert cli.main(["pivot", str(tmp_path / "p.txt"), "--out", str(out)]) == 0
     contact = json.loads(out.read_text())["contact"]
