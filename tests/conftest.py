@@ -99,27 +99,128 @@ SLOW_TESTS = {
 }
 
 
+# The order tests are dealt out in (``--dist load --maxschedchunk 2``: two at a time to the
+# worker that asks): the modules without a costly test first, in the order collected, so that
+# ``pytest -x`` meets most tests within its first minute; then the modules with one, the
+# costliest first, each with its costly tests first, so that the two workers finish together.
+# A module's tests stay together (its module-scoped fixtures set up once per worker). A cost: CPU
+# seconds from ``benchmarks/suite_cpu.py`` (a fresh clone's fast and slow sets, 2026-12-24; the
+# browser test's wall time, which waits on its frames); a name without its parameters stands
+# for each of its cases. (The first test to detect in a worker also compiles detection's loops,
+# about 30 s: not a test's cost, left out.)
+COSTLY = {
+    "test_jit.py": {
+        "test_a_first_run_compiles_nothing_and_the_next_loads_the_background_compile": 40,
+        "test_one_compiled_version_of_each_loop_serves_a_frame": 30,
+    },
+    "test_serve_browser.py": {"test_console_page_measures_takes_points_and_calibrates": 30},
+    "test_two_step.py": {
+        "test_paper_noise_statistics": 15,
+        "test_std_is_honest_over_seeded_sessions": 12,
+        "test_noise_free_gives_true_tip": 3,
+        "test_one_bad_led_is_named_not_reported_as_too_little_tilt": 3,
+    },
+    "test_budget.py": {
+        "test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error": 12,
+        "test_a_declared_layout_std_lets_the_images_correct_the_layout": 11,
+        "test_the_total_std_covers_a_layout_off_its_file": 10,
+    },
+    "test_verify.py": {
+        "test_spat_is_honest_on_realistic_pens": 9,
+        "test_spat_is_taken_about_the_sessions_estimate_of_the_inputs": 3,
+    },
+    "test_bounds.py": {"test_crlb_matches_ml_scatter": 9},
+    "test_fuzz_runs.py": {
+        "test_pivot_method_reports_an_honest_std": 9,
+        "test_ref8_never_reports_a_confident_z_from_in_plane_rotations": 4,
+    },
+    "test_cli.py": {
+        "test_simulated_images_carry_the_led_diameter_to_calibrate": 8,
+        "test_simulate_images_then_calibrate_the_folder": 8,
+        "test_demo_from_pixels": 6,
+        "test_demo_of_a_perfect_pen": 4,
+        "test_demo_from_points": 3,
+        "test_the_readmes_day_runs_as_written_and_is_the_examples": 3,
+        "test_refine_target_shows_the_sessions_truth_and_its_bound_rule": 3,
+        "test_reproduce_small": 3,
+    },
+    "test_python_api.py": {
+        "test_the_cli_the_api_and_the_console_write_the_same_files": 8,
+        "test_the_readme_blocks_run": 8,
+        "test_the_library_gives_the_command_lines_tip": 3,
+    },
+    "test_ml.py": {"test_noise_errors_match_reported_std_and_bound": 6},
+    "test_detect_images.py": {"test_bad_files_are_rejected_with_reasons": 6},
+    "test_detect_command.py": {
+        "test_without_camera_the_paper_bar_gives_nothing_usable": 5,
+        "test_calibrate_from_images_writes_overlays": 3,
+        "test_frames_with_a_pose_flip_are_marked_in_the_observations": 3,
+    },
+    "test_detect_e2e.py": {"test_paper_experiment_from_pixels_to_tip": 5},
+    "test_measure_run.py": {"test_observations_path_is_honest_over_many_runs": 5},
+    "test_bias.py": {"test_the_bias_at_the_truth_is_the_mean_error_of_noise_pairs": 5},
+    "test_intervals.py": {
+        "test_a_declared_layout_is_profiled_under_its_prior": 5,
+        "test_each_end_is_where_the_held_fit_rises_by_t_squared": 3,
+    },
+    "test_fuzz_outputs.py": {"test_folder_outputs_need_force[demo]": 4},
+    "test_serve.py": {
+        "test_server_pushes_survives_reconnects_and_stops_on_sigterm": 4,
+        "test_serve_simulate_ideal_serves_the_perfect_pen": 4,
+        "test_console_calibrates_a_simulated_pivot_session": 3,
+    },
+    "test_features.py": {"test_weighted_line_circle_sphere_std_match_scatter": 4},
+    "test_camera_calibrate.py": {
+        "test_chessboard_corners_are_found_where_they_project": 4,
+        "test_chessboard_recovers_the_camera": 4,
+        "test_circle_grid_recovers_the_camera": 3,
+    },
+    "test_fuzz_files.py": {"test_simulate_images_onto_a_full_disk_is_one_clean_line": 4},
+}
+
+
+def _stale(kind: str, table: dict, seen: dict) -> None:
+    """A name in ``table`` that no test of its collected module has any more (a test renamed)
+    is an error, so that the table cannot go stale unseen."""
+    for module, names in table.items():
+        missing = set(names) - seen.get(module, set())
+        if module in seen and missing:
+            raise pytest.UsageError(
+                f"tests/conftest.py {kind} names {sorted(missing)} in {module}, "
+                "which has no such test"
+            )
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m deselects by the marks
 def pytest_collection_modifyitems(config, items):
-    """Mark the slow set; a name in SLOW_TESTS that no test of its collected module has any
-    more (a test renamed) is an error, so that the list cannot go stale unseen."""
+    """Mark the slow set (SLOW_TESTS) and put the modules with costly tests last, costliest
+    first (COSTLY); a name in either table that its collected module no longer has is an
+    error."""
     seen: dict = {}
+    cost = {}
     for item in items:
         module = item.path.name
         name = item.originalname if hasattr(item, "originalname") else item.name
         seen.setdefault(module, set()).add(name)
         if module in SLOW_MODULES or name in SLOW_TESTS.get(module, ()):
             item.add_marker(pytest.mark.slow)
-    whole = not config.option.keyword and not any("::" in str(a) for a in config.args)
-    for module, names in SLOW_TESTS.items():
-        # (only where the module was collected whole: a -k or node-id selection sees part)
-        if module in seen and whole:
-            missing = names - seen[module]
-            if missing:
-                raise pytest.UsageError(
-                    f"tests/conftest.py SLOW_TESTS names {sorted(missing)} in {module}, "
-                    "which has no such test"
-                )
+        seen[module].add(item.name)
+        costs = COSTLY.get(module, {})
+        cost[item.nodeid] = costs.get(item.name, costs.get(name, 0))
+    top = {m: max(costs.values()) for m, costs in COSTLY.items()}
+    first = {}
+    for i, item in enumerate(items):
+        first.setdefault(item.path, i)
+
+    def order(item):
+        m = top.get(item.path.name, 0)
+        return (m > 0, -m, first[item.path], -cost[item.nodeid])
+
+    items.sort(key=order)  # (stable: else in the order collected)
+    # (only where a module was collected whole: a -k or node-id selection sees part)
+    if not config.option.keyword and not any("::" in str(a) for a in config.args):
+        _stale("SLOW_TESTS", SLOW_TESTS, seen)
+        _stale("COSTLY", COSTLY, seen)
 
 
 @pytest.fixture(scope="session")
