@@ -14,7 +14,9 @@ configuration's CPU seconds side by side.
 
 Run: ``.venv/bin/python -P benchmarks/suite_cpu.py [--config NAME=ENV ...] [--top 30]
 [-- PYTEST ARGS]``, e.g. ``--config jit=LIGHTPEN_JIT=compile --config plain=LIGHTPEN_JIT=off``
-(a configuration: a name, ``=``, then space-separated ``VAR=value`` settings, or none).
+(a configuration: a name, ``=``, then space-separated ``VAR=value`` settings, or none, and
+``@DIR`` to run in another checkout, e.g. a ``git worktree add --detach DIR main``, with this
+Python and its installed lightpen: the tests and their order of that checkout, this library).
 """
 
 from __future__ import annotations
@@ -56,13 +58,15 @@ def pytest_runtest_protocol(item, nextitem):
             f.write(json.dumps(line) + "\n")
 
 
-def _parse_config(text: str) -> tuple[str, dict[str, str]]:
+def _parse_config(text: str) -> tuple[str, dict[str, str], str | None]:
     name, _, rest = text.partition("=")
-    env = dict(pair.split("=", 1) for pair in rest.split())
-    return name, env
+    words = rest.split()
+    where = [w[1:] for w in words if w.startswith("@")]
+    env = dict(w.split("=", 1) for w in words if not w.startswith("@"))
+    return name, env, where[0] if where else None
 
 
-def _run(name: str, env_changes: dict[str, str], args: list[str]) -> dict:
+def _run(name: str, env_changes: dict[str, str], where: str | None, args: list[str]) -> dict:
     here = os.path.dirname(os.path.abspath(__file__))
     with tempfile.TemporaryDirectory(prefix="suite-cpu-") as tmp:
         out = os.path.join(tmp, "tests")
@@ -75,6 +79,7 @@ def _run(name: str, env_changes: dict[str, str], args: list[str]) -> dict:
         done = subprocess.run(
             [sys.executable, "-m", "pytest", "-p", "suite_cpu", "-p", "no:cacheprovider", *args],
             env=env,
+            cwd=where,
             capture_output=True,
             text=True,
         )
@@ -134,8 +139,8 @@ def main(argv=None) -> int:
     parser.add_argument("--top", type=int, default=30)
     parser.add_argument("pytest_args", nargs="*", help="after --: pytest's arguments")
     ns = parser.parse_args(argv)
-    configs = [_parse_config(c) for c in ns.config] or [("default", {})]
-    runs = [_run(name, env, ns.pytest_args) for name, env in configs]
+    configs = [_parse_config(c) for c in ns.config] or [("default", {}, None)]
+    runs = [_run(name, env, where, ns.pytest_args) for name, env, where in configs]
     _report(runs, ns.top)
     return 0
 
