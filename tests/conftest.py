@@ -49,6 +49,7 @@ SLOW_TESTS = {
         "test_a_declared_layout_std_lets_the_images_correct_the_layout",
         "test_a_measurement_carries_the_declared_layout_uncertainty",
         "test_the_total_std_covers_a_layout_off_its_file",
+        "test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error",
     },
     "test_camera_calibrate.py": {"test_chessboard_corners_are_found_where_they_project"},
     "test_cli.py": {
@@ -99,10 +100,15 @@ SLOW_TESTS = {
 }
 
 
-# The order tests are dealt out in (``--dist load --maxschedchunk 2``: two at a time to the
-# worker that asks): the modules without a costly test first, in the order collected, so that
-# ``pytest -x`` meets most tests within its first minute; then the modules with one, the
-# costliest first, each with its costly tests first, so that the two workers finish together.
+# Module-scoped fixtures that cost several seconds: the tests that use one are dealt out to one
+# worker together (``--dist loadgroup``, the mark ``xdist_group``), so that it is set up once.
+SHARED_FIXTURES = {"test_budget.py": {"layout_sessions"}}  # 40 ml fits, 10 CPU s
+
+# The order tests are dealt out in (``--dist loadgroup --no-loadscope-reorder``: a test, or a
+# group, at a time to a worker with two or fewer left): the modules without a costly test
+# first, in the order collected, so that ``pytest -x`` meets most tests within its first minute;
+# then the modules with one, the costliest first, each with its costly tests first, so that the
+# two workers finish together (of the fast set or of the slow set: each ranked apart).
 # A module's tests stay together (its module-scoped fixtures set up once per worker). A cost: CPU
 # seconds from ``benchmarks/suite_cpu.py`` (a fresh clone's fast and slow sets, 2026-12-24; the
 # browser test's wall time, which waits on its frames); a name without its parameters stands
@@ -207,13 +213,17 @@ def pytest_collection_modifyitems(config, items):
         seen[module].add(item.name)
         costs = COSTLY.get(module, {})
         cost[item.nodeid] = costs.get(item.name, costs.get(name, 0))
-    top = {m: max(costs.values()) for m, costs in COSTLY.items()}
-    first = {}
+        for fixture in sorted(SHARED_FIXTURES.get(module, set()) & set(item.fixturenames)):
+            item.add_marker(pytest.mark.xdist_group(f"{module}::{fixture}"))
+    top: dict = {}  # a module's costliest test, in the fast set and in the slow set
+    first: dict = {}
     for i, item in enumerate(items):
+        where = (item.path, item.get_closest_marker("slow") is not None)
+        top[where] = max(top.get(where, 0), cost[item.nodeid])
         first.setdefault(item.path, i)
 
     def order(item):
-        m = top.get(item.path.name, 0)
+        m = top[item.path, item.get_closest_marker("slow") is not None]
         return (m > 0, -m, first[item.path], -cost[item.nodeid])
 
     items.sort(key=order)  # (stable: else in the order collected)

@@ -21,17 +21,24 @@ from lightpen.simulate.imperfect import perturbed_layout
 from lightpen.simulate.scene import PoseSpec, preset, simulate_session
 
 
-@pytest.fixture(scope="module")
-def layout_sessions():
+def _layout_sessions(n: int):
+    """The first ``n`` sessions of a pen whose LEDs are 0.02 mm off its file (declared), each
+    with its ml fit."""
     spec0 = preset("paper-experiment", rng=0)
     target = dataclasses.replace(spec0.target, led_std=0.02)
     out = []
-    for seed in range(40):
+    for seed in range(n):
         real = perturbed_layout(spec0.target.leds, 0.02, rng=100 + seed)
         spec = dataclasses.replace(spec0, target=target, true_leds=real)
         s = simulate_session(spec, seed)
         out.append((s, calibrate_ml(spec.camera, spec.target, s.frames)))
     return out
+
+
+@pytest.fixture(scope="module")
+def layout_sessions():
+    # (40 fits: the slow set's, on one worker: tests/conftest.py SHARED_FIXTURES)
+    return _layout_sessions(40)
 
 
 def test_the_total_std_covers_a_layout_off_its_file(layout_sessions):
@@ -74,14 +81,15 @@ def test_the_image_noise_is_fitted_apart_from_this_sessions_layout_error(layout_
     assert np.std(fitted) < 0.10
 
 
-def test_the_bound_is_at_the_image_noise_not_the_inputs_share(layout_sessions):
+def test_the_bound_is_at_the_image_noise_not_the_inputs_share():
     # The report sets each method's std beside the bound: the bound is the known layout's at
     # the images' own noise. The image-noise part of a fit that also fits the layout is at
     # least that (the layout's unknowns cost information: 3-23 % more on these sessions), and
     # its fitted noise is the images' (the file's layout held, the residuals hold the layout's
     # errors too: 1.8-2.5x the 0.05 px).
-    true_px = layout_sessions[0][0].spec.pixel_noise
-    for _, r in layout_sessions[:5]:
+    five = _layout_sessions(5)
+    true_px = five[0][0].spec.pixel_noise
+    for _, r in five:
         ratio = r.tip_std / r.details.crlb_tip_std
         assert np.all(ratio >= 1.0 - 1e-6) and np.all(ratio < 1.3)
         assert abs(r.details.sigma_px / true_px - 1.0) < 0.2
