@@ -100,9 +100,13 @@ SLOW_TESTS = {
 }
 
 
-# Module-scoped fixtures that cost several seconds: the tests that use one are dealt out to one
-# worker together (``--dist loadgroup``, the mark ``xdist_group``), so that it is set up once.
-SHARED_FIXTURES = {"test_budget.py": {"layout_sessions"}}  # 40 ml fits, 10 CPU s
+# Fixtures that cost several seconds, by module ("*": session-scoped, any module): the tests
+# that use one (directly or through another fixture) are dealt out to one worker together
+# (``--dist loadgroup``, the mark ``xdist_group``), so that it is set up once, not once a worker.
+SHARED_FIXTURES = {
+    "test_budget.py": {"layout_sessions"},  # 40 ml fits: 10 CPU s
+    "*": {"rendered_session"},  # 22 frames of 5 Mpx rendered and written
+}
 
 # The order tests are dealt out in (``--dist loadgroup --no-loadscope-reorder``: a test, or a
 # group, at a time to a worker with two or fewer left): the modules without a costly test
@@ -215,6 +219,8 @@ def pytest_collection_modifyitems(config, items):
         cost[item.nodeid] = costs.get(item.name, costs.get(name, 0))
         for fixture in sorted(SHARED_FIXTURES.get(module, set()) & set(item.fixturenames)):
             item.add_marker(pytest.mark.xdist_group(f"{module}::{fixture}"))
+        for fixture in sorted(SHARED_FIXTURES["*"] & set(item.fixturenames)):
+            item.add_marker(pytest.mark.xdist_group(fixture))
     top: dict = {}  # a module's costliest test, in the fast set and in the slow set
     first: dict = {}
     for i, item in enumerate(items):
