@@ -112,7 +112,8 @@ SHARED_FIXTURES = {
 # group, at a time to a worker with two or fewer left): the modules without a costly test
 # first, in the order collected, so that ``pytest -x`` meets most tests within its first minute;
 # then the modules with one, the costliest first, each with its costly tests first, so that the
-# two workers finish together (of the fast set or of the slow set: each ranked apart).
+# two workers finish together (of the fast set or of the slow set: each ranked apart; the slow
+# set, which no one runs for its first failure, with its costly modules first).
 # A module's tests stay together (its module-scoped fixtures set up once per worker). A cost: CPU
 # seconds from ``benchmarks/suite_cpu.py`` (a fresh clone's fast and slow sets, 2026-12-24; the
 # browser test's wall time, which waits on its frames); a name without its parameters stands
@@ -229,8 +230,9 @@ def pytest_collection_modifyitems(config, items):
         first.setdefault(item.path, i)
 
     def order(item):
-        m = top[item.path, item.get_closest_marker("slow") is not None]
-        return (m > 0, -m, first[item.path], -cost[item.nodeid])
+        slow = item.get_closest_marker("slow") is not None
+        m = top[item.path, slow]
+        return (slow, (m == 0) if slow else (m > 0), -m, first[item.path], -cost[item.nodeid])
 
     items.sort(key=order)  # (stable: else in the order collected)
     # (only where a module was collected whole: a -k or node-id selection sees part)
