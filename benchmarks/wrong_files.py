@@ -12,7 +12,8 @@ Two tables, measured in one run:
    **wrong** (neither: a tip far off with a small std, the bug).
 2. **Clean sessions** (the paper's simulation, its experiment, the cross on a wide-angle lens,
    and a realistic pen with ``led_std`` declared): the share refused per method (goal <= 1 %)
-   and the RMS of error / total std (1 if honest).
+   the sessions that exit 0 with the truth more than 3 total std off on an axis (Gaussian
+   chance: 0.27 % an axis), and the RMS of error / total std (1 if honest).
 
 Usage::
 
@@ -127,11 +128,11 @@ def wrong_table(runs: int, seed: int, methods=METHODS) -> dict:
 def clean_table(n: int, seed: int, methods=METHODS) -> dict:
     out: dict = {}
     for setup in ws.CLEAN:
-        for child in np.random.SeedSequence([seed, 7, len(setup)]).spawn(n):
+        for i, child in enumerate(np.random.SeedSequence([seed, 7, len(setup)]).spawn(n)):
             rng = np.random.default_rng(child)
             camera, target, frames, tip = ws.clean(rng, setup)
             for m in methods:
-                rec = out.setdefault((setup, m), {"refused": 0, "z": [], "why": []})
+                rec = out.setdefault((setup, m), {"refused": 0, "z": [], "why": [], "far": []})
                 try:
                     r = run_method(m, camera, target, frames)
                 except LightpenError as exc:
@@ -140,7 +141,10 @@ def clean_table(n: int, seed: int, methods=METHODS) -> dict:
                     continue
                 std = total_std(r)
                 ok = np.isfinite(std) & r.observable
-                rec["z"].append(np.where(ok, (r.tip - tip) / np.where(ok, std, 1.0), np.nan))
+                z = np.where(ok, (r.tip - tip) / np.where(ok, std, 1.0), np.nan)
+                rec["z"].append(z)
+                if np.nanmax(np.abs(z), initial=0.0) > 3.0:  # exit 0, the truth > 3 std off
+                    rec["far"].append((i, z))
     return out
 
 
@@ -203,19 +207,26 @@ def main(argv=None) -> int:
         return 0
     clean = clean_table(a.clean, a.seed, a.methods)
     print(f"\n## clean sessions: {a.clean} of each setup ({n_all} sessions), every method")
-    print(f"{'setup':<18}{'method':<10}{'refused':>9}   RMS error / total std x, y, z")
+    print(f"{'setup':<18}{'method':<10}{'refused':>9}{'> 3 std':>9}   "
+          "RMS error / total std x, y, z")  # fmt: skip
     refused = {m: 0 for m in a.methods}
+    far = {m: 0 for m in a.methods}
     for (setup, m), rec in clean.items():
         refused[m] += rec["refused"]
+        far[m] += len(rec["far"])
         z = np.array(rec["z"]).reshape(-1, 3)
         rms = [np.sqrt(np.nanmean(z[:, k] ** 2)) if np.isfinite(z[:, k]).any() else np.nan
                for k in range(3)]  # fmt: skip
-        print(f"{setup:<18}{m:<10}{rec['refused']:>9}   " + ", ".join(f"{x:.2f}" for x in rms))
+        print(f"{setup:<18}{m:<10}{rec['refused']:>9}{len(rec['far']):>9}   "
+              + ", ".join(f"{x:.2f}" for x in rms))  # fmt: skip
         for why in rec["why"][:2]:
             print(f"{'':<28}refused: {why}")
+        for i, z in rec["far"][:4]:
+            print(f"{'':<28}session {i}: error / total std " + ", ".join(f"{x:+.1f}" for x in z))
     for m in a.methods:
         print(f"{m:<10} refused {refused[m]} of {n_all} clean sessions "
-              f"({100 * refused[m] / n_all:.1f} %, goal <= 1 %)")  # fmt: skip
+              f"({100 * refused[m] / n_all:.1f} %, goal <= 1 %); exit 0 with the truth > 3 total "
+              f"std off on an axis: {far[m]} (Gaussian chance 0.8 % of sessions)")  # fmt: skip
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 
