@@ -209,3 +209,21 @@ def test_refine_target_judges_the_slips_of_every_round_together():
     with pytest.raises(ModelError, match=r"do not fit the pivot of the others") as exc:
         calibrate_target(camera, target, [frames])
     assert "g1-00, g1-01, g1-02" in exc.value.message
+
+
+def test_a_realistic_pen_whose_intrinsics_are_drawn_far_is_not_confidently_wrong():
+    # The same clean session through plain ml: its camera's fx is 3.4 of its declared std
+    # (0.03 %) off the file and fy 1.2 the other way, an aspect the images see. Propagated
+    # linearly with the file's intrinsics held, the tip was 4.5, 3.9 and 2.4 total std off (x
+    # 0.38 mm off at a std of 0.085 mm), exit 0. The intrinsics are fitted with the images
+    # under their declared std: the truth is within 3 total std, and the budget says so.
+    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
+    camera, target, frames, tip = ws.clean(np.random.default_rng(child), "realistic")
+    r = calibrate_ml(camera, target, frames)
+    std = r.details["tip_std_total"]
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * std), (r.tip - tip) / std
+    assert abs(r.tip[0] - tip[0]) < 0.1  # mm: the bias is gone, not only the std widened
+    (item,) = [b for b in r.details["budget"] if b["source"] == "camera intrinsics"]
+    assert "fitted with the images" in item["input_std"]
+    # the fitted noise is the images' 0.05 px (sampling error 0.002 px), not 0.069 px
+    assert abs(r.details["sigma_px"] - 0.05) < 0.005

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from lightpen.calibrate.ml import MLOptions, calibrate_ml
+from lightpen.calibrate.ml.estimator import fit_ml, result_of_fit
 from lightpen.camera import Camera
 from lightpen.errors import ModelError
 from lightpen.geometry import rot_y, rot_z
@@ -110,9 +111,18 @@ def test_intrinsics_sensitivity_matches_a_recalibration():
     std = np.zeros(9)
     std[0] = dfx
     declared = dataclasses.replace(spec.camera, intrinsics_std=std)
-    r = calibrate_ml(declared, spec.target, s.frames, plain)
+    # the linear propagation of the declared std (the intrinsics held at the file's)
+    fit = fit_ml(declared, spec.target, s.frames, plain)
+    r = result_of_fit(declared, spec.target, fit, plain, intrinsics=False)
     item = next(b for b in r.details["budget"] if b["source"] == "camera intrinsics")
     np.testing.assert_allclose(np.abs(moved), item["tip_std"], rtol=0.08)
+    # calibrate_ml fits fx with the images: the same sensitivity times fx's posterior std
+    # (0.63 px of the 1.05 declared on this session)
+    r = calibrate_ml(declared, spec.target, s.frames, plain)
+    item = next(b for b in r.details["budget"] if b["source"] == "camera intrinsics")
+    post = float(item["input_std"].rsplit("fx ", 1)[1].split(" px")[0])
+    assert 0.3 * dfx < post < 0.9 * dfx
+    np.testing.assert_allclose(np.abs(moved) * post / dfx, item["tip_std"], rtol=0.1)
 
 
 def test_pivot_play_enters_the_budget():

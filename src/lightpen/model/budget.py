@@ -13,6 +13,8 @@ shared unknowns by the same Schur complement as the fit. Sources:
   ``--refine-target``'s layout is free and not a source.
 - **camera intrinsics** (the camera file's ``intrinsics_std``): fx, fy, cx, cy and the distortion
   coefficients as independent inputs (their correlations are not in the file, and are ignored).
+  ``calibrate``'s ml fits them with the images under that std
+  (:mod:`lightpen.calibrate.ml.intrinsics_prior`), and propagates their posterior covariance.
 - **pivot play**: the tip's seat in the cone moves between frames by ``pivot_play_mm`` (std per
   axis, independent from frame to frame).
 
@@ -263,6 +265,7 @@ def tip_budget(
     leds: np.ndarray | None = None,
     led_jacobian: np.ndarray | None = None,
     prior_information: np.ndarray | None = None,
+    intrinsics: tuple | None = None,
 ) -> Budget:
     """The tip's uncertainty budget at a finished fit.
 
@@ -299,6 +302,10 @@ def tip_budget(
     prior_information : ndarray of shape (n, n), optional
         Information on the shared unknowns besides the images' (the layout's prior when it is
         fitted under the target file's std), in the units of ``J^T J``.
+    intrinsics : tuple (index, cov, words), optional
+        The intrinsics fitted with the images (:mod:`lightpen.calibrate.ml.intrinsics_prior`):
+        their indices into :data:`INTRINSIC_NAMES`, posterior covariance and the budget
+        line's words; propagated in place of the camera's ``intrinsics_std``.
 
     Returns
     -------
@@ -330,7 +337,18 @@ def tip_budget(
         items.append(BudgetItem("LED layout", words, Gs @ Gs.T, e, True, Gs))
         systematic.append(J_b[..., fin & (s > 0)])
     std_i = camera.intrinsics_std
-    if std_i is not None and np.any(std_i > 0):
+    if intrinsics is not None:  # fitted with the images: their posterior covariance
+        index, cov_i, words = intrinsics
+        n = int(np.max(index)) + 1
+        ev, V = np.linalg.eigh(0.5 * (cov_i + cov_i.T))
+        L = V * np.sqrt(np.clip(ev, 0.0, None))  # cov_i = L L^T: unit-variance components
+        J_b = _intrinsics_jacobian(camera, camera_points, n)[..., index] @ L
+        g = _reduced_gradient(lin, w, J_b, blk, Ainv).sum(axis=0)
+        G = -(P_T @ g)[tip_cols]
+        e = _expected_ssr(lin, w, J_b, blk, Ainv, P_T, np.ones(len(index)))
+        items.append(BudgetItem("camera intrinsics", words, G @ G.T, e, True, G))
+        systematic.append(J_b)
+    elif std_i is not None and np.any(std_i > 0):
         n = min(std_i.size, 4 + max(camera.dist_coeffs.size, 0), len(INTRINSIC_NAMES))
         J_b = _intrinsics_jacobian(camera, camera_points, n)
         g = _reduced_gradient(lin, w, J_b, blk, Ainv).sum(axis=0)

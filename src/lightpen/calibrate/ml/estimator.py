@@ -32,6 +32,7 @@ from .initial_poses import (
     refuse_too_few,
 )
 from .intervals import with_tip_interval
+from .intrinsics_prior import fit_intrinsics
 from .layout_prior import LayoutPriorFit, declares_layout, fit_layout_prior
 from .options import MLOptions
 from .reject import _readmit, _reject
@@ -86,7 +87,7 @@ def calibrate_ml(
     """
     opt = options or MLOptions()
     fit = fit_ml(camera, target, frames, opt)
-    return result_of_fit(camera, target, fit, opt)
+    return result_of_fit(camera, target, fit, opt, intrinsics=True)
 
 
 @dataclass
@@ -107,6 +108,7 @@ class MLFit:
     weights: np.ndarray | None = None
     adequacy: Adequacy | None = None
     evidence: Evidence | None = None
+    free: tuple | None = None  # every frame's free pose (R, t), for the F test
 
 
 def fit_ml(
@@ -292,11 +294,27 @@ class _JointFit:
     def _fit(self, sigma: float, dof: int, weights=None) -> MLFit:
         return MLFit(
             self.st, sigma, dof, self.warnings, self.rejected, self.points, self.frame_rms,
-            weights, evidence=self.evidence,
+            weights, evidence=self.evidence, free=self.free,
         )  # fmt: skip
 
 
-def _budget(camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions, prior=None):
+def _with_intrinsics(camera, target, fit: MLFit, opt: MLOptions):
+    """The fit at the camera's intrinsics fitted under their declared std
+    (:mod:`.intrinsics_prior`): the camera there, the refitted fit, and the budget's
+    ``intrinsics`` entry; unchanged where the camera file declares no ``intrinsics_std``."""
+    ifit, st = fit_intrinsics(camera, fit.st, fit.sigma, opt, target.led_std)
+    if ifit is None:
+        return camera, fit, None
+    cam = ifit.camera
+    sigma, dof = _sigma_hat(cam, st)
+    new = dataclasses.replace(fit, st=st, sigma=sigma, dof=dof)
+    new.adequacy = _adequacy(cam, st, sigma, dof, fit.free)
+    return cam, new, (ifit.index, ifit.cov, ifit.words())
+
+
+def _budget(
+    camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions, prior=None, intrinsics=None
+):
     """The tip's uncertainty budget at the fit (:mod:`lightpen.model.budget`).
 
     With the layout fitted under its prior (``prior``, a :class:`LayoutPriorFit`), the layout's
@@ -311,28 +329,38 @@ def _budget(camera, target, st: _State, tip_cov: np.ndarray, opt: MLOptions, pri
         return tip_budget(
             camera, lin, w, st.T, slice(0, 3), tip_cov, P,
             led_std=target.led_std, pivot_jacobian=lin.J_pq[..., 3:],
-            pivot_play_mm=opt.pivot_play_mm, leds=st.leds,
+            pivot_play_mm=opt.pivot_play_mm, leds=st.leds, intrinsics=intrinsics,
         )  # fmt: skip
     lin = prior.lin
     b = tip_budget(
         camera, lin, prior.weights, prior.T, slice(0, 3), tip_cov, P, layout_is_input=False,
         pivot_jacobian=lin.J_pq[..., 3:6], pivot_play_mm=opt.pivot_play_mm,
-        prior_information=prior.prior_information,
+        prior_information=prior.prior_information, intrinsics=intrinsics,
     )  # fmt: skip
     return with_fitted_layout(b, target.led_std, prior.cov_layout[:3, :3])
 
 
 def result_of_fit(
-    camera, target, fit: MLFit, opt: MLOptions, layout_prior: bool = True
-) -> CalibrationResult:
+    camera, target, fit: MLFit, opt: MLOptions, layout_prior: bool = True,
+    intrinsics: bool = False,
+) -> CalibrationResult:  # fmt: skip
     """The calibration result of a finished fit.
 
-    With ``layout_prior`` and a target file that declares ``led_std``, the layout's shape is
-    fitted with the images under that std first (:mod:`.layout_prior`): the tip is that fit's,
-    and the layout's share of its uncertainty is that fit's too, not a linear propagation.
+    With ``intrinsics`` and a camera file that declares ``intrinsics_std``, the intrinsics are
+    fitted with the images under that std first (:mod:`.intrinsics_prior`), and their share of
+    the tip's uncertainty is their posterior's. With ``layout_prior`` and a target file that
+    declares ``led_std``, the layout's shape is fitted with the images under that std
+    (:mod:`.layout_prior`): the tip is that fit's, and the layout's share of its uncertainty is
+    that fit's too, not a linear propagation.
     """
+    misfit, adequacy_warnings = check_adequacy(fit, opt.max_noise_px)  # at the files' values
+    fitted_intrinsics = None
+    if intrinsics:
+        camera, fit, fitted_intrinsics = _with_intrinsics(camera, target, fit, opt)
+        if fitted_intrinsics is not None:
+            misfit, more = check_adequacy(dataclasses.replace(fit, evidence=None), opt.max_noise_px)
+            adequacy_warnings = more
     st, sigma, dof, rejected, points = fit.st, fit.sigma, fit.dof, fit.rejected, fit.points
-    misfit, adequacy_warnings = check_adequacy(fit, opt.max_noise_px)
     prior: LayoutPriorFit | None = None
     if layout_prior and declares_layout(target.led_std):
         prior = fit_layout_prior(camera, st, target.led_std, sigma, dof, opt, fit.weights)
@@ -364,7 +392,10 @@ def result_of_fit(
         warnings.append(f"{n_rej} of {n_rej + idx.size} frames were rejected")
     M = int(ok.sum())
     K = idx.size
-    budget = _budget(camera, target, st, np.where(np.isfinite(tip_cov), tip_cov, 0.0), opt, prior)
+    budget = _budget(
+        camera, target, st, np.where(np.isfinite(tip_cov), tip_cov, 0.0), opt, prior,
+        fitted_intrinsics,
+    )  # fmt: skip
     budget, f_noise, budget_warning = net_of_inputs(budget, sigma**2 * max(dof, 1), dof)
     if budget_warning:
         warnings.append(budget_warning)
