@@ -221,7 +221,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{x:.2f}" for x in rms))  # fmt: skip
         for why in rec["why"][:2]:
             print(f"{'':<28}refused: {why}")
-        for i, z in rec["far"][:4]:
+        for i, z in rec["far"][:8]:
             print(f"{'':<28}session {i}: error / total std " + ", ".join(f"{x:+.1f}" for x in z))
     for m in a.methods:
         print(f"{m:<10} refused {refused[m]} of {n_all} clean sessions "
