@@ -5,13 +5,14 @@ Two tables, measured in one run:
 1. **Wrong files** (issue 23's classes, tests/wrong_sessions.py): LED heights off (+-0.5..2 mm,
    alternating), one LED off (0.5..2 mm in the plane), the distortion's sign flipped (a
    wide-angle lens), the focal length off (2..5 %), the probe knocked between group 1 and group
-   2 (0.5..2 mm), a measuring run given to calibrate; several setups and seeds each. Per class
+   2 (0.5..2 mm), a measuring run given to calibrate, fx and fy off in opposite ways (the
+   pixels' aspect, 0.05..0.2 % each); several setups and seeds each. Per class
    and method (ml, ml --refine-target, pivot, two-step, ref8): how many runs were refused naming
    the right cause, refused naming another, honest (the truth within 3 reported total std on
    every axis it reports; a knocked probe's truth is its tip before the knock or after it) and
    **wrong** (neither: a tip far off with a small std, the bug).
 2. **Clean sessions** (the paper's simulation, its experiment, the cross on a wide-angle lens,
-   and a realistic pen with ``led_std`` declared): the share refused per method (goal <= 1 %)
+   and a realistic pen with ``led_std`` declared): the share refused per method (goal <= 1 %),
    the sessions that exit 0 with the truth more than 3 total std off on an axis (Gaussian
    chance: 0.27 % an axis), and the RMS of error / total std (1 if honest).
 
@@ -82,6 +83,12 @@ def _classes(rng):
             lambda r: ws.knocked(r, ("paper-experiment", "cross")[r.integers(2)], u(0.5, 2)),
         ),  # fmt: skip
         ("measuring run", lambda r: ws.measuring_run(r, u(1500, 2200))),
+        (
+            "pixel aspect",
+            lambda r: ws.wrong_aspect(
+                r, ("cross", "paper-experiment")[r.integers(2)], u(0.0005, 0.002)
+            ),
+        ),  # fmt: skip
     ]
 
 

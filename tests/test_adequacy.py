@@ -198,27 +198,55 @@ def test_refine_target_recovers_heights_off_by_millimetres(height_mm):
     assert np.all(np.abs(r.tip - w.tip) < 3 * r.details["tip_std_total"])
 
 
-def test_refine_target_judges_the_slips_of_every_round_together():
-    # A realistic pen's clean session (benchmarks/wrong_files.py's 42nd): the layout's judgement
-    # rejected frames of group 1 a few at a time, the second round's were never refitted (a
-    # traceback: arrays of 17 and 18 frames), and with them refitted the tip was 6.5 of its
-    # std off. Rejections over every round are judged together: a run of 3 of group 1's frames
-    # is a misfit, refused with the frames named, not slips.
+def _session_41():
+    # benchmarks/wrong_files.py's clean table, the realistic pen's 42nd session: the camera's fx
+    # is 3.4 of its declared std (0.03 %) off the file and fy 1.2 std the other way
     child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
-    camera, target, frames, tip = ws.clean(np.random.default_rng(child), "realistic")
-    with pytest.raises(ModelError, match=r"do not fit the pivot of the others") as exc:
-        calibrate_target(camera, target, [frames])
-    assert "g1-00, g1-01, g1-02" in exc.value.message
+    return ws.clean(np.random.default_rng(child), "realistic")
+
+
+def test_refine_target_fits_the_declared_intrinsics_and_is_honest():
+    # --refine-target on that session rejected frames of group 1 a few at a time (a traceback
+    # once, then refused as "g1-00, g1-01, g1-02 ... do not fit the pivot of the others"): the
+    # layout cannot absorb an aspect the camera file gets wrong. With the intrinsics fitted
+    # under their declared std at the refined layout, every frame fits and the tip is honest.
+    camera, target, frames, tip = _session_41()
+    r = calibrate_target(camera, target, [frames]).results[0]
+    assert len(r.frames_used) == len(frames)
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * r.details["tip_std_total"])
+    (item,) = [b for b in r.details["budget"] if b["source"] == "camera intrinsics"]
+    assert "fitted with the images" in item["input_std"]
+
+
+def test_an_aspect_the_camera_file_does_not_declare_is_blamed_on_it():
+    # The same session with the camera file declaring nothing: ml was 17 std off on x, exit 0
+    # (and the refined layout refused the frames, not the camera). fx against fy is a misfit no
+    # pose mimics: refused, naming the camera file's aspect.
+    camera, target, frames, _ = _session_41()
+    bare = dataclasses.replace(camera, intrinsics_std=None)
+    for run in (lambda: calibrate_ml(bare, target, frames),
+                lambda: calibrate_target(bare, target, [frames])):  # fmt: skip
+        with pytest.raises(ModelError, match=r"fx and fy .* off in opposite ways.*camera"):
+            run()
+
+
+@pytest.mark.parametrize("setup", ["cross", "paper-experiment"])
+def test_a_wrong_pixel_aspect_is_blamed_on_the_camera_file_by_every_method(setup):
+    # fx 0.1 % over the camera's, fy 0.1 % under: ml was confidently wrong on the cross (and
+    # every method blamed the pivot or the tilt on the experiment)
+    w = ws.wrong_aspect(np.random.default_rng(3), setup, 0.001)
+    for m, exc in _refusals(w).items():
+        assert exc is not None, m
+        assert "fx and fy" in exc.message and "camera" in exc.message, (m, exc.message)
 
 
 def test_a_realistic_pen_whose_intrinsics_are_drawn_far_is_not_confidently_wrong():
-    # The same clean session through plain ml: its camera's fx is 3.4 of its declared std
-    # (0.03 %) off the file and fy 1.2 the other way, an aspect the images see. Propagated
+    # The same clean session through plain ml: fx 3.4 std off and fy 1.2 std the other way,
+    # an aspect the images see. Propagated
     # linearly with the file's intrinsics held, the tip was 4.5, 3.9 and 2.4 total std off (x
     # 0.38 mm off at a std of 0.085 mm), exit 0. The intrinsics are fitted with the images
     # under their declared std: the truth is within 3 total std, and the budget says so.
-    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
-    camera, target, frames, tip = ws.clean(np.random.default_rng(child), "realistic")
+    camera, target, frames, tip = _session_41()
     r = calibrate_ml(camera, target, frames)
     std = r.details["tip_std_total"]
     assert np.all(np.abs(r.tip - tip) <= 3.0 * std), (r.tip - tip) / std

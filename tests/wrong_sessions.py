@@ -144,6 +144,22 @@ def wrong_focal(rng, setup="cross", rel=0.05, declared=None) -> Wrong:
     return Wrong(file_cam, spec.target, s.frames, s.truth.tip, "camera", f"focal {rel:+.0%}")
 
 
+def wrong_aspect(rng, setup="paper-experiment", rel=0.001, declared=None) -> Wrong:
+    """The camera file's fx and fy off by ``rel`` in opposite ways (fx the file's times
+    1 + rel, fy times 1 - rel: the pixels' aspect); ``declared``: the relative std of fx and fy
+    the file declares, None for none."""
+    spec = _base(setup, rng)
+    real = spec.camera
+    K = real.camera_matrix.copy()
+    K[0, 0] *= 1 + rel
+    K[1, 1] *= 1 - rel
+    std = None if declared is None else np.array([K[0, 0], K[1, 1], 0.0, 0.0]) * declared
+    file_cam = Camera(K, real.dist_coeffs, real.width, real.height, intrinsics_std=std)
+    spec = dataclasses.replace(spec, camera=file_cam, true_camera=real)
+    s = simulate_session(spec, rng)
+    return Wrong(file_cam, spec.target, s.frames, s.truth.tip, "camera", f"aspect {rel:+.2%}")
+
+
 def knocked(rng, setup="paper-experiment", shift_mm=1.0, direction=None) -> Wrong:
     """The probe knocked by ``shift_mm`` between group 1 and group 2 (the tip moved on the
     target, along ``direction`` or a random one; the cone stays where it was). The truth is
@@ -183,6 +199,7 @@ BUILDERS = {
     "one LED": wrong_led,
     "distortion sign": wrong_distortion_sign,
     "focal length": wrong_focal,
+    "pixel aspect": wrong_aspect,
     "knocked probe": knocked,
     "measuring run": measuring_run,
 }

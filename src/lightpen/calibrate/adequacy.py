@@ -71,7 +71,7 @@ TILT_RHO = 0.6
 """Rank correlation of the frames' excess with their viewing angle that blames the layout."""
 
 SUSPECT_SHARE = 0.1
-CAMERA_CAUSES = ("distortion", "focal")  # the suspects of the camera file
+CAMERA_CAUSES = ("distortion", "focal", "aspect")  # the suspects of the camera file
 """A file suspect must explain at least this share of the free poses' residuals."""
 
 
@@ -242,6 +242,13 @@ def _suspect_message(ev: Evidence, s: Suspect) -> str:
             f"{head} are those of a focal length {100 * s.size:+.2g} % off): "
             f"{ev.camera_name}'s camera_matrix does not describe this camera (another lens, "
             "zoom or resolution?); recalibrate the camera"
+        )
+    if s.cause == "aspect":
+        return (
+            f"{head} are those of fx and fy {100 * s.size:.2g} % off in opposite ways, the "
+            f"pixels' aspect): {ev.camera_name}'s camera_matrix does not describe this camera "
+            "to the accuracy it declares (intrinsics_std); recalibrate the camera, or declare "
+            "its calibration's std"
         )
     if s.cause == "led":
         return (
@@ -431,7 +438,7 @@ def diagnose(ev: Evidence, max_noise_px: float = MAX_NOISE_PX) -> np.ndarray:
     if ev.suspects:
         first = ev.suspects[0]
         text = _suspect_message(ev, first)
-        camera = {"distortion", "focal"}
+        camera = set(CAMERA_CAUSES)
         other = [s for s in ev.suspects[1:] if (s.cause in camera) != (first.cause in camera)]
         if other and other[0].share >= 0.8 * first.share:
             text += "; or " + _suspect_message(ev, other[0]).split("): ", 1)[1]

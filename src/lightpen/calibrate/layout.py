@@ -63,6 +63,7 @@ from .ml import MLFit, MLOptions, fit_ml
 from .ml.adequacy import session_evidence
 from .ml.estimator import result_of_fit
 from .ml.initial_poses import refuse_too_few
+from .ml.intrinsics_prior import declared_intrinsics, fit_intrinsics
 from .ml.layout_prior import declares_layout, shape_information, sigma_with_prior, with_prior
 from .ml.solver import GAUGE_DEG, solve_damped
 from .result import CalibrationResult
@@ -373,6 +374,7 @@ def calibrate_target(
         )
     run = TargetFit(camera, target, sessions, opt)
     run.fit_layout()
+    run.fit_intrinsics()
     while run.judge():  # slipped frames rejected: the layout again without them, judged again
         run.fit_layout()
     return run.calibration()
@@ -416,6 +418,7 @@ class TargetFit:
         self.first_evidence: list = [None] * S
         self.slipped: list[list[str]] = [[] for _ in range(S)]
         self.iterations, self.converged = 0, True
+        self.intrinsics: tuple | None = None  # (index, cov, words) once fitted
         file_std = target.led_std
         self.L_file = (
             shape_information(self.nominal, file_std)
@@ -557,6 +560,26 @@ class TargetFit:
         for r, Rk in zip(self.rows, R):
             self.R[r] = Rk
 
+    def fit_intrinsics(self) -> None:
+        """A single session's camera intrinsics, where the camera file declares their std,
+        fitted with the images at the refined layout (its shape a nuisance:
+        :mod:`lightpen.calibrate.ml.intrinsics_prior`), and the layout fitted again with them."""
+        if self.lay.n_sessions != 1 or declared_intrinsics(self.camera).size == 0:
+            return
+        st = self.session_state(0)
+        for j, (_, k) in enumerate(self.rows):
+            st.mask[k] = self.mask[j]
+        N = self.target.n_leds
+        std = self.target.led_std
+        led_std = std if declares_layout(std) else np.full((N, 3), np.inf)
+        sigma = self.sigma_of(self.x, self.w, self.cost)
+        ifit, _ = fit_intrinsics(self.camera, st, sigma, self.opt.ml, led_std)
+        if ifit is None:
+            return
+        self.camera = ifit.camera
+        self.intrinsics = (ifit.index, ifit.cov, ifit.words())
+        self.fit_layout()
+
     def session_state(self, s: int):
         """Session s's fit state at the refined layout (its active frames' rotations)."""
         tips, pivots, leds = self.lay.unpack(self.x)
@@ -694,7 +717,7 @@ class TargetFit:
         budget = tip_budget(
             camera, lin, w, T, sl, np.where(np.isfinite(tip_cov), tip_cov, 0.0), P,
             layout_is_input=False, pivot_jacobian=J_play, pivot_play_mm=opt.ml.pivot_play_mm,
-            prior_information=H,
+            prior_information=H, intrinsics=self.intrinsics,
         )  # fmt: skip
         file_std = self.target.led_std
         if H is not None and file_std is not None:  # the file's share: the prior's part

@@ -60,6 +60,11 @@ FLOOR_LAYOUT_MM = 0.3
 # suspects are tested against the residuals such errors leave, declared or not.
 LAYOUT_TOLERANCE_MM = 0.02
 FLOOR_FOCAL = 0.005
+# fx and fy off in opposite ways (the pixels' aspect), relative, each: the images see it where
+# they cannot see a common focal length (a pose's distance mimics that); a real calibration's
+# error is 0.03 % each. A realistic pen's camera 0.1 % off in fx, 0.035 % the other way in fy,
+# undeclared, gave a tip 17 std off, exit 0 (tests/test_adequacy.py).
+FLOOR_ASPECT = 2e-4
 FLOOR_DISTORTION_PX = 1.0
 _HUBER = 1.345  # a part's fit is robust whatever the loss asked for
 _SPLIT_ITERATIONS = 30  # a part's pivot fit, from the whole session's: near enough to judge it
@@ -184,6 +189,7 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
 
     f = 0.5 * (Km[0, 0] + Km[1, 1])
     focal = dproj(scaled([Km[0, 0], Km[1, 1], 0, 0]), 1e-6)[..., None]
+    aspect = dproj(scaled([Km[0, 0], -Km[1, 1], 0, 0]), 1e-6)[..., None]
     k12 = np.stack([dproj(coefficient(0), 1e-4), dproj(coefficient(1), 1e-4)], axis=-1)
     rc2 = ((0.5 * camera.width / Km[0, 0]) ** 2) + ((0.5 * camera.height / Km[1, 1]) ** 2)
     out = {
@@ -192,6 +198,7 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
             FLOOR_DISTORTION_PX,
         ),
         "focal": (focal, lambda th: float(abs(th[0])), 0, FLOOR_FOCAL),
+        "aspect": (aspect, lambda th: float(abs(th[0])), 0, FLOOR_ASPECT),
     }  # fmt: skip
     N = leds.shape[0]
     dX = -lin.J_pq[..., :3]  # d(prediction)/d(X_i) for LED i's own points
@@ -225,10 +232,10 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
 
 # --- the pivot model on parts of a session ----------------------------------------------------
 
-_PIVOT_CAUSES = ("focal", "distortion", "heights")  # scored against the pivot model's residuals
+_PIVOT_CAUSES = ("focal", "aspect", "distortion", "heights")  # against the pivot model's residuals
 # The largest correction a linear score names (relative, px at the corner, mm, mm): beyond, the
 # residuals are not those of a file part or a move but of no pivot at all (a measuring run).
-_CEILING = {"focal": 0.2, "distortion": 100.0, "heights": 10.0, "moved": 20.0}
+_CEILING = {"focal": 0.2, "aspect": 0.2, "distortion": 100.0, "heights": 10.0, "moved": 20.0}
 
 
 def pivot_projector(lin, w: np.ndarray, T: np.ndarray):

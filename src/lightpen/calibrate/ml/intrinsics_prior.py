@@ -47,7 +47,7 @@ class IntrinsicsFit:
     Parameters
     ----------
     camera : Camera
-        The camera at the fitted intrinsics (no ``intrinsics_std``).
+        The camera at the fitted intrinsics (the file's ``intrinsics_std`` kept).
     index : ndarray of int
         The fitted intrinsics, indices into :data:`lightpen.model.budget.INTRINSIC_NAMES`.
     offset : ndarray of shape (n,)
@@ -90,7 +90,8 @@ def declared_intrinsics(camera: Camera) -> np.ndarray:
 
 
 def camera_at(camera: Camera, index: np.ndarray, offset: np.ndarray) -> Camera:
-    """The camera file's camera with the intrinsics ``index`` moved by ``offset``."""
+    """The camera file's camera with the intrinsics ``index`` moved by ``offset`` (its declared
+    ``intrinsics_std`` kept: the adequacy test's nuisance std)."""
     K = camera.camera_matrix.copy()
     d = camera.dist_coeffs.copy()
     for j, v in zip(index, offset):
@@ -99,7 +100,7 @@ def camera_at(camera: Camera, index: np.ndarray, offset: np.ndarray) -> Camera:
             K[r, c] += v
         else:
             d[j - 4] += v
-    return Camera(K, d, camera.width, camera.height)
+    return Camera(K, d, camera.width, camera.height, camera.intrinsics_std)
 
 
 def _linearized(camera, st: _State, led_std, sigma: float):
