@@ -68,7 +68,23 @@ def one_run(source: str, fixture_name: str, slide: float, rng: np.random.Generat
     z = (result.tip - truth.tip) / result.tip_std_total
     ratio = np.sqrt(np.diag(result.fixture.tip_cov) / np.diag(result.pivot_cov))
     along = float((result.tip - truth.tip) @ result.axis)
-    return z, not result.consistent, ratio, along
+    return z, not result.consistent, ratio, along, _diagnostics(result, truth)
+
+
+def _diagnostics(result, truth) -> dict:
+    """Each estimate's own error and covariance (the log's ``diag``: the fixture's tip alone,
+    its Birge ratio, chi2 and dof, and the pivot-only tip), to study their coverage apart."""
+    f = result.fixture
+    return {
+        "fixture_err": (f.tip - truth.tip).tolist(),
+        "fixture_cov": f.tip_cov.tolist(),
+        "birge": f.birge,
+        "chi2": f.chi2,
+        "dof": f.dof,
+        "pivot_err": (result.pivot_tip - truth.tip).tolist(),
+        "pivot_cov": result.pivot_cov.tolist(),
+        "axis": result.axis.tolist(),
+    }
 
 
 HEAD = (
@@ -120,10 +136,11 @@ def main() -> None:
                 name = FIXTURES[k % len(FIXTURES)]
                 rows[name].append(one_run(source, name, slide, rng))
                 if args.log:
-                    z, inc, ratio, along = rows[name][-1]
+                    z, inc, ratio, along, diag = rows[name][-1]
                     line = {"source": source, "contact": contact, "fixture": name, "run": k,
                             "z": z.tolist(), "inconsistent": bool(inc), "ratio": ratio.tolist(),
-                            "along_mm": along, "s": time.perf_counter() - t0}  # fmt: skip
+                            "along_mm": along, "s": time.perf_counter() - t0,
+                            "diag": diag}  # fmt: skip
                     with open(args.log, "a", encoding="utf-8") as fh:
                         fh.write(json.dumps(line) + "\n")
             _table(f"{source}, {contact} contact ({time.perf_counter() - t0:.0f} s)", rows)

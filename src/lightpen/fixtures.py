@@ -40,9 +40,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError, _short
-from .fileio import parse_yaml, read_text
+from .fileio import parse_yaml, read_json, read_text
 
-__all__ = ["Fixture", "load_fixture", "parse_fixture", "COLLINEAR_RATIO"]
+__all__ = ["Fixture", "load_fixture", "parse_fixture", "fixture_truth_tip", "COLLINEAR_RATIO"]
+
+TRUTH_FORMAT = "lightpen-fixture-truth"  # the truth.json ``simulate --fixture`` writes
 
 COLLINEAR_RATIO = 1e-3  # second singular value of the centred points / first: below, a line
 _KEYS = {"name", "points", "point_std", "distances", "distance_std", "invariant"}
@@ -103,6 +105,35 @@ def load_fixture(path: str | os.PathLike) -> Fixture:
     """Read a fixture YAML file (module docstring); every problem is one InputError line."""
     path = os.fspath(path)
     return parse_fixture(read_text(path), path)
+
+
+def fixture_truth_tip(path: str | os.PathLike) -> tuple[str, np.ndarray] | None:
+    """The true tip of simulated fixture sessions, from the ``truth.json`` beside the fixture file.
+
+    Returns
+    -------
+    (str, ndarray of shape (3,)) or None
+        The truth file and its tip (marker or target frame, mm); None where the fixture's folder
+        has no ``truth.json`` of simulated fixture sessions.
+
+    Raises
+    ------
+    InputError
+        The folder's fixture truth has no tip of three finite numbers.
+    """
+    file = os.path.join(os.path.dirname(os.path.abspath(os.fspath(path))), "truth.json")
+    if not os.path.isfile(file):
+        return None
+    try:
+        doc = read_json(file)
+    except InputError:
+        return None  # not the simulator's: another tool's truth.json
+    if not isinstance(doc, dict) or doc.get("format") != TRUTH_FORMAT:
+        return None
+    tip = doc.get("tip")
+    if not isinstance(tip, list) or len(tip) != 3:
+        raise InputError(f"tip must be [x, y, z], got {_short(tip)}", file)
+    return file, np.array([_number(v, "tip", file) for v in tip])
 
 
 def _number(value, what: str, source, positive: bool = False) -> float:

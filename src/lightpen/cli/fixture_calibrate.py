@@ -10,7 +10,7 @@ from ..calibrate.ml import MLOptions
 from ..camera import load_camera
 from ..errors import InputError, LightpenError
 from ..fileio import write_json
-from ..fixtures import load_fixture
+from ..fixtures import fixture_truth_tip, load_fixture
 from ..sessions import load_frames
 from ..target import load_target, save_target
 from ..tracked.fixture import check_sessions
@@ -29,7 +29,6 @@ def _check(args) -> None:
         ("--scale-bar", args.scale_bar),
         ("--same-tip", args.same_tip),
         ("--overlay", args.overlay),
-        ("--report", args.report),
     ):
         if bad:
             raise InputError("is not available with --fixture (the joint ml fit per point)", flag)
@@ -42,7 +41,7 @@ def run_fixture(args) -> int:
     named = parse_named(args.observations, fixture, "--observations")
     check_sessions(fixture, named)
     inputs = [args.camera, args.target, args.fixture, *named.values()]
-    outputs = {"--out": args.out, "--write-target": args.write_target}
+    outputs = {"--out": args.out, "--write-target": args.write_target, "--report": args.report}
     check_outputs(outputs, inputs, force=args.force)
     camera = load_camera(args.camera)
     target = load_target(args.target)
@@ -75,7 +74,17 @@ def run_fixture(args) -> int:
         save_target(target.with_tip(result.tip), args.write_target, comment=note)
         written.append(args.write_target)
     what = {n: plural(len(sessions[n]), "frame") for n in named}
-    print_fixture_summary(fixture, result, what)
+    truth = fixture_truth_tip(args.fixture)
+    if args.report:
+        from ..report.fixture_page import write_fixture_report  # matplotlib only when asked
+
+        write_fixture_report(
+            args.report, result, fixture, source="light-pen frames", frame="target",
+            what={n: f"{named[n]}: {what[n]}, rms {mls[n].rms_px:.3f} px" for n in named},
+            truth_tip=truth[1] if truth else None, warnings=result.warnings,
+        )  # fmt: skip
+        written.append(args.report)
+    print_fixture_summary(fixture, result, what, truth=truth)
     for w in result.warnings:
         print(f"lightpen calibrate: warning: {w}", file=sys.stderr)
     if not result.consistent:

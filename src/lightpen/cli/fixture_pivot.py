@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import write_json
-from ..fixtures import Fixture, load_fixture
+from ..fixtures import Fixture, fixture_truth_tip, load_fixture
 from ..tracked.fixture import FixtureResult, check_sessions, session_from_poses
 from ..tracked.poses import read_poses
 from ..tracked.segment import still_segments
@@ -83,9 +83,8 @@ def run_fixture(args) -> int:
     from ..tracked.fixture import calibrate_on_fixture
 
     inputs = [args.fixture, args.segment, *[p.partition("=")[2] for p in args.poses]]
-    check_outputs({"--out": args.out}, [p for p in inputs if p], force=args.force)
-    if args.report:
-        raise InputError("the fixture calibration writes no report page yet; use --out", "--report")
+    outputs = {"--out": args.out, "--report": args.report}
+    check_outputs(outputs, [p for p in inputs if p], force=args.force)
     fixture = load_fixture(args.fixture)
     raw = _sessions(args, fixture)
     sessions = {
@@ -103,17 +102,28 @@ def run_fixture(args) -> int:
             "sessions_from": {n: {"source": v[3], "poses": v[2]} for n, v in raw.items()},
         }
         write_json(args.out, result.to_json(extra))
-    print_fixture_summary(fixture, result, {n: v[2] for n, v in raw.items()})
+    truth = fixture_truth_tip(args.fixture)
+    if args.report:
+        from ..report.fixture_page import write_fixture_report  # matplotlib only when asked
+
+        write_fixture_report(
+            args.report, result, fixture, what={n: f"{v[3]}: {v[2]}" for n, v in raw.items()},
+            truth_tip=truth[1] if truth else None, warnings=result.warnings,
+        )  # fmt: skip
+    print_fixture_summary(fixture, result, {n: v[2] for n, v in raw.items()}, truth=truth)
     for w in result.warnings:
         print(f"lightpen pivot: warning: {w}", file=sys.stderr)
     if not result.consistent:
         print(f"lightpen pivot: warning: {result.verdict}", file=sys.stderr)
-    report_written([args.out])
+    report_written([args.out, args.report])
     return 0
 
 
-def print_fixture_summary(fixture: Fixture, result: FixtureResult, what: dict, unit="") -> None:
-    """The printed summary of a fixture calibration (tracker or light pen)."""
+def print_fixture_summary(
+    fixture: Fixture, result: FixtureResult, what: dict, unit="", truth=None
+) -> None:
+    """The printed summary of a fixture calibration (tracker or light pen); ``truth``: the
+    ``(path, tip)`` of simulated sessions (:func:`lightpen.fixtures.fixture_truth_tip`)."""
     f = result.fixture
     print(f"fixture calibration on {fixture.name!r} ({plural(len(fixture.names), 'point')})")
     width = max(len(n) for n in fixture.names)
@@ -144,3 +154,9 @@ def print_fixture_summary(fixture: Fixture, result: FixtureResult, what: dict, u
         f"  ({'fixture and pivot' if result.consistent else 'the fixture alone'}; pose noise and "
         "the fixture's std)"
     )
+    if truth is not None:
+        err = result.tip - truth[1]
+        print(
+            f"truth:           error {fmt_vec(err)} mm = tip - the tip of {truth[0]} "
+            f"({fmt_vec(err / result.tip_std_total, 1)} std)"
+        )

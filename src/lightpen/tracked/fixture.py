@@ -56,6 +56,8 @@ __all__ = [
     "calibrate_on_fixture",
     "check_sessions",
     "slide_sensitivity",
+    "slide_sensitivity_along",
+    "CONSISTENCY_CHI2",
     "mean_inflation",
     "pooled_noise",
     "ar1_pivot",
@@ -64,6 +66,7 @@ __all__ = [
 
 CONSISTENCY_LEVEL = 0.99
 _THRESHOLD = float(chi2_ppf(CONSISTENCY_LEVEL, 3))  # 11.34
+CONSISTENCY_CHI2 = _THRESHOLD  # the verdict's threshold on the chi-square of 3 dof
 # the offset, in std of the difference along it, that the test finds 95 % of the time: the
 # noncentrality of chi2(3) with P(> 11.34) = 0.95 is 22.67 (scipy.stats.ncx2), sqrt 4.76
 DETECTABLE_STD = 4.762
@@ -122,9 +125,13 @@ def slide_sensitivity(rotations: np.ndarray, tip: np.ndarray, axis_origin=None) 
     float
         mm of tip per 0.1 mm of slide (inf when the axis did not tilt).
     """
-    d = _axis(tip, axis_origin)
+    return slide_sensitivity_along(rotations, _axis(tip, axis_origin))
+
+
+def slide_sensitivity_along(rotations: np.ndarray, axis: np.ndarray) -> float:
+    """:func:`slide_sensitivity` about a given stylus axis (unit, marker frame)."""
     R = np.asarray(rotations, dtype=np.float64)
-    moved = np.einsum("kij,j->ki", R - R.mean(axis=0), d)
+    moved = np.einsum("kij,j->ki", R - R.mean(axis=0), np.asarray(axis, dtype=np.float64))
     tilt = float(np.sqrt(np.mean(np.sum(moved * moved, axis=1))))
     return SLIDE_STEP_MM / tilt if tilt > 0 else np.inf
 
@@ -561,7 +568,7 @@ class FixtureResult:
         """The result's JSON (keys ``tip``, ``tip_cov``, ``tip_std_total``, ``pivot_only``,
         ``fixture``, ``consistency``, ``sessions``, ``warnings``)."""
         f = self.fixture
-        sens = {s.name: slide_sensitivity(s.rotations, s.tip, None) for s in self.sessions}
+        sens = {s.name: slide_sensitivity_along(s.rotations, self.axis) for s in self.sessions}
         doc = {
             "format": "lightpen-calibration",
             "version": 1,
