@@ -18,8 +18,16 @@ Printed per pose source, contact and fixture (and over all fixtures):
 - ``std ratio x y z``: the median over runs of the fixture tip's std over the pivot-only tip's
   std (side by side in each run: what the fixture costs in precision);
 
-A tracker session's robust pivot draws 100 RANSAC samples (the command line 500: no outliers here).
 - ``along err``: the RMS error of the result along the stylus, mm.
+
+Then per pose source, the fixture's tip alone (the result where the verdict is
+``inconsistent``), over the runs of both contacts: a slide about the mean leaves it as it was
+(``tests/test_fixture_fit.py``), so both contacts' runs measure its coverage. ``cover``: truth
+within its own 95 % interval; ``unwidened``: the same without the Birge ratio's widening;
+``z sd``: the std over runs of its error over its std per axis (1 for an honest std).
+
+A tracker session's robust pivot draws 100 RANSAC samples (the command line 500: no outliers
+here).
 
 Run: ``.venv/bin/python benchmarks/fixture_honesty.py [--runs 200] [--seed 0]
 [--sources tracker light-pen]`` (one core; 200 runs of each take about 4 min for the tracker,
@@ -105,6 +113,40 @@ def _line(label: str, rows) -> str:
     )
 
 
+ALONE_HEAD = (
+    f"{'fixture tip alone / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
+    f"{'unwidened x':>11} {'y':>6} {'z':>6}  {'z sd x':>6} {'y':>6} {'z':>6}"
+)
+
+
+def _alone_line(label: str, diags: list) -> str:
+    """The fixture tip's own coverage (with and without the Birge widening) and its z sd."""
+    err = np.array([d["fixture_err"] for d in diags])
+    std = np.sqrt(np.einsum("kii->ki", np.array([d["fixture_cov"] for d in diags])))
+    z = err / std
+    raw = z * np.sqrt(np.array([d["birge"] for d in diags]))[:, None]
+    cover, unwidened, sd = (np.mean(np.abs(z) <= 1.96, axis=0),
+                            np.mean(np.abs(raw) <= 1.96, axis=0), np.std(z, axis=0))  # fmt: skip
+    return (
+        f"{label:<32} {len(diags):>5}  {cover[0]:6.1%} {cover[1]:6.1%} {cover[2]:6.1%}  "
+        f"{unwidened[0]:11.1%} {unwidened[1]:6.1%} {unwidened[2]:6.1%}  "
+        f"{sd[0]:6.2f} {sd[1]:6.2f} {sd[2]:6.2f}"
+    )
+
+
+def _alone_table(source: str, by_contact: dict) -> None:
+    """:func:`_alone_line` per fixture and over all, the runs of every contact together."""
+    diags = {f: [r[4] for rows in by_contact.values() for r in rows[f] if r[4]] for f in FIXTURES}
+    if not any(diags.values()):
+        return
+    print(f"\n{source}, the fixture's tip alone ({' and '.join(by_contact)} contacts together)")
+    print(ALONE_HEAD)
+    for name in FIXTURES:
+        if diags[name]:
+            print(_alone_line(f"  {name}", diags[name]))
+    print(_alone_line("  all", [d for f in FIXTURES for d in diags[f]]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200, help="runs per pose source and contact")
@@ -127,6 +169,7 @@ def main() -> None:
     print(f"# fixture_honesty --runs {args.runs} --seed {args.seed}, {time.strftime('%Y-%m-%d')}")
     print(f"# {platform.processor() or platform.machine()}, Python {platform.python_version()}")
     for source in args.sources:
+        by_contact: dict = {}
         for contact in args.contacts:
             slide = CONTACTS[contact]
             rng = np.random.default_rng([args.seed, len(source), int(slide * 10)])
@@ -144,6 +187,8 @@ def main() -> None:
                     with open(args.log, "a", encoding="utf-8") as fh:
                         fh.write(json.dumps(line) + "\n")
             _table(f"{source}, {contact} contact ({time.perf_counter() - t0:.0f} s)", rows)
+            by_contact[contact] = rows
+        _alone_table(source, by_contact)
 
 
 def _table(title: str, rows: dict) -> None:
@@ -163,14 +208,19 @@ def _tables_from_logs(paths: list[str]) -> None:
             for line in fh:
                 d = json.loads(line)
                 runs.setdefault((d["source"], d["contact"]), []).append(d)
+    by_source: dict = {}
     for (source, contact), done in runs.items():
         rows: dict = {f: [] for f in FIXTURES}
         for d in done:
             rows[d["fixture"]].append(
-                (np.array(d["z"]), d["inconsistent"], np.array(d["ratio"]), d["along_mm"])
-            )
+                (np.array(d["z"]), d["inconsistent"], np.array(d["ratio"]), d["along_mm"],
+                 d.get("diag"))
+            )  # fmt: skip
         wall = max(d["s"] for d in done)
         _table(f"{source}, {contact} contact ({len(done)} runs logged, {wall:.0f} s)", rows)
+        by_source.setdefault(source, {})[contact] = rows
+    for source, by_contact in by_source.items():
+        _alone_table(source, by_contact)
 
 
 if __name__ == "__main__":

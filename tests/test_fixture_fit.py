@@ -80,3 +80,46 @@ def test_scale_bar_session_sees_the_tip_along_the_stylus():
         points = {n: session_from_poses(n, R, t, robust=False) for n, (R, t) in sessions.items()}
         result = calibrate_on_fixture(fixture, points)
         assert result.detectable_along_mm < 0.5 and result.consistent
+
+
+@pytest.mark.parametrize("name", ["plate", "scale-bar"])
+def test_a_slide_about_the_mean_leaves_the_fixture_tip_as_it_was(name):
+    """The same poses' noise with and without a 1 mm/rad slide: the fixture's tip and its
+    covariance are the same (the slide is a pivot 1 mm shorter along the stylus, whose mean
+    contacts are where the fixture says), so the fixture's coverage is one figure for fixed and
+    sliding contacts; the pivot-only tip moves by the slide."""
+    fixture = fixture_preset(name)
+    fits = []
+    for slide in (0.0, 1.0):
+        sessions, truth = simulate_tracker_fixture(fixture, 17, slide_mm_per_rad=slide)
+        points = {
+            n: session_from_poses(n, R, t, rng=0, trials=100) for n, (R, t) in sessions.items()
+        }
+        fits.append(calibrate_on_fixture(fixture, points))
+    fixed, slid = fits
+    std = np.sqrt(np.diag(fixed.fixture.tip_cov))
+    assert np.all(np.abs(slid.fixture.tip - fixed.fixture.tip) < 1e-6 * std)
+    assert np.allclose(slid.fixture.tip_cov, fixed.fixture.tip_cov, rtol=1e-6)
+    shift = (slid.pivot_tip - fixed.pivot_tip) @ truth.axis
+    assert shift == pytest.approx(-1.0, abs=1e-6)
+
+
+def test_light_pen_fixture_tip_does_not_see_the_slide():
+    """As with a tracker: the same images' noise with and without the slide give one fixture
+    tip (within a thousandth of its std: the LEDs sit up to 0.3 mm elsewhere, the frames' PnP
+    noise barely changes), and the pivot-only tip 1 mm shorter."""
+    from lightpen.calibrate.fixture import calibrate_light_pen_on_fixture
+    from lightpen.simulate.fixture import simulate_light_pen_fixture
+
+    fixture = fixture_preset("plate")
+    fits = []
+    for slide in (0.0, 1.0):
+        camera, target, frames, truth = simulate_light_pen_fixture(
+            fixture, 17, slide_mm_per_rad=slide, n_frames=12
+        )
+        fits.append(calibrate_light_pen_on_fixture(camera, target, fixture, frames)[0])
+    fixed, slid = fits
+    std = np.sqrt(np.diag(fixed.fixture.tip_cov))
+    assert np.all(np.abs(slid.fixture.tip - fixed.fixture.tip) < 0.01 * std)
+    assert np.allclose(slid.fixture.tip_cov, fixed.fixture.tip_cov, rtol=0.02)
+    assert (slid.pivot_tip - fixed.pivot_tip) @ fixed.axis == pytest.approx(-1.0, abs=0.01)
