@@ -95,7 +95,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         metavar="R.html",
         help=(
             "write a self-contained HTML page: residual per pose over time with the rejected "
-            "blocks, and the orientation coverage"
+            "blocks, and the orientation coverage; with --fixture, the fixture calibration's "
+            "page (verdict, both tips and their ellipses, residual per point, budget)"
         ),
     )
     add_force_argument(p)

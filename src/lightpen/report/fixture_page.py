@@ -42,10 +42,10 @@ __all__ = [
 
 ELLIPSE_LEVEL = 0.95
 _Z95 = 1.959963984540054
-_TIPS = (  # what the tips figure draws, in its legend's order
-    ("result", "k", "o", "result"),
+_TIPS = (  # what the tips figure draws, in its legend's order (the result last, on top)
     ("fixture", "C0", "s", "fixture tip"),
     ("pivot", "C3", "^", "pivot-only tip"),
+    ("result", "k", "o", "result"),
 )
 
 
@@ -117,8 +117,8 @@ def fig_fixture_tips(result: FixtureResult, truth_tip=None, frame: str = "marker
             c = P @ (tip - result.tip)
             ring = c + _ellipse(P @ cov @ P.T, k)
             ax.plot(ring[:, 0], ring[:, 1], color=color, lw=1.2, gid=f"{name}-ellipse-{panel}")
-            ax.plot(*c, ls="none", marker=marker, color=color, ms=7, label=label,
-                    gid=f"{name}-{panel}")  # fmt: skip
+            ax.plot(*c, ls="none", marker=marker, color=color, ms=4 if name == "result" else 8,
+                    label=label, gid=f"{name}-{panel}", zorder=3)  # fmt: skip
         if truth_tip is not None:
             c = P @ (np.asarray(truth_tip, dtype=np.float64) - result.tip)
             ax.plot(*c, ls="none", marker="*", color="C2", ms=12, label="true tip",
@@ -338,7 +338,7 @@ def _residual_blocks(result: FixtureResult, fixture: Fixture) -> list:
              fmt_num(float(np.sqrt(np.sum(std[i] ** 2))), 3)]
             for i, n in enumerate(fixture.names)
         ]  # fmt: skip
-        head = ["point", "|residual| mm", "x mm", "y mm", "z mm", "expected |r| std mm"]
+        head = ["point", "|residual| mm", "x mm", "y mm", "z mm", "expected rms |r| mm"]
     else:
         rows = [[n, fmt_num(f.residuals[n], 3), fmt_num(s, 3)] for n, s in zip(f.residuals, std)]
         head = ["distance", "residual mm", "expected std mm"]
