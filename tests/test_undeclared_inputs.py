@@ -96,9 +96,12 @@ def test_the_response_is_the_method_redone(real_pen, monkeypatch, method, module
     """The linear response (one Newton step) to LED 3's height 0.01 mm off the file is what
     the method gives when run again from the start on the moved pixels, to 2 %. (Not ref8
     here: on these frames its z is not observed, and its LM's end along that flat direction
-    moves x and y by more than the response.)"""
+    moves x and y by more than the response.) The image noise's bias correction is left out
+    (two-step's :func:`~lightpen.calibrate.two_step.noise_bias`): it scales with the noise
+    the residuals show, which the moved LED changes too, by 5 % of this response on z."""
     axis = 2
     camera, target, frames, _ = real_pen
+    monkeypatch.setattr(two_step, "NOISE_BIAS_PAIRS", 0)
     seen = _captured(module, monkeypatch)
     base = METHODS[method](camera, target, frames)
     first = dict(seen)  # (the run below records its own)

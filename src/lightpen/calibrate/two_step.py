@@ -54,6 +54,8 @@ __all__ = [
     "homography_poses",
     "homography_residuals",
     "in_plane_angles_deg",
+    "noise_bias",
+    "invariance_solve",
 ]
 
 
@@ -378,6 +380,60 @@ def _adequacy(chi2_value: float, dof: int) -> float:
     return float(np.sqrt(chi2_value / dof))
 
 
+NOISE_BIAS_PAIRS = 8
+"""Antithetic pairs of image-noise draws that :func:`noise_bias` averages."""
+
+
+def noise_bias(solve_many, frames: list[PreparedFrame], sigma2: float, rng=0,
+               pairs: int | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """An estimate and the image noise's bias of it, to second order, by antithetic resampling.
+
+    A position-invariance fit reads its unknowns through each frame's pose: the image noise
+    moves a frame's position and the rotation that turns the correction into it together (a
+    6-LED cross's tilt and depth noise are strongly correlated), and the least squares is then
+    biased by their covariance, which does not shrink with the frames' number (on a cross at
+    800 mm and 0.1 px, x 1.1 std off on average). Added to the frames, a noise draw e and its
+    negative -e move the estimate by the same first-order amount in opposite directions, so
+    ``(x(data + e) + x(data - e)) / 2 - x(data)`` has the first order cancelled and the
+    second, the bias, left: averaged over ``pairs`` draws of the pooled image noise (each
+    coordinate -/+ its std: Rademacher, whose second moments are the noise's).
+
+    Parameters
+    ----------
+    solve_many : callable
+        ``solve_many(datasets) -> ndarray of shape (P, n)``: the estimate from each data set
+        (a list of the frames, their image points moved), solved to its minimum.
+    frames : list of PreparedFrame
+        The data of the estimate.
+    sigma2 : float
+        The image noise's variance per normalized image coordinate.
+    rng : int, Generator or None
+        Of the draws (fixed by default: the estimate stays a function of the data).
+    pairs : int, optional
+        Default :data:`NOISE_BIAS_PAIRS`; 0: no correction.
+
+    Returns
+    -------
+    x : ndarray of shape (n,)
+        The estimate, ``solve_many([frames])[0]``.
+    bias : ndarray of shape (n,)
+        Its bias, to be subtracted; zeros where ``sigma2`` is not a variance.
+    """
+    pairs = NOISE_BIAS_PAIRS if pairs is None else pairs
+    if not (np.isfinite(sigma2) and sigma2 > 0) or pairs < 1:
+        x = solve_many([frames])[0]
+        return x, np.zeros_like(x)
+    rng = np.random.default_rng(rng)
+    sd = float(np.sqrt(sigma2))
+    sets = [frames]
+    for _ in range(pairs):
+        e = [sd * rng.choice((-1.0, 1.0), f.xn.shape) for f in frames]
+        sets.append([dataclasses.replace(f, xn=f.xn + d) for f, d in zip(frames, e)])
+        sets.append([dataclasses.replace(f, xn=f.xn - d) for f, d in zip(frames, e)])
+    X = solve_many(sets)
+    return X[0], np.mean(0.5 * (X[1::2] + X[2::2]), axis=0) - X[0]
+
+
 POOR_FIT_PX = 1.0
 """Pose fits worse than this RMS (px; 20 times a detector's centring noise) mean a wrong LED."""
 
@@ -537,6 +593,91 @@ def _response(g1, g2, leds_xy, opt, s1):
         return np.array([X[0], X[1], dz]), homography_residuals(camera, leds_xy, m1 + m2)
 
     return response
+
+
+SHIFT_STEP_MM = 1e-3
+"""Forward-difference step of the LEDs' shift (dx, dy) in :func:`invariance_solve` (the
+homography's position is linear in it to 1e-5 relative)."""
+
+
+def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_dz: bool,
+                     tol: float = 1e-13, max_iter: int = 20) -> np.ndarray:  # fmt: skip
+    """The position-invariance least squares (the paper's step 1, or ref8's) on many data sets
+    at once, by Gauss-Newton to its minimum (the homography's poses batched).
+
+    The unknowns are X = (dx, dy, [dz,] x0, y0, z0) and the residuals each frame's position
+    T_k(dx, dy) [- dz n_k] less (x0, y0, z0), as :func:`_step1_residuals` (and ref8's).
+
+    Parameters
+    ----------
+    datasets : list of list of PreparedFrame
+        P data sets of the same frames (their image points differ).
+    leds_xy : ndarray of shape (N, 2)
+    x0 : ndarray of shape (5,) or (6,)
+        The start (the estimate on the data the sets are drawn about).
+    with_dz : bool
+        Whether X holds dz (ref8).
+    tol, max_iter
+        Stop when no unknown moves by more than ``tol`` (relative, at least 1 mm).
+
+    Returns
+    -------
+    ndarray of shape (P, 5) or (P, 6)
+    """
+    P, K = len(datasets), len(datasets[0])
+    X = np.tile(np.asarray(x0, dtype=np.float64), (P, 1))
+    xn = [f.xn for d in datasets for f in d]
+    base = [leds_xy[f.index] for d in datasets for f in d]
+
+    def positions(shift):
+        xy = [b + shift[i // K] for i, b in enumerate(base)]
+        poses = homography_poses(xy, xn)
+        T = np.array([p.t for p in poses]).reshape(P, K, 3)
+        return T, np.array([p.R[:, 2] for p in poses]).reshape(P, K, 3)
+
+    n = X.shape[1]
+    for _ in range(max_iter):
+        T, normal = positions(X[:, :2])
+        cols = [(positions(X[:, :2] + SHIFT_STEP_MM * e)[0] - T) / SHIFT_STEP_MM
+                for e in np.eye(2)]  # fmt: skip
+        if with_dz:
+            cols.append(-normal)
+            T = T - X[:, None, 2:3] * normal
+        J = np.zeros((P, K, 3, n))
+        J[..., 0], J[..., 1] = cols[0], cols[1]
+        if with_dz:
+            J[..., 2] = cols[2]
+        J[..., n - 3 :] = -np.eye(3)
+        J = J.reshape(P, 3 * K, n)
+        r = (T - X[:, None, n - 3 :]).reshape(P, 3 * K)
+        g = np.einsum("pmi,pm->pi", J, r)[..., None]
+        step = -np.linalg.solve(np.swapaxes(J, 1, 2) @ J, g)[..., 0]
+        X += step
+        if np.all(np.abs(step) <= tol * np.maximum(1.0, np.abs(X))):
+            break
+    return X
+
+
+def _corrections(g1, g2, leds_xy, opt, s1):
+    """``solve_many(datasets) -> (P, 3)``: (dx, dy, dz) of both steps redone on each data set
+    (group 1's and group 2's frames), step 1 from its estimate (for :func:`noise_bias`)."""
+    names1, names2 = [f.name for f in g1], [f.name for f in g2]
+
+    def solve_many(datasets):
+        split = [({f.name: f for f in d}) for d in datasets]
+        m1 = [[by[n] for n in names1] for by in split]
+        if opt.pose_method == "homography":
+            X = invariance_solve(m1, leds_xy, s1.sol.x, with_dz=False)
+        else:
+            X = np.array([least_squares(
+                lambda X, m=m: _step1_residuals(m, leds_xy, X, opt.pose_method), s1.sol.x,
+                method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+            ).x for m in m1])  # fmt: skip
+        dz = [_slope([by[n] for n in names2], leds_xy, x[:2], opt.pose_method)[-1][0]
+              for by, x in zip(split, X)]  # fmt: skip
+        return np.column_stack([X[:, :2], dz])
+
+    return solve_many
 
 
 def _step2(camera, target, g1, g2, leds_xy, opt, s1) -> SimpleNamespace:
@@ -702,15 +843,11 @@ def calibrate_two_step(
     s1 = _step1(camera, target, g1, g2, leds_xy, opt)
     s2 = _step2(camera, target, g1, g2, leds_xy, opt, s1)
     cov1 = _step1_covariance(g1, opt, s1, s2)
-    dx, dy, dz, poses1, poses2 = s1.dx, s1.dy, s2.dz, s1.poses1, s2.poses2
-    # ---- the tip, its covariance and the pivot
-    tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z + dz])
+    poses1, poses2 = s1.poses1, s2.poses2
     cov = np.zeros((3, 3))
     cov[:2, :2] = cov1[:2, :2]
     cov[2, 2] = s2.var_dz
     all_poses = poses1 + poses2
-    pivots = np.array([p.t + dz * p.R[:, 2] for p in all_poses])
-    pivot = pivots.mean(axis=0)
     f_px = camera.pixel_scale()
     rms_px = float(np.sqrt(np.mean([p.rms**2 for p in all_poses])) * f_px)
 
@@ -718,9 +855,9 @@ def calibrate_two_step(
 
     details = TwoStepDetails(
         pose_method=opt.pose_method,
-        dx=float(dx),
-        dy=float(dy),
-        dz=float(dz),
+        dx=float(s1.dx),
+        dy=float(s1.dy),
+        dz=float(s2.dz),
         dz_eq8=float(s2.dz8),
         dz_eq8_frames=[g2[s2.i1].name, g2[s2.i2].name],
         step1_position=s1.sol.x[2:],
@@ -746,12 +883,17 @@ def calibrate_two_step(
             "T_y": s2.Ty2,
             "beta_deg": s2.beta,
             "sin_beta": s2.sinb,
-            "slope_intercept": [float(dz), float(s2.c0)],
+            "slope_intercept": [float(s2.dz), float(s2.c0)],
             "direction_y": s2.u,
         },
     )
     details, f = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
     cov = cov * f  # the image noise's part, net of the declared inputs
+    raw, bias = noise_bias(_corrections(g1, g2, leds_xy, opt, s1), g1 + g2, s2.sigma2 * f)
+    dx, dy, dz = raw - bias
+    details = dataclasses.replace(details, dx=float(dx), dy=float(dy), dz=float(dz))
+    tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z + dz])
+    pivot = np.array([p.t + dz * p.R[:, 2] for p in all_poses]).mean(axis=0)
     used = tuple(f.name for f in g1 + g2)
     for f in prepared:
         if f.group not in (1, 2):
@@ -773,7 +915,8 @@ def calibrate_two_step(
 TWO_STEP_NOISE = (
     "x, y: step 1's positions, each through its pose from the image noise pooled over the "
     "frames' pose fits, and group 1's residual tilt; z: group 2's slope through each tilted "
-    "frame's pose, widened where it scatters more"
+    "frame's pose, widened where it scatters more; the estimate corrected for the image "
+    "noise's own bias (second order)"
 )
 
 
