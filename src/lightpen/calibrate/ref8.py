@@ -17,6 +17,8 @@ too optimistic. The result then has no number for z, in the tip or in ``details.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -36,15 +38,24 @@ from .ml.adequacy import check_session
 from .result import CalibrationResult
 from .two_step import (
     TwoStepOptions,
+    _frame_gradient,
     check_planar,
     frame_pose_map,
     homography_residuals,
+    image_noise_var,
+    invariance_solve,
     lm_cov_xyz,
+    noise_bias,
     planar_poses,
     poor_fit_note,
 )
 
-__all__ = ["calibrate_ref8", "calibrate_ref8_with_raw", "POORLY_OBSERVED_MM"]
+__all__ = [
+    "calibrate_ref8",
+    "calibrate_ref8_with_raw",
+    "homography_normal_share",
+    "POORLY_OBSERVED_MM",
+]
 
 POORLY_OBSERVED_MM = 0.5
 """An axis whose standard deviation exceeds this is reported as poorly observed."""
@@ -93,6 +104,41 @@ def normal_noise_ratio(camera: Camera, target: Target, frames: list[Frame], use)
     return noise / total if total > 0 else float("inf")
 
 
+def homography_normal_share(use: list, leds_xy: np.ndarray, shift_xy) -> float:
+    """:func:`normal_noise_ratio` of the normals ref8 fits with: the paper's homographies'.
+
+    The homography has two degrees of freedom more than a pose and reads a frame's tilt from
+    the perspective of its LEDs alone: on the paper's bar at 1900 mm its normals' noise is
+    about 30 times the PnP poses' (in variance), so the PnP poses' share of 0.047 was a
+    homography's share of 1.7 in the two of 200 experiment sessions where z passed the PnP
+    test, and their z was 7 std off (pulled from -0.97 to -0.15 mm).
+
+    Parameters
+    ----------
+    use : list of PreparedFrame
+    leds_xy : ndarray of shape (N, 2)
+        The LEDs in the plane, relative to the nominal tip, mm.
+    shift_xy : array_like of shape (2,)
+        The fit's (dx, dy).
+
+    Returns
+    -------
+    float
+        The normals' noise (each frame's, from the image noise pooled over the homographies'
+        residuals through its homography) over their mean squared spread; inf without one.
+    """
+    sigma2, dof = image_noise_var(use, leds_xy, shift_xy, "homography")
+    if dof <= 0 or len(use) < 2:
+        return float("inf")
+    xy = leds_xy + np.asarray(shift_xy, dtype=np.float64)
+    N = np.array([p.R[:, 2] for p in planar_poses(use, leds_xy, shift_xy, "homography")])
+    total = float(np.mean(np.sum((N - N.mean(axis=0)) ** 2, axis=1)))
+    noise = sigma2 * np.mean(
+        [np.sum(_frame_gradient(f, xy, "homography", lambda p: p.R[:, 2]) ** 2) for f in use]
+    )
+    return float(noise / total) if total > 0 else float("inf")
+
+
 def calibrate_ref8(
     camera: Camera,
     target: Target,
@@ -135,7 +181,8 @@ def calibrate_ref8_with_raw(
     result : CalibrationResult
         As :func:`calibrate_ref8` returns it.
     raw : ndarray of shape (3,)
-        The LM's corrections (dx, dy, dz), mm, as ``details.corrections`` but also for an
+        The LM's corrections (dx, dy, dz), mm, as ``details.corrections`` (but for their
+        correction of the image noise's bias, two-step's ``noise_bias``) but also for an
         axis the result leaves out (the paper's Fig. 4: dz cannot be told from the distance on
         in-plane rotations); never a measurement.
     """
@@ -179,6 +226,8 @@ def calibrate_ref8_with_raw(
     angles = np.arccos(np.clip(normals @ mean, -1.0, 1.0))
     span = float(np.sqrt(12.0) * np.rad2deg(np.sqrt(np.mean(angles**2))))
     ratio = normal_noise_ratio(camera, target, frames, use)
+    if opt.pose_method == "homography":  # (the normals the fit uses: far noisier than PnP's)
+        ratio = max(ratio, homography_normal_share(use, leds_xy, (dx, dy)))
     eiv = bool(ratio > MAX_TILT_NOISE_SHARE)
     if span < opt.min_tilt_span_deg or eiv:
         cov[2, :] = cov[:, 2] = np.inf
@@ -198,6 +247,21 @@ def calibrate_ref8_with_raw(
     )
     details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
     cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
+    if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
+        observed = np.ones(sol.x.size, bool)
+        observed[2] = np.isfinite(cov[2, 2])
+        sigma2 = image_noise_var(use, leds_xy, (dx, dy), opt.pose_method)[0] * f
+        raw_x, bias = noise_bias(
+            lambda sets: invariance_solve(sets, leds_xy, sol.x, True, observed), use, sigma2
+        )
+        dx, dy, dz = raw_x[:3] - bias[:3]
+        tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
+        tip[~np.isfinite(std)] = np.nan
+        fixed = np.array([dx, dy, -dz])
+        details = dataclasses.replace(
+            details,
+            corrections=[float(v) if np.isfinite(e) else np.nan for v, e in zip(fixed, std)],
+        )
     result = CalibrationResult(
         method="ref8",
         tip=tip,
@@ -219,7 +283,10 @@ def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
     return np.array([p.t - X[2] * p.R[:, 2] for p in poses]), poses
 
 
-REF8_NOISE = "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance"
+REF8_NOISE = (
+    "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance; the "
+    "estimate corrected for the image noise's own bias (second order)"
+)
 
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):

@@ -601,7 +601,7 @@ homography's position is linear in it to 1e-5 relative)."""
 
 
 def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_dz: bool,
-                     tol: float = 1e-13, max_iter: int = 20) -> np.ndarray:  # fmt: skip
+                     free=None, tol: float = 1e-13, max_iter: int = 20) -> np.ndarray:  # fmt: skip
     """The position-invariance least squares (the paper's step 1, or ref8's) on many data sets
     at once, by Gauss-Newton to its minimum (the homography's poses batched).
 
@@ -617,6 +617,9 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
         The start (the estimate on the data the sets are drawn about).
     with_dz : bool
         Whether X holds dz (ref8).
+    free : ndarray of shape (5,) or (6,) of bool, optional
+        The unknowns solved for (default all); the others are held at ``x0`` (ref8's dz where
+        the frames do not observe it).
     tol, max_iter
         Stop when no unknown moves by more than ``tol`` (relative, at least 1 mm).
 
@@ -636,6 +639,7 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
         return T, np.array([p.R[:, 2] for p in poses]).reshape(P, K, 3)
 
     n = X.shape[1]
+    free = np.ones(n, bool) if free is None else np.asarray(free, dtype=bool)
     for _ in range(max_iter):
         T, normal = positions(X[:, :2])
         cols = [(positions(X[:, :2] + SHIFT_STEP_MM * e)[0] - T) / SHIFT_STEP_MM
@@ -648,10 +652,11 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
         if with_dz:
             J[..., 2] = cols[2]
         J[..., n - 3 :] = -np.eye(3)
-        J = J.reshape(P, 3 * K, n)
+        J = J.reshape(P, 3 * K, n)[..., free]
         r = (T - X[:, None, n - 3 :]).reshape(P, 3 * K)
         g = np.einsum("pmi,pm->pi", J, r)[..., None]
-        step = -np.linalg.solve(np.swapaxes(J, 1, 2) @ J, g)[..., 0]
+        step = np.zeros_like(X)
+        step[:, free] = -np.linalg.solve(np.swapaxes(J, 1, 2) @ J, g)[..., 0]
         X += step
         if np.all(np.abs(step) <= tol * np.maximum(1.0, np.abs(X))):
             break
