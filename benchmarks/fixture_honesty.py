@@ -18,7 +18,10 @@ Printed per pose source, contact and fixture (and over all fixtures):
 - ``std ratio x y z``: the median over runs of the fixture tip's std over the pivot-only tip's
   std (side by side in each run: what the fixture costs in precision);
 
-- ``along err``: the RMS error of the result along the stylus, mm.
+- ``along err``: the RMS error of the result along the stylus, mm;
+- ``refused``: runs the library refused (a session's adequacy test: on these clean simulated
+  sessions, a false alarm); their messages are in the log, and they are left out of the other
+  columns.
 
 Then per pose source, the fixture's tip alone (the result where the verdict is
 ``inconsistent``), over the runs of both contacts: a slide about the mean leaves it as it was
@@ -44,6 +47,7 @@ import time
 import numpy as np
 
 from lightpen.calibrate.fixture import calibrate_light_pen_on_fixture
+from lightpen.errors import LightpenError
 from lightpen.simulate.fixture import (
     fixture_preset,
     simulate_light_pen_fixture,
@@ -97,11 +101,13 @@ def _diagnostics(result, truth) -> dict:
 
 HEAD = (
     f"{'source / contact / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
-    f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}"
+    f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}  {'refused':>7}"
 )
 
 
 def _line(label: str, rows) -> str:
+    refused = sum(isinstance(r, str) for r in rows)
+    rows = [r for r in rows if not isinstance(r, str)]
     z = np.array([r[0] for r in rows])
     cover = np.mean(np.abs(z) <= 1.96, axis=0)
     inc = np.mean([r[1] for r in rows])
@@ -109,7 +115,8 @@ def _line(label: str, rows) -> str:
     along = np.sqrt(np.mean(np.square([r[3] for r in rows])))
     return (
         f"{label:<32} {len(rows):>5}  {cover[0]:6.1%} {cover[1]:6.1%} {cover[2]:6.1%}  "
-        f"{inc:7.1%}   {ratio[0]:6.2f} {ratio[1]:6.2f} {ratio[2]:6.2f}  {along:8.3f}"
+        f"{inc:7.1%}   {ratio[0]:6.2f} {ratio[1]:6.2f} {ratio[2]:6.2f}  {along:8.3f}  "
+        f"{refused:7d}"
     )
 
 
@@ -136,7 +143,12 @@ def _alone_line(label: str, diags: list) -> str:
 
 def _alone_table(source: str, by_contact: dict) -> None:
     """:func:`_alone_line` per fixture and over all, the runs of every contact together."""
-    diags = {f: [r[4] for rows in by_contact.values() for r in rows[f] if r[4]] for f in FIXTURES}
+    diags = {
+        f: [
+            r[4] for rows in by_contact.values() for r in rows[f] if not isinstance(r, str) and r[4]
+        ]
+        for f in FIXTURES
+    }
     if not any(diags.values()):
         return
     print(f"\n{source}, the fixture's tip alone ({' and '.join(by_contact)} contacts together)")
@@ -177,18 +189,27 @@ def main() -> None:
             t0 = time.perf_counter()
             for k in range(args.runs):
                 name = FIXTURES[k % len(FIXTURES)]
-                rows[name].append(one_run(source, name, slide, rng))
+                try:
+                    rows[name].append(one_run(source, name, slide, rng))
+                except LightpenError as exc:  # a refusal: counted, its message logged
+                    rows[name].append(str(exc))
                 if args.log:
-                    z, inc, ratio, along, diag = rows[name][-1]
                     line = {"source": source, "contact": contact, "fixture": name, "run": k,
-                            "z": z.tolist(), "inconsistent": bool(inc), "ratio": ratio.tolist(),
-                            "along_mm": along, "s": time.perf_counter() - t0,
-                            "diag": diag}  # fmt: skip
+                            "s": time.perf_counter() - t0}  # fmt: skip
+                    line.update(_log_entry(rows[name][-1]))
                     with open(args.log, "a", encoding="utf-8") as fh:
                         fh.write(json.dumps(line) + "\n")
             _table(f"{source}, {contact} contact ({time.perf_counter() - t0:.0f} s)", rows)
             by_contact[contact] = rows
         _alone_table(source, by_contact)
+
+
+def _log_entry(row) -> dict:
+    if isinstance(row, str):
+        return {"refused": row}
+    z, inc, ratio, along, diag = row
+    return {"z": z.tolist(), "inconsistent": bool(inc), "ratio": ratio.tolist(),
+            "along_mm": along, "diag": diag}  # fmt: skip
 
 
 def _table(title: str, rows: dict) -> None:
@@ -212,6 +233,9 @@ def _tables_from_logs(paths: list[str]) -> None:
     for (source, contact), done in runs.items():
         rows: dict = {f: [] for f in FIXTURES}
         for d in done:
+            if "refused" in d:
+                rows[d["fixture"]].append(d["refused"])
+                continue
             rows[d["fixture"]].append(
                 (np.array(d["z"]), d["inconsistent"], np.array(d["ratio"]), d["along_mm"],
                  d.get("diag"))
