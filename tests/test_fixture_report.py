@@ -186,7 +186,7 @@ def test_the_fixture_report_renders_in_chromium(browser, tmp_path):
 
     from lightpen.report.fixture_page import write_fixture_report
 
-    fixture, result, truth = _tracker("phantom")
+    fixture, result, truth = _tracker()
     page = tmp_path / "f.html"
     write_fixture_report(page, result, fixture, truth_tip=truth.tip, warnings=result.warnings)
     browser.get(page.as_uri())
