@@ -198,11 +198,28 @@ def test_refine_target_recovers_heights_off_by_millimetres(height_mm):
     assert np.all(np.abs(r.tip - w.tip) < 3 * r.details["tip_std_total"])
 
 
-def _session_41():
-    # benchmarks/wrong_files.py's clean table, the realistic pen's 42nd session: the camera's fx
-    # is 3.4 of its declared std (0.03 %) off the file and fy 1.2 std the other way
-    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
+def _realistic(i: int):
+    # benchmarks/wrong_files.py's clean table: the realistic pen's session i (0-based)
+    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(i + 1)[i]
     return ws.clean(np.random.default_rng(child), "realistic")
+
+
+def _session_41():
+    # the camera's fx is 3.4 of its declared std (0.03 %) off the file, fy 1.2 std the other way
+    return _realistic(41)
+
+
+@pytest.mark.parametrize("i, led", [(10, 1), (48, 5)])
+def test_an_led_within_its_declared_std_is_not_an_outlier(i, led):
+    # LED 1 (LED 5) of these realistic pens is 0.04 (0.056) mm off its file, 2.1 (2.8) of the
+    # declared 0.02 mm: its image moves 0.2-0.3 px at 1900 mm, 4-6 times the 0.05 px noise.
+    # Judged against the noise alone its points were rejected in every frame and the session
+    # refused as "LED 1 does not fit the target file's layout in 22 of 22 frames"; the layout
+    # prior then never saw them. Tested against the noise and the declared std, they stay in.
+    camera, target, frames, tip = _realistic(i)
+    r = calibrate_ml(camera, target, frames)
+    assert not [p for p in r.details["rejected_points"] if p["led"] == led]
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * r.details["tip_std_total"])
 
 
 def test_refine_target_fits_the_declared_intrinsics_and_is_honest():

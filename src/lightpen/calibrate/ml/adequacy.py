@@ -351,6 +351,24 @@ class _PivotParts:
 # --- the evidence ------------------------------------------------------------------------------
 
 
+def _led_misfits(camera, target, leds, R, t, s2, mask, sig2: float) -> np.ndarray:
+    """Per LED, the frames whose free pose does not fit it within the noise and the layout's
+    tolerance (its declared ``led_std``, at least :data:`LAYOUT_TOLERANCE_MM`), (N,).
+
+    An LED off its file by twice a declared 0.02 mm moves its image by 0.2 px at 1900 mm, four
+    times a 0.05 px centring noise: judged against the noise alone, a realistic pen's LED was
+    "off its file in 22 of 22 frames" and the session refused (2 of 150 realistic clean
+    sessions of benchmarks/wrong_files.py)."""
+    N = leds.shape[0]
+    std = np.zeros((N, 3)) if target.led_std is None else np.asarray(target.led_std, float)
+    tol = np.max(np.maximum(np.where(np.isfinite(std), std, 0.0), LAYOUT_TOLERANCE_MM), axis=1)
+    depth = (np.einsum("kij,nj->kni", R, leds) + t[:, None])[..., 2]
+    f = 0.5 * (camera.camera_matrix[0, 0] + camera.camera_matrix[1, 1])
+    var = sig2 + (f * tol[None, :] / np.maximum(depth, 1e-9)) ** 2  # per image coordinate
+    M = int(mask.sum())
+    return np.sum(mask & (s2 > chi2_isf(FALSE_ALARM / max(M, 1), 2) * var), axis=0)
+
+
 def session_evidence(
     camera: Camera, target: Target, st: _State, groups: dict, opt: MLOptions
 ) -> tuple[Evidence, np.ndarray, np.ndarray]:
@@ -390,7 +408,8 @@ def session_evidence(
     sight = np.einsum("kij,j->ki", Rf, st.leds.mean(axis=0)) + tf
     sight /= np.linalg.norm(sight, axis=1, keepdims=True)
     view = np.rad2deg(np.arccos(np.clip(np.abs(np.sum(normal * sight, axis=1)), 0.0, 1.0)))
-    led_outliers = np.stack([outlier.sum(axis=0), mask.sum(axis=0)], axis=1)
+    led_outliers = np.stack([_led_misfits(camera, target, st.leds, Rf, tf, s2, mask, sig2),
+                             mask.sum(axis=0)], axis=1)  # fmt: skip
     A = np.concatenate([lin.J_rot, lin.J_pq[..., 3:]], axis=-1)
     suspects = []
     if sig2 > opt.sigma_floor_px**2:

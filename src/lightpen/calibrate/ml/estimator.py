@@ -130,6 +130,9 @@ def fit_ml(
     if len(prepared) < opt.min_frames:
         refuse_too_few(len(prepared), len(frames), rejected, opt)
     st = initialize(camera, target, prepared, rejected, opt, len(frames))
+    if declares_layout(target.led_std):
+        std = np.asarray(target.led_std, dtype=np.float64)
+        st.led_tol = np.max(np.where(np.isfinite(std), std, 0.0), axis=1)
     run = _JointFit(camera, st, opt, target.tip, len(frames), rejected)
     run.target, run.groups = target, {f.name: f.group for f in frames}
     run.judge = judge

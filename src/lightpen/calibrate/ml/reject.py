@@ -10,6 +10,20 @@ from .options import MLOptions
 from .solver import _fit_stats, _refine_rotations, _State
 
 
+def _layout_variance(camera, st: _State, idx: np.ndarray) -> np.ndarray | float:
+    """Per point of the frames ``idx``, the variance per image coordinate (px^2) that the
+    target file's declared ``led_std`` lets its LED's image have beyond the noise (0 where
+    none is declared): a real LED twice its declared 0.02 mm off its file moves its image by
+    0.2 px at 1900 mm, four times a 0.05 px centring noise, and was rejected as an outlier in
+    every frame (then refused as an LED off its file) before the layout was fitted under that
+    std."""
+    if st.led_tol is None:
+        return 0.0
+    P = np.einsum("kij,nj->kni", st.R[idx], st.leds - st.p) + st.q
+    f = 0.5 * (camera.camera_matrix[0, 0] + camera.camera_matrix[1, 1])
+    return (f * st.led_tol[None, :] / np.maximum(P[..., 2], 1e-9)) ** 2
+
+
 def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     """Outlier tests at the current fit, for every active frame.
 
@@ -31,7 +45,7 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     n_k = ok.sum(axis=1)
     K, M = idx.size, int(ok.sum())
     alpha = opt.false_rejection_rate
-    z2 = e / (sigma * sigma)
+    z2 = e / (sigma * sigma + _layout_variance(camera, st, idx))
     t_point = opt.point_threshold**2 if opt.point_threshold else chi2_isf(alpha / M, 2)
     flagged = ok & (z2 > t_point)
     keep = ok & ~flagged

@@ -65,6 +65,7 @@ class _State:
     lam: float = 1e-4  # Levenberg-Marquardt damping carried from one fit to the next
     cand_t: list = field(default_factory=list)  # per frame: each candidate's translation, mm
     cand_rms: list = field(default_factory=list)  # per frame: each candidate's free-pose RMS, px
+    led_tol: np.ndarray | None = None  # (N,) each LED's declared std (mm): rejection tolerates it
 
 
 def _residual_lengths(camera, leds, p, q, R, uv, mask):
