@@ -14,8 +14,12 @@ import lightpen.calibrate.pnp_pivot as pnp_pivot
 import lightpen.calibrate.two_step as two_step
 from lightpen.calibrate import METHODS, calibrate
 from lightpen.calibrate.declared_inputs import _moved_frames
+from lightpen.camera import Camera
+from lightpen.model.prepare import prepare_frames
 from lightpen.observations import Frame
-from lightpen.simulate.imperfect import REALISTIC
+from lightpen.simulate import PoseSpec, SceneSpec, preset, simulate_session
+from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+from lightpen.target import Target
 from lightpen.workflows.simulation import build_session
 
 BASELINES = ("two-step", "ref8", "pivot")
@@ -118,3 +122,76 @@ def test_the_response_is_the_method_redone(real_pen, monkeypatch, method, module
     ok = base.observable
     assert np.linalg.norm(full[ok]) > 5e-5  # mm: a height the method sees
     assert np.allclose(linear[ok], full[ok], rtol=0.02, atol=0.02 * np.linalg.norm(full[ok]))
+
+
+def _cross_session(seed: int, pixel_noise: float):
+    """A 6-LED cross target on a wide-angle lens at 800 mm (benchmarks/method_honesty.py's
+    ``cross``), poses without hand noise, the files exact."""
+    K = np.array([[2400.0, 0, 639.5], [0, 2400.0, 511.5], [0, 0, 1]])
+    camera = Camera(K, np.array([-0.25, 0.12, 0.0008, -0.0005, 0.0]), 1280, 1024)
+    leds = [[60, 0, 0], [100, 0, 0], [140, 0, 0], [180, 0, 0], [120, -40, 0], [120, 40, 0]]
+    poses = [PoseSpec(1, float(g), 0.0) for g in np.linspace(-35, 35, 15)]
+    poses += [PoseSpec(2, 0.0, float(b)) for b in np.linspace(0, 30, 15)]
+    spec = SceneSpec(
+        camera=camera, target=Target("cross", np.array(leds, dtype=float)),
+        true_tip=np.array([1.2, -0.6, -2.0]), pivot=np.array([5.0, 60.0, 800.0]),
+        poses=tuple(poses), pixel_noise=pixel_noise,
+    )  # fmt: skip
+    rng = np.random.default_rng(seed)
+    return spec, simulate_session(spec, rng)
+
+
+def test_two_step_is_not_biased_by_the_image_noise():
+    """The image noise biases the paper's step 1 on a 6-LED cross (each frame's tilt and depth
+    noise correlated): x was 1.1 std off on average at 0.1 px (1000 Monte-Carlo copies of one
+    session: +0.059 mm at a std of 0.055 mm). Over 6 sessions at 0.2 px the mean of x's
+    error / std is within 1 of 0 (its own sampling std 0.41); before: 1.47."""
+    z = []
+    for seed in range(6):
+        spec, s = _cross_session(seed, 0.2)
+        r = two_step.calibrate_two_step(spec.camera, spec.target, s.frames)
+        z.append((r.tip - s.truth.tip) / r.tip_std)
+    assert abs(np.mean(z, axis=0)[0]) < 1.0, np.array(z)
+
+
+def test_noise_bias_is_the_monte_carlo_bias():
+    """The antithetic estimate of step 1's bias on the noise-free cross (64 pairs) is the bias
+    of 400 noisy copies at 0.1 px (their mean, to 3 standard errors of the two: 0.011 mm)."""
+    spec, s = _cross_session(0, 0.0)
+    prepared, _ = prepare_frames(spec.camera, s.frames, spec.target)
+    g1 = [f for f in prepared if f.group == 1]
+    xy = spec.target.leds[:, :2] - spec.target.tip[:2]
+    start = np.r_[0.0, 0.0, two_step.planar_poses(g1[:1], xy, (0, 0), "homography")[0].t]
+    x0 = two_step.invariance_solve([g1], xy, start, with_dz=False)[0]
+    assert np.allclose(x0[:2], [-1.2, 0.6], atol=1e-6)  # (the tip at minus the shift)
+
+    def solve(sets):
+        return two_step.invariance_solve(sets, xy, x0, with_dz=False)
+
+    sd = 0.1 / 2400.0  # normalized units
+    rng = np.random.default_rng(1)
+    copies = [[dataclasses.replace(f, xn=f.xn + sd * rng.standard_normal(f.xn.shape))
+               for f in g1] for _ in range(400)]  # fmt: skip
+    X = solve(copies)
+    mc, se = X.mean(axis=0) - x0, X.std(axis=0) / np.sqrt(len(X))
+    assert abs(mc[0]) > 10 * se[0]  # a bias the estimate must find: -0.053 mm
+    _, bias = two_step.noise_bias(solve, g1, sd**2, pairs=64)
+    assert np.all(np.abs(bias[:2] - mc[:2]) < 3 * np.sqrt(2) * se[:2]), (bias, mc, se)
+
+
+def test_ref8_z_is_refused_where_its_normals_are_noise():
+    """Session 155 of benchmarks/method_honesty.py's experiment: the PnP poses' normals put
+    their noise at 4.7 % of the tilt spread (z passed), the homographies' that ref8 fits with
+    at 170 %; z was -0.15 mm against a true -0.97 at a total std of 0.12 mm (6.8 std off).
+    Now z is refused (or within 3 total std)."""
+    child = np.random.SeedSequence([0, 0]).spawn(200)[155]
+    rng = np.random.default_rng(child)
+    spec = imperfect_spec(preset("paper-experiment", rng), REALISTIC, rng)
+    s = simulate_session(spec, rng)
+    r = METHODS["ref8"](spec.camera, spec.target, s.frames)
+    assert r.observable[:2].all()
+    if r.observable[2]:
+        assert abs(r.tip[2] - s.truth.tip[2]) <= 3 * r.details.tip_std_total[2]
+    else:
+        assert r.details.tilt_noise_share > 0.05
+        assert any("z of the tip is not observable" in w for w in r.warnings)

@@ -241,6 +241,33 @@ def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) ->
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def homography_fitted(leds_xy: np.ndarray, prepared: list) -> list:
+    """The frames with their normalized image points replaced by their homographies' images
+    of the LEDs (:func:`homography_poses`' fit, its residuals removed).
+
+    Parameters
+    ----------
+    leds_xy : ndarray of shape (N, 2)
+        The LEDs in the target plane, mm.
+    prepared : list of PreparedFrame
+
+    Returns
+    -------
+    list of PreparedFrame
+    """
+    out: list = [None] * len(prepared)
+    sizes = np.array([f.index.size for f in prepared])
+    for m in np.unique(sizes):
+        idx = np.flatnonzero(sizes == m)
+        _, d = _homography_batch(
+            np.array([leds_xy[prepared[k].index] for k in idx]),
+            np.array([prepared[k].xn for k in idx]),
+        )
+        for j, k in enumerate(idx):
+            out[k] = dataclasses.replace(prepared[k], xn=prepared[k].xn + d[j])
+    return out
+
+
 def in_plane_angles_deg(poses: list[Pose]) -> np.ndarray:
     """In-image angle of the target's x axis per pose, degrees, unwrapped around the first."""
     a = np.array([np.arctan2(p.R[1, 0], p.R[0, 0]) for p in poses])
@@ -380,12 +407,13 @@ def _adequacy(chi2_value: float, dof: int) -> float:
     return float(np.sqrt(chi2_value / dof))
 
 
-NOISE_BIAS_PAIRS = 8
+NOISE_BIAS_PAIRS = 16
 """Antithetic pairs of image-noise draws that :func:`noise_bias` averages."""
 
 
 def noise_bias(solve_many, frames: list[PreparedFrame], sigma2: float, rng=0,
-               pairs: int | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+               pairs: int | None = None, fitted: list | None = None,
+               ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """An estimate and the image noise's bias of it, to second order, by antithetic resampling.
 
     A position-invariance fit reads its unknowns through each frame's pose: the image noise
@@ -411,6 +439,10 @@ def noise_bias(solve_many, frames: list[PreparedFrame], sigma2: float, rng=0,
         Of the draws (fixed by default: the estimate stays a function of the data).
     pairs : int, optional
         Default :data:`NOISE_BIAS_PAIRS`; 0: no correction.
+    fitted : list of PreparedFrame, optional
+        The frames with their image points as the fit gives them (its residuals removed): the
+        draws are added to these, so that the bias is taken where the data would be without
+        their noise, not at the noisy data (default: ``frames``).
 
     Returns
     -------
@@ -425,13 +457,14 @@ def noise_bias(solve_many, frames: list[PreparedFrame], sigma2: float, rng=0,
         return x, np.zeros_like(x)
     rng = np.random.default_rng(rng)
     sd = float(np.sqrt(sigma2))
-    sets = [frames]
+    centre = frames if fitted is None else fitted
+    sets = [frames, centre]
     for _ in range(pairs):
-        e = [sd * rng.choice((-1.0, 1.0), f.xn.shape) for f in frames]
-        sets.append([dataclasses.replace(f, xn=f.xn + d) for f, d in zip(frames, e)])
-        sets.append([dataclasses.replace(f, xn=f.xn - d) for f, d in zip(frames, e)])
+        e = [sd * rng.choice((-1.0, 1.0), f.xn.shape) for f in centre]
+        sets.append([dataclasses.replace(f, xn=f.xn + d) for f, d in zip(centre, e)])
+        sets.append([dataclasses.replace(f, xn=f.xn - d) for f, d in zip(centre, e)])
     X = solve_many(sets)
-    return X[0], np.mean(0.5 * (X[1::2] + X[2::2]), axis=0) - X[0]
+    return X[0], np.mean(0.5 * (X[2::2] + X[3::2]), axis=0) - X[1]
 
 
 POOR_FIT_PX = 1.0
@@ -601,7 +634,7 @@ homography's position is linear in it to 1e-5 relative)."""
 
 
 def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_dz: bool,
-                     free=None, tol: float = 1e-13, max_iter: int = 20) -> np.ndarray:  # fmt: skip
+                     free=None, tol: float = 1e-7, max_iter: int = 20) -> np.ndarray:  # fmt: skip
     """The position-invariance least squares (the paper's step 1, or ref8's) on many data sets
     at once, by Gauss-Newton to its minimum (the homography's poses batched).
 
@@ -621,7 +654,8 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
         The unknowns solved for (default all); the others are held at ``x0`` (ref8's dz where
         the frames do not observe it).
     tol, max_iter
-        Stop when no unknown moves by more than ``tol`` (relative, at least 1 mm).
+        Stop when no unknown moves by more than ``tol`` (relative, at least 1 mm: the
+        homographies' rounding moves them by 1e-8 mm).
 
     Returns
     -------
@@ -894,7 +928,10 @@ def calibrate_two_step(
     )
     details, f = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
     cov = cov * f  # the image noise's part, net of the declared inputs
-    raw, bias = noise_bias(_corrections(g1, g2, leds_xy, opt, s1), g1 + g2, s2.sigma2 * f)
+    fitted = homography_fitted(leds_xy + np.array([s1.dx, s1.dy]), g1 + g2)
+    raw, bias = noise_bias(
+        _corrections(g1, g2, leds_xy, opt, s1), g1 + g2, s2.sigma2 * f, fitted=fitted
+    )
     dx, dy, dz = raw - bias
     details = dataclasses.replace(details, dx=float(dx), dy=float(dy), dz=float(dz))
     tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z + dz])
