@@ -7,7 +7,10 @@ the files (``led_std``, ``intrinsics_std``: ``lightpen simulate --realistic``):
 
 - ``experiment``: the paper's experiment (its bar at 1900 mm, 11 + 11 frames, 0.05 px);
 - ``cross``: a cross target on a wide-angle lens at 800 mm (15 + 15 frames, 0.1 px);
-- ``far``: the paper's bar at 1900 mm with 0.15 px centring noise and 8 % of the LEDs missing.
+- ``far``: the paper's bar at 1900 mm with 0.15 px centring noise and 8 % of the LEDs missing;
+- ``demo`` (asked for with ``--setup demo``): the sessions ``lightpen demo --points --seed K``
+  calibrates, K = ``--seed``, ``--seed`` + 1, ...: the experiment's, seeded as the demo seeds
+  them (is the demo's first run typical?).
 
 The clean presets (``paper-experiment``, ``paper-simulation``: the files exact) can be asked
 for with ``--setup``. Per setup and method, side by side in one run:
@@ -78,12 +81,17 @@ SETUPS = {
         "the paper's bar at 1900 mm, 0.15 px, 8 % of LEDs missing, real pen",
         _real(_experiment, pixel_noise=0.15, drop_prob=0.08),
     ),
+    "demo": ("lightpen demo --points --seed K, K = 0, 1, ...: the experiment, real pen",
+             _real(_experiment)),
     "paper-experiment": ("the paper's experiment, files exact", _experiment),
     "paper-simulation": (
         "the paper's simulation, files exact", lambda rng: preset("paper-simulation", rng)
     ),
 }  # fmt: skip
 DEFAULT_SETUPS = ("experiment", "cross", "far")
+BY_SEED = ("demo",)
+"""Setups whose session K is drawn from ``numpy.random.default_rng(K)`` (``--seed`` + K), as
+``lightpen demo --seed K`` draws it (:func:`lightpen.workflows.simulation.build_session`)."""
 
 
 def _judged_once():
@@ -111,7 +119,7 @@ def _judged_once():
     return check
 
 
-def run_setup(make, methods, n: int, seed, every: int = 0, show=None) -> dict:
+def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=False) -> dict:
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
     is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
     for the session's Cramer-Rao bound, which is not used here."""
@@ -119,10 +127,11 @@ def run_setup(make, methods, n: int, seed, every: int = 0, show=None) -> dict:
     check = _judged_once()
     for module in (pnp_pivot, ref8, two_step):
         module.check_session = check  # type: ignore[attr-defined]
-    for k, child in enumerate(np.random.SeedSequence(seed).spawn(n)):  # [--seed, setup index]
+    children = np.random.SeedSequence(seed).spawn(n)  # [--seed, setup index]
+    for k, child in enumerate(children):
         if every and k and k % every == 0 and show is not None:
             show(out, k)
-        rng = np.random.default_rng(child)
+        rng = np.random.default_rng(seed[0] + k if by_seed else child)
         spec = make(rng)
         s = simulate_session(spec, rng)
         for m in methods:
@@ -192,7 +201,7 @@ def main(argv=None) -> int:
             report(name, f"{title} (the first {k}: partial)", res, k)
             print(f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
-        res = run_setup(make, methods, a.sessions, seed, a.every, show)
+        res = run_setup(make, methods, a.sessions, seed, a.every, show, name in BY_SEED)
         report(name, title, res, a.sessions)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0

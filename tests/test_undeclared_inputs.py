@@ -195,3 +195,19 @@ def test_ref8_z_is_refused_where_its_normals_are_noise():
     else:
         assert r.details.tilt_noise_share > 0.05
         assert any("z of the tip is not observable" in w for w in r.warnings)
+
+
+def test_the_image_noise_is_not_taken_for_the_declared_inputs():
+    """The files declare a real pen's std but are exact: the homographies' residuals are
+    the image noise alone, and the image-noise part is what it is without the declaration.
+    Before: x0.69-0.88 (a direction of the layout the homographies absorb to first order
+    responded with the residuals themselves, and was fitted out of them), so the cross's
+    two-step was 1.3 of its std off on every axis."""
+    spec, s = _cross_session(0, 0.1)
+    declared_target = dataclasses.replace(spec.target, led_std=0.02)
+    std = spec.camera.camera_matrix[[0, 1, 0, 1], [0, 1, 2, 2]] * [3e-4, 3e-4, 0, 0] + [0, 0, 1, 1]
+    declared_camera = dataclasses.replace(spec.camera, intrinsics_std=std)
+    plain = two_step.calibrate_two_step(spec.camera, spec.target, s.frames)
+    declared = two_step.calibrate_two_step(declared_camera, declared_target, s.frames)
+    ratio = declared.tip_std / plain.tip_std
+    assert np.allclose(ratio, ratio[0]) and 0.93 < ratio[0] < 1.07, ratio

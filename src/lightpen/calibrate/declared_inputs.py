@@ -41,7 +41,6 @@ from ..model.budget import (
     INTRINSIC_NAMES,
     Budget,
     BudgetItem,
-    _systematic_part,
     budget_details,
     std_words,
 )
@@ -174,6 +173,11 @@ def _intrinsics_part(response, camera, prepared, base):
     return G, Q, f"std {named}"
 
 
+MIN_RESPONSE_SHARE = 0.01
+"""A direction of the inputs whose residuals' response (its variance, summed over the
+residuals) is under this share of one residual's noise variance is not fitted out of them."""
+
+
 def noise_share(residuals: np.ndarray, Q: np.ndarray, dof: int) -> float:
     """The image noise's variance net of the declared inputs, over the pose fits' own.
 
@@ -182,6 +186,13 @@ def noise_share(residuals: np.ndarray, Q: np.ndarray, dof: int) -> float:
     lies in the column space of ``Q`` whatever this session's input errors are, so the image
     noise is fitted from the residuals orthogonal to it, with the degrees of freedom that
     leaves (as ml does, :func:`lightpen.model.budget.net_of_inputs`).
+
+    Only the directions of ``Q`` that move the residuals by more than
+    :data:`MIN_RESPONSE_SHARE` of the noise are: the others carry no input's part worth
+    removing, and a fit absorbs some exactly (a homography, a planar layout's in-plane affine
+    change), leaving a response of second order, the change times the residuals themselves:
+    fitted out, it took 45 % of pure noise's SSR in one of 120 degrees of freedom on the cross
+    (its image-noise std x0.78 on average, the truth 1.3 of it off).
 
     Parameters
     ----------
@@ -198,9 +209,15 @@ def noise_share(residuals: np.ndarray, Q: np.ndarray, dof: int) -> float:
         The factor (floored at 0.05) on the image-noise variance; 1 without residuals to spare.
     """
     ssr = float(residuals @ residuals)
-    part, rank = _systematic_part(Q.T @ Q, Q.T @ residuals)
-    if ssr <= 0 or dof - rank <= 0:
+    if ssr <= 0 or dof <= 0 or Q.size == 0:
         return 1.0
+    lam, V = np.linalg.eigh(Q.T @ Q)
+    good = lam > MIN_RESPONSE_SHARE * ssr / dof
+    rank = int(good.sum())
+    if dof - rank <= 0:
+        return 1.0
+    c = V[:, good].T @ (Q.T @ residuals)
+    part = float(np.sum(c**2 / lam[good]))
     return max((1.0 - part / ssr) * dof / (dof - rank), 0.05)
 
 
