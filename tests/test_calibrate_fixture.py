@@ -75,3 +75,16 @@ def test_single_session_result_says_what_its_std_assumes(tmp_path, capsys):
     # about 0.45 mm of tip
     assert 0.3 < contact["tip_per_0.1mm_slide_mm"] < 0.6
     assert "0.1 mm of slide moves the tip" in capsys.readouterr().out
+
+
+def test_a_refused_session_names_its_point_and_its_file(tmp_path, capsys):
+    """One point's session that its own fit refuses (here: too few frames) is named by its
+    point and its observations file, not by the fixture file."""
+    args, _ = _write(tmp_path, 0.0)
+    from lightpen.observations import load_observations
+
+    c2 = tmp_path / "C2.json"
+    save_observations(load_observations(c2)[:3], c2)
+    assert cli.main([*args, "--out", str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"lightpen calibrate: error: {c2}: point C2: ") and "\n" not in err

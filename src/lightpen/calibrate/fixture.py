@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import Camera
-from ..errors import DegenerateError
+from ..errors import DegenerateError, LightpenError
 from ..fixtures import Fixture
 from ..observations import Frame
 from ..target import Target
@@ -100,7 +100,8 @@ def calibrate_light_pen_on_fixture(
         The frames of each fixture point's session, by point name.
     options : MLOptions, optional
     sources : dict of str to str, optional
-        The file of each session, named in errors.
+        The file of each session, named in errors (a session's own fit refused: its point and
+        its file).
 
     Returns
     -------
@@ -114,9 +115,14 @@ def calibrate_light_pen_on_fixture(
         fixture.index(name)
     points, mls = {}, {}
     for name, frames in sessions.items():
-        points[name], mls[name] = light_pen_session(
-            name, camera, target, frames, options, sources.get(name)
-        )
+        try:
+            points[name], mls[name] = light_pen_session(
+                name, camera, target, frames, options, sources.get(name)
+            )
+        except LightpenError as exc:  # the session's own fit: name its point and its file
+            if exc.source is not None:
+                raise
+            raise type(exc)(f"point {name}: {exc.message}", sources.get(name)) from None
     result = calibrate_on_fixture(fixture, points, axis_origin=target.leds.mean(axis=0))
     return result, mls
 
