@@ -198,14 +198,77 @@ def test_refine_target_recovers_heights_off_by_millimetres(height_mm):
     assert np.all(np.abs(r.tip - w.tip) < 3 * r.details["tip_std_total"])
 
 
-def test_refine_target_judges_the_slips_of_every_round_together():
-    # A realistic pen's clean session (benchmarks/wrong_files.py's 42nd): the layout's judgement
-    # rejected frames of group 1 a few at a time, the second round's were never refitted (a
-    # traceback: arrays of 17 and 18 frames), and with them refitted the tip was 6.5 of its
-    # std off. Rejections over every round are judged together: a run of 3 of group 1's frames
-    # is a misfit, refused with the frames named, not slips.
-    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(75)[41]
-    camera, target, frames, tip = ws.clean(np.random.default_rng(child), "realistic")
-    with pytest.raises(ModelError, match=r"do not fit the pivot of the others") as exc:
-        calibrate_target(camera, target, [frames])
-    assert "g1-00, g1-01, g1-02" in exc.value.message
+def _realistic(i: int):
+    # benchmarks/wrong_files.py's clean table: the realistic pen's session i (0-based)
+    child = np.random.SeedSequence([0, 7, len("realistic")]).spawn(i + 1)[i]
+    return ws.clean(np.random.default_rng(child), "realistic")
+
+
+def _session_41():
+    # the camera's fx is 3.4 of its declared std (0.03 %) off the file, fy 1.2 std the other way
+    return _realistic(41)
+
+
+@pytest.mark.parametrize("i, led", [(10, 1), (48, 5)])
+def test_an_led_within_its_declared_std_is_not_an_outlier(i, led):
+    # LED 1 (LED 5) of these realistic pens is 0.04 (0.056) mm off its file, 2.1 (2.8) of the
+    # declared 0.02 mm: its image moves 0.2-0.3 px at 1900 mm, 4-6 times the 0.05 px noise.
+    # Judged against the noise alone its points were rejected in every frame and the session
+    # refused as "LED 1 does not fit the target file's layout in 22 of 22 frames"; the layout
+    # prior then never saw them. Tested against the noise and the declared std, they stay in.
+    camera, target, frames, tip = _realistic(i)
+    r = calibrate_ml(camera, target, frames)
+    assert not [p for p in r.details["rejected_points"] if p["led"] == led]
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * r.details["tip_std_total"])
+
+
+def test_refine_target_fits_the_declared_intrinsics_and_is_honest():
+    # --refine-target on that session rejected frames of group 1 a few at a time (a traceback
+    # once, then refused as "g1-00, g1-01, g1-02 ... do not fit the pivot of the others"): the
+    # layout cannot absorb an aspect the camera file gets wrong. With the intrinsics fitted
+    # under their declared std at the refined layout, every frame fits and the tip is honest.
+    camera, target, frames, tip = _session_41()
+    r = calibrate_target(camera, target, [frames]).results[0]
+    assert len(r.frames_used) == len(frames)
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * r.details["tip_std_total"])
+    (item,) = [b for b in r.details["budget"] if b["source"] == "camera intrinsics"]
+    assert "fitted with the images" in item["input_std"]
+
+
+def test_an_aspect_the_camera_file_does_not_declare_is_blamed_on_it():
+    # The same session with the camera file declaring nothing: ml was 17 std off on x, exit 0
+    # (and the refined layout refused the frames, not the camera). fx against fy is a misfit no
+    # pose mimics: refused, naming the camera file's aspect.
+    camera, target, frames, _ = _session_41()
+    bare = dataclasses.replace(camera, intrinsics_std=None)
+    for run in (lambda: calibrate_ml(bare, target, frames),
+                lambda: calibrate_target(bare, target, [frames])):  # fmt: skip
+        with pytest.raises(ModelError, match=r"fx and fy .* off in opposite ways.*camera"):
+            run()
+
+
+@pytest.mark.parametrize("setup", ["cross", "paper-experiment"])
+def test_a_wrong_pixel_aspect_is_blamed_on_the_camera_file_by_every_method(setup):
+    # fx 0.1 % over the camera's, fy 0.1 % under: ml was confidently wrong on the cross (and
+    # every method blamed the pivot or the tilt on the experiment)
+    w = ws.wrong_aspect(np.random.default_rng(3), setup, 0.001)
+    for m, exc in _refusals(w).items():
+        assert exc is not None, m
+        assert "fx and fy" in exc.message and "camera" in exc.message, (m, exc.message)
+
+
+def test_a_realistic_pen_whose_intrinsics_are_drawn_far_is_not_confidently_wrong():
+    # The same clean session through plain ml: fx 3.4 std off and fy 1.2 std the other way,
+    # an aspect the images see. Propagated
+    # linearly with the file's intrinsics held, the tip was 4.5, 3.9 and 2.4 total std off (x
+    # 0.38 mm off at a std of 0.085 mm), exit 0. The intrinsics are fitted with the images
+    # under their declared std: the truth is within 3 total std, and the budget says so.
+    camera, target, frames, tip = _session_41()
+    r = calibrate_ml(camera, target, frames)
+    std = r.details["tip_std_total"]
+    assert np.all(np.abs(r.tip - tip) <= 3.0 * std), (r.tip - tip) / std
+    assert abs(r.tip[0] - tip[0]) < 0.1  # mm: the bias is gone, not only the std widened
+    (item,) = [b for b in r.details["budget"] if b["source"] == "camera intrinsics"]
+    assert "fitted with the images" in item["input_std"]
+    # the fitted noise is the images' 0.05 px (sampling error 0.002 px), not 0.069 px
+    assert abs(r.details["sigma_px"] - 0.05) < 0.005

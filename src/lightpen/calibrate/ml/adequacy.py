@@ -60,6 +60,11 @@ FLOOR_LAYOUT_MM = 0.3
 # suspects are tested against the residuals such errors leave, declared or not.
 LAYOUT_TOLERANCE_MM = 0.02
 FLOOR_FOCAL = 0.005
+# fx and fy off in opposite ways (the pixels' aspect), relative, each: the images see it where
+# they cannot see a common focal length (a pose's distance mimics that); a real calibration's
+# error is 0.03 % each. A realistic pen's camera 0.1 % off in fx, 0.035 % the other way in fy,
+# undeclared, gave a tip 17 std off, exit 0 (tests/test_adequacy.py).
+FLOOR_ASPECT = 2e-4
 FLOOR_DISTORTION_PX = 1.0
 _HUBER = 1.345  # a part's fit is robust whatever the loss asked for
 _SPLIT_ITERATIONS = 30  # a part's pivot fit, from the whole session's: near enough to judge it
@@ -184,6 +189,7 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
 
     f = 0.5 * (Km[0, 0] + Km[1, 1])
     focal = dproj(scaled([Km[0, 0], Km[1, 1], 0, 0]), 1e-6)[..., None]
+    aspect = dproj(scaled([Km[0, 0], -Km[1, 1], 0, 0]), 1e-6)[..., None]
     k12 = np.stack([dproj(coefficient(0), 1e-4), dproj(coefficient(1), 1e-4)], axis=-1)
     rc2 = ((0.5 * camera.width / Km[0, 0]) ** 2) + ((0.5 * camera.height / Km[1, 1]) ** 2)
     out = {
@@ -192,6 +198,7 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
             FLOOR_DISTORTION_PX,
         ),
         "focal": (focal, lambda th: float(abs(th[0])), 0, FLOOR_FOCAL),
+        "aspect": (aspect, lambda th: float(abs(th[0])), 0, FLOOR_ASPECT),
     }  # fmt: skip
     N = leds.shape[0]
     dX = -lin.J_pq[..., :3]  # d(prediction)/d(X_i) for LED i's own points
@@ -225,10 +232,10 @@ def _candidates(camera: Camera, target: Target, leds, R, t, lin) -> tuple[dict, 
 
 # --- the pivot model on parts of a session ----------------------------------------------------
 
-_PIVOT_CAUSES = ("focal", "distortion", "heights")  # scored against the pivot model's residuals
+_PIVOT_CAUSES = ("focal", "aspect", "distortion", "heights")  # against the pivot model's residuals
 # The largest correction a linear score names (relative, px at the corner, mm, mm): beyond, the
 # residuals are not those of a file part or a move but of no pivot at all (a measuring run).
-_CEILING = {"focal": 0.2, "distortion": 100.0, "heights": 10.0, "moved": 20.0}
+_CEILING = {"focal": 0.2, "aspect": 0.2, "distortion": 100.0, "heights": 10.0, "moved": 20.0}
 
 
 def pivot_projector(lin, w: np.ndarray, T: np.ndarray):
@@ -344,6 +351,24 @@ class _PivotParts:
 # --- the evidence ------------------------------------------------------------------------------
 
 
+def _led_misfits(camera, target, leds, R, t, s2, mask, sig2: float) -> np.ndarray:
+    """Per LED, the frames whose free pose does not fit it within the noise and the layout's
+    tolerance (its declared ``led_std``, at least :data:`LAYOUT_TOLERANCE_MM`), (N,).
+
+    An LED off its file by twice a declared 0.02 mm moves its image by 0.2 px at 1900 mm, four
+    times a 0.05 px centring noise: judged against the noise alone, a realistic pen's LED was
+    "off its file in 22 of 22 frames" and the session refused (2 of 150 realistic clean
+    sessions of benchmarks/wrong_files.py)."""
+    N = leds.shape[0]
+    std = np.zeros((N, 3)) if target.led_std is None else np.asarray(target.led_std, float)
+    tol = np.max(np.maximum(np.where(np.isfinite(std), std, 0.0), LAYOUT_TOLERANCE_MM), axis=1)
+    depth = (np.einsum("kij,nj->kni", R, leds) + t[:, None])[..., 2]
+    f = 0.5 * (camera.camera_matrix[0, 0] + camera.camera_matrix[1, 1])
+    var = sig2 + (f * tol[None, :] / np.maximum(depth, 1e-9)) ** 2  # per image coordinate
+    M = int(mask.sum())
+    return np.sum(mask & (s2 > chi2_isf(FALSE_ALARM / max(M, 1), 2) * var), axis=0)
+
+
 def session_evidence(
     camera: Camera, target: Target, st: _State, groups: dict, opt: MLOptions
 ) -> tuple[Evidence, np.ndarray, np.ndarray]:
@@ -383,7 +408,8 @@ def session_evidence(
     sight = np.einsum("kij,j->ki", Rf, st.leds.mean(axis=0)) + tf
     sight /= np.linalg.norm(sight, axis=1, keepdims=True)
     view = np.rad2deg(np.arccos(np.clip(np.abs(np.sum(normal * sight, axis=1)), 0.0, 1.0)))
-    led_outliers = np.stack([outlier.sum(axis=0), mask.sum(axis=0)], axis=1)
+    led_outliers = np.stack([_led_misfits(camera, target, st.leds, Rf, tf, s2, mask, sig2),
+                             mask.sum(axis=0)], axis=1)  # fmt: skip
     A = np.concatenate([lin.J_rot, lin.J_pq[..., 3:]], axis=-1)
     suspects = []
     if sig2 > opt.sigma_floor_px**2:
