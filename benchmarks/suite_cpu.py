@@ -8,9 +8,9 @@ CPU seconds (``resource.getrusage`` of the process and its waited-for children, 
 teardown: a session fixture's cost goes to the first test that asks for it) and when the test
 ended after the session started (wall). Printed per configuration: pytest's summary line, the
 wall time, the CPU seconds of the whole run (every process pytest waited for), the sum over
-tests, the tests finished by 15, 30, 60 and 120 s (how soon ``pytest -x`` reaches a failing
-test), the load before and after; then the costliest tests and modules with each
-configuration's CPU seconds side by side.
+tests, the tests finished by 15, 30, 60 and 120 s and by when half and 90 % of them had (how
+soon ``pytest -x`` reaches a failing test), the load before and after; then the costliest tests
+and modules with each configuration's CPU seconds side by side.
 
 Run: ``.venv/bin/python -P benchmarks/suite_cpu.py [--config NAME=ENV ...] [--top 30]
 [-- PYTEST ARGS]``, e.g. ``--config jit=LIGHTPEN_JIT=compile --config plain=LIGHTPEN_JIT=off``
@@ -106,6 +106,9 @@ def _report(runs: list[dict], top: int) -> None:
     for r in runs:
         ends = sorted(t["end"] for t in r["tests"].values())
         by = " ".join(f"{s} s: {sum(e <= s for e in ends)}" for s in (15, 30, 60, 120))
+        if ends:
+            half, most = ends[len(ends) // 2], ends[int(0.9 * (len(ends) - 1))]
+            by += f" (half by {half:.0f} s, 90 % by {most:.0f} s)"
         load = " -> ".join(" ".join(f"{v:.2f}" for v in lo) for lo in r["load"])
         print(f"[{r['name']}] {r['summary']} (exit {r['status']})")
         tests = sum(t["cpu"] for t in r["tests"].values())
