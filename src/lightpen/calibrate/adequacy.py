@@ -75,6 +75,14 @@ CAMERA_CAUSES = ("distortion", "focal", "aspect")  # the suspects of the camera 
 """A file suspect must explain at least this share of the free poses' residuals."""
 
 
+SHARED_SLOT = {"aspect": "focal"}
+"""Candidates tested in another's share of the false-alarm rate: fx and fy's aspect and their
+common focal length are the two parts of one question, the camera file's focal lengths.
+Counted apart, the aspect's test lowered every other's level, and a cross session whose focal
+length is 3 % off (benchmarks/wrong_files.py) went from refused (p = 2.1e-3 against 2.5e-3)
+to a tip far off with exit 0."""
+
+
 def check_max_noise(value: float, flag: str = "--max-noise") -> float:
     """``max_noise_px`` validated: a finite number of px > 0 (InputError naming ``flag``)."""
     if not (np.isfinite(value) and 0 < value <= 100):
@@ -561,7 +569,7 @@ def suspect_scores(
         Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", Af, w, Af), hermitian=True)
     proj = free if project is None else project
     total = float(np.sum(w * np.sum(r * r, axis=-1)))
-    n_tests = max(len(candidates), 1)
+    n_tests = max(len({SHARED_SLOT.get(name, name) for name in candidates}), 1)
     ridge = None  # the declared inputs as nuisance parameters held by their std
     if sources is not None:
         var_s = np.minimum(np.asarray(sources[1], dtype=np.float64), 1e3) ** 2
