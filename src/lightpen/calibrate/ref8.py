@@ -248,13 +248,7 @@ def calibrate_ref8_with_raw(
     details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
     cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
-        observed = np.ones(sol.x.size, bool)
-        observed[2] = np.isfinite(cov[2, 2])
-        sigma2 = image_noise_var(use, leds_xy, (dx, dy), opt.pose_method)[0] * f
-        raw_x, bias = noise_bias(
-            lambda sets: invariance_solve(sets, leds_xy, sol.x, True, observed), use, sigma2
-        )
-        dx, dy, dz = raw_x[:3] - bias[:3]
+        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f)
         tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
         tip[~np.isfinite(std)] = np.nan
         fixed = np.array([dx, dy, -dz])
@@ -275,6 +269,19 @@ def calibrate_ref8_with_raw(
         details=details,
     )
     return result, raw
+
+
+def _debiased(use, leds_xy, x, z_observed: bool, f: float) -> np.ndarray:
+    """(dx, dy, dz) of the LM's estimate ``x`` less the image noise's bias of them
+    (:func:`~lightpen.calibrate.two_step.noise_bias`, the pooled noise scaled by ``f``, net of
+    the declared inputs); dz held where it is not observed."""
+    observed = np.ones(x.size, bool)
+    observed[2] = z_observed
+    sigma2 = image_noise_var(use, leds_xy, x[:2], "homography")[0] * f
+    raw, bias = noise_bias(
+        lambda sets: invariance_solve(sets, leds_xy, x, True, observed), use, sigma2
+    )
+    return raw[:3] - bias[:3]
 
 
 def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
