@@ -190,6 +190,13 @@ COSTLY = {
 }
 
 
+# First of the fast set: a test that compiles detection's loops on a fresh clone (about 30 CPU
+# s), so that one worker compiles them while the other runs the quick tests that detect
+# nothing; the tests that detect find them in numba's cache. (Without it both workers met a
+# test that detects at once and compiled the same loops side by side: 30 and 28 CPU s.)
+FIRST = {"test_jit.py": {"test_plain_loops_detect_what_the_compiled_ones_do"}}
+
+
 def _stale(kind: str, table: dict, seen: dict) -> None:
     """A name in ``table`` that no test of its collected module has any more (a test renamed)
     is an error, so that the table cannot go stale unseen."""
@@ -232,13 +239,22 @@ def pytest_collection_modifyitems(config, items):
     def order(item):
         slow = item.get_closest_marker("slow") is not None
         m = top[item.path, slow]
-        return (slow, (m == 0) if slow else (m > 0), -m, first[item.path], -cost[item.nodeid])
+        lead = item.name in FIRST.get(item.path.name, ())
+        return (
+            slow,
+            not lead,
+            (m == 0) if slow else (m > 0),
+            -m,
+            first[item.path],
+            -cost[item.nodeid],
+        )
 
     items.sort(key=order)  # (stable: else in the order collected)
     # (only where a module was collected whole: a -k or node-id selection sees part)
     if not config.option.keyword and not any("::" in str(a) for a in config.args):
         _stale("SLOW_TESTS", SLOW_TESTS, seen)
         _stale("COSTLY", COSTLY, seen)
+        _stale("FIRST", FIRST, seen)
 
 
 @pytest.fixture(scope="session")
