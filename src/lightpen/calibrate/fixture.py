@@ -77,6 +77,7 @@ def light_pen_session(
         residuals=res,
         used=np.ones(n, dtype=bool),
         poses_used=n,
+        poses_given=len(frames),
         rms_mm=float(np.sqrt(np.mean(np.sum(res * res, axis=1)))),
         source=source,
     )

@@ -24,6 +24,7 @@ from ..tracked.fixture import (
     CONSISTENCY_CHI2,
     CONSISTENCY_LEVEL,
     SLIDE_STEP_MM,
+    UNBALANCED,
     FixtureResult,
     slide_sensitivity_along,
 )
@@ -292,6 +293,9 @@ def _budget_blocks(result: FixtureResult, fixture: Fixture) -> list:
          *_vec(np.sqrt(np.diag(f.budget["pose noise"])))],
         ["fixture tip: the fixture's std", f"{1000 * f.fixture_std:.1f} um ({own})",
          *_vec(np.sqrt(np.diag(f.budget["fixture"])))],
+        *([["fixture tip: slide over poses left out", "the contact's slide, where sessions "
+            "left poses out (their mean contact is then off)",
+            *_vec(np.sqrt(np.diag(f.budget[UNBALANCED])))]] if UNBALANCED in f.budget else []),
         ["fixture tip: total", "widened x" + f"{birge:.2f}" + (
             " (its residuals scatter more than declared: the Birge ratio)" if birge > 1 else
             " (its residuals within their declared scatter)"),

@@ -23,6 +23,9 @@ difference ``d`` with covariance ``C_fixture + C_pivot`` gives ``chi2 = d^T C^-1
 degrees of freedom; above its 99 % quantile (11.34) the verdict is ``inconsistent`` and the
 result is the fixture's tip alone, with the size of ``d`` along and across the stylus and the
 likely cause; otherwise ``consistent`` and the information-weighted combination of both.
+Where inconsistent and sessions left poses out, the fixture's covariance gains the part a
+sliding contact's mean over the poses used can be off by (the slide is the pivot's offset
+along the stylus; :data:`UNBALANCED` in the budget).
 
 The stylus's axis is taken from ``axis_origin`` (the marker's origin for a tracker, the LED
 centroid for a light pen) to the tip.
@@ -74,6 +77,7 @@ DETECTABLE_WARN_MM = 0.5
 SLIDE_STEP_MM = 0.1  # the contact slide the sensitivity is quoted for
 SLIDE_WARN_MM = 0.5  # warn when that slide moves the tip more than this along the stylus
 MAX_RHO = 0.99
+UNBALANCED = "slide over the poses left out"  # the budget's part (:func:`_unbalanced`)
 _MAX_ITER = 50
 _COND_LIMIT = 1e10
 
@@ -192,6 +196,8 @@ class PointSession:
     cross : ndarray of shape (3, 3) or None
         ``E[dm dp^T]``: the covariance of the mean contact's error with the session tip's, mm^2
         (:func:`pooled_noise` computes it; None: zero).
+    poses_given : int or None
+        The session's poses (or frames) before any was left out; None: as many as used.
     """
 
     name: str
@@ -209,6 +215,7 @@ class PointSession:
     source: str | None = None
     tip_inflation: float | None = None
     cross: np.ndarray | None = None
+    poses_given: int | None = None
 
     def contact(self, tip: np.ndarray) -> np.ndarray:
         """Mean contact position with the tip ``tip``, shape (3,), mm."""
@@ -240,6 +247,7 @@ def session_from_pivot(
         rms_mm=pivot.rms_mm,
         source=source,
         tip_inflation=pivot.std_inflation**2,
+        poses_given=len(rotations),
     )
 
 
@@ -262,7 +270,9 @@ class FixtureFit:
     tip_cov : ndarray of shape (3, 3)
         Everything in the budget (pose noise and the fixture's std), mm^2.
     budget : dict of str to ndarray of shape (3, 3)
-        ``pose noise`` and ``fixture`` parts of ``tip_cov``.
+        ``pose noise`` and ``fixture`` parts of ``tip_cov`` (and, in a result whose verdict is
+        ``inconsistent``, :data:`UNBALANCED`: the contact's slide over the poses sessions left
+        out, :func:`calibrate_on_fixture`).
     residuals : dict of str to float
         Per point (``NAME``) or per distance (``A-B``), mm: the length of a point's residual
         vector, or a distance's signed residual.
@@ -835,13 +845,18 @@ def calibrate_on_fixture(fixture: Fixture, sessions: dict, *, axis_origin=None) 
     axis = _axis(fit.tip, axis_origin)
     along = float(d @ axis)
     across = float(np.linalg.norm(d - along * axis))
+    warnings = []
     if consistent:
         tip, cov = _combine(fit, pivot_tip, pivot_cov, cross)
     else:
+        extra, warning = _unbalanced(ordered, fit, along, axis)
+        if extra is not None:
+            budget = {**fit.budget, UNBALANCED: extra}
+            fit = replace(fit, tip_cov=fit.tip_cov + extra, budget=budget)
+        warnings += [warning] if warning else []
         tip, cov = fit.tip, fit.tip_cov
     verdict = _verdict(consistent, chi2, along, across, d, C, axis)
     detectable = DETECTABLE_STD / float(np.sqrt(axis @ np.linalg.solve(C, axis)))
-    warnings = []
     if detectable > DETECTABLE_WARN_MM:
         warnings.append(
             f"these sessions find a pivot tip off along the stylus only above {detectable:.2f} mm "
@@ -867,6 +882,52 @@ def calibrate_on_fixture(fixture: Fixture, sessions: dict, *, axis_origin=None) 
         sessions=tuple(ordered), axis=axis,
         warnings=tuple(warnings), cross_cov=cross,
     )  # fmt: skip
+
+
+def _unbalanced(sessions: list[PointSession], fit: FixtureFit, along: float, axis):
+    """The fixture tip's covariance from a sliding contact over sessions that left poses out,
+    and a warning where it matters; ``(None, None)`` where no session left one out.
+
+    A contact that slides by ``s`` mm per radian about its mean over a session's whole motion
+    has that mean only over the whole motion: with ``k`` of its ``n`` poses left out (the pen
+    out of view at one end of the tilt, rejected poses), the mean contact of the poses used is
+    off by ``s (k / n) (ubar_left_out - ubar_used)`` (``u`` the stylus's axis, pose source's
+    frame). The slide is the pivot-only tip's offset along the stylus; ``|ubar_left_out -
+    ubar_used|`` is taken as the used poses' largest turn of the axis from their mean (poses
+    left out where the pen left the view lie at least that far out), ``B`` the shift it gives.
+    Its direction is unknown, across the session's mean axis: a covariance ``B^2 / 2`` per
+    direction of that plane, through the fit's gain; sessions independent. Warned where the
+    shifts, added in their worst direction, exceed half the fixture tip's std along the
+    stylus.
+    """
+    if fit.mean_gain is None:
+        return None, None
+    cov, worst, lost = np.zeros((3, 3)), 0.0, []
+    for i, s in enumerate(sessions):
+        given = s.poses_given or s.poses_used
+        if given <= s.poses_used:
+            continue
+        u = np.einsum("kij,j->ki", s.rotations, axis)
+        ubar = u.mean(axis=0)
+        bound = abs(along) * (given - s.poses_used) / given
+        bound *= float(np.max(np.linalg.norm(u - ubar, axis=1)))
+        G = fit.mean_gain[:, 3 * i : 3 * i + 3]
+        across = np.eye(3) - np.outer(ubar, ubar) / float(ubar @ ubar)
+        cov += G @ across @ G.T * (bound**2 / 2.0)
+        worst += float(np.linalg.norm(axis @ G)) * bound
+        lost.append(f"{s.name} {given - s.poses_used} of {given}")
+    if not lost:
+        return None, None
+    std = float(np.sqrt(axis @ fit.tip_cov @ axis))
+    if worst <= 0.5 * std:
+        return 0.5 * (cov + cov.T), None
+    return 0.5 * (cov + cov.T), (
+        f"the contact slides (the pivot-only tip {abs(along):.2f} mm off along the stylus) and "
+        f"sessions left poses out ({', '.join(lost)}): the mean contact of the poses used is not "
+        f"the contact's mean over the whole motion, which can move the fixture's tip by up to "
+        f"about {worst:.3f} mm along the stylus (its std there {std:.3f} mm before its part "
+        f"'{UNBALANCED}'); keep the pen in view over the whole motion at each point"
+    )
 
 
 def _verdict(consistent, chi2, along, across, d, C, axis) -> str:
