@@ -3,6 +3,8 @@ leaned the same way at every point."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -123,3 +125,35 @@ def test_light_pen_fixture_tip_does_not_see_the_slide():
     assert np.all(np.abs(slid.fixture.tip - fixed.fixture.tip) < 0.01 * std)
     assert np.allclose(slid.fixture.tip_cov, fixed.fixture.tip_cov, rtol=0.02)
     assert (slid.pivot_tip - fixed.pivot_tip) @ fixed.axis == pytest.approx(-1.0, abs=0.01)
+
+
+def test_a_slide_over_poses_left_out_is_in_the_fixture_std():
+    """Each session's poses at one end of its tilt left out (the pen out of view there): with
+    a 1 mm/rad slide the mean contact of the poses used is off the contact's mean over the whole
+    motion, which moves the fixture's tip; its std holds that part (the budget's "slide over
+    the poses left out"), and the result warns. The same poses with a fixed contact: no part."""
+    from lightpen.tracked.fixture import UNBALANCED
+
+    fixture = fixture_preset("plate")
+    fits, errors = [], []
+    for slide in (0.0, 1.0):
+        sessions, truth = simulate_tracker_fixture(fixture, 23, slide_mm_per_rad=slide)
+        points = {}
+        for n, (R, t) in sessions.items():
+            u = np.einsum("kij,j->ki", R, truth.axis)
+            lean = u.mean(axis=0)
+            side = np.cross(lean, [0.0, 0.0, 1.0])
+            keep = (u - lean) @ side < 0.6 * np.max((u - lean) @ side)  # one end left out
+            points[n] = session_from_poses(n, R[keep], t[keep], rng=0, trials=100)
+            points[n] = replace(points[n], poses_given=len(R))
+        fits.append(calibrate_on_fixture(fixture, points))
+        errors.append(fits[-1].fixture.tip - truth.tip)
+    fixed, slid = fits
+    assert fixed.consistent and UNBALANCED not in fixed.fixture.budget
+    assert not slid.consistent and UNBALANCED in slid.fixture.budget
+    axis = slid.axis
+    part = float(np.sqrt(axis @ slid.fixture.budget[UNBALANCED] @ axis))
+    # the slide's shift of the tip along the stylus (same noise: the difference of the two)
+    shift = abs(float((errors[1] - errors[0]) @ axis))
+    assert 0.3 * shift < part < 3.0 * shift and shift > 0.02
+    assert any("left poses out" in w for w in slid.warnings)
