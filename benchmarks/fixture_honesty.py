@@ -26,7 +26,7 @@ Printed per pose source, contact and fixture (and over all fixtures):
 Then per pose source, the fixture's tip alone (the result where the verdict is
 ``inconsistent``), over the runs of both contacts: a slide about the mean leaves it as it was
 (``tests/test_fixture_fit.py``), so both contacts' runs measure its coverage. ``cover``: truth
-within its own 95 % interval; ``unwidened``: the same without the Birge ratio's widening;
+within its own 95 % interval; ``no Birge``: the same without the Birge ratio's widening;
 ``z sd``: the std over runs of its error over its std per axis (1 for an honest std).
 
 A tracker session's robust pivot draws 100 RANSAC samples (the command line 500: no outliers
@@ -122,7 +122,7 @@ def _line(label: str, rows) -> str:
 
 ALONE_HEAD = (
     f"{'fixture tip alone / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
-    f"{'unwidened x':>11} {'y':>6} {'z':>6}  {'z sd x':>6} {'y':>6} {'z':>6}"
+    f"{'no Birge x':>11} {'y':>6} {'z':>6}  {'z sd x':>6} {'y':>6} {'z':>6}"
 )
 
 
