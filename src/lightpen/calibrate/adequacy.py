@@ -71,8 +71,16 @@ TILT_RHO = 0.6
 """Rank correlation of the frames' excess with their viewing angle that blames the layout."""
 
 SUSPECT_SHARE = 0.1
-CAMERA_CAUSES = ("distortion", "focal")  # the suspects of the camera file
+CAMERA_CAUSES = ("distortion", "focal", "aspect")  # the suspects of the camera file
 """A file suspect must explain at least this share of the free poses' residuals."""
+
+
+SHARED_SLOT = {"aspect": "focal"}
+"""Candidates tested in another's share of the false-alarm rate: fx and fy's aspect and their
+common focal length are the two parts of one question, the camera file's focal lengths.
+Counted apart, the aspect's test lowered every other's level, and a cross session whose focal
+length is 3 % off (benchmarks/wrong_files.py) went from refused (p = 2.1e-3 against 2.5e-3)
+to a tip far off with exit 0."""
 
 
 def check_max_noise(value: float, flag: str = "--max-noise") -> float:
@@ -242,6 +250,13 @@ def _suspect_message(ev: Evidence, s: Suspect) -> str:
             f"{head} are those of a focal length {100 * s.size:+.2g} % off): "
             f"{ev.camera_name}'s camera_matrix does not describe this camera (another lens, "
             "zoom or resolution?); recalibrate the camera"
+        )
+    if s.cause == "aspect":
+        return (
+            f"{head} are those of fx and fy {100 * s.size:.2g} % off in opposite ways, the "
+            f"pixels' aspect): {ev.camera_name}'s camera_matrix does not describe this camera "
+            "to the accuracy it declares (intrinsics_std); recalibrate the camera, or declare "
+            "its calibration's std"
         )
     if s.cause == "led":
         return (
@@ -431,7 +446,7 @@ def diagnose(ev: Evidence, max_noise_px: float = MAX_NOISE_PX) -> np.ndarray:
     if ev.suspects:
         first = ev.suspects[0]
         text = _suspect_message(ev, first)
-        camera = {"distortion", "focal"}
+        camera = set(CAMERA_CAUSES)
         other = [s for s in ev.suspects[1:] if (s.cause in camera) != (first.cause in camera)]
         if other and other[0].share >= 0.8 * first.share:
             text += "; or " + _suspect_message(ev, other[0]).split("): ", 1)[1]
@@ -554,7 +569,7 @@ def suspect_scores(
         Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", Af, w, Af), hermitian=True)
     proj = free if project is None else project
     total = float(np.sum(w * np.sum(r * r, axis=-1)))
-    n_tests = max(len(candidates), 1)
+    n_tests = max(len({SHARED_SLOT.get(name, name) for name in candidates}), 1)
     ridge = None  # the declared inputs as nuisance parameters held by their std
     if sources is not None:
         var_s = np.minimum(np.asarray(sources[1], dtype=np.float64), 1e3) ** 2
