@@ -310,8 +310,10 @@ def _budget_blocks(result: FixtureResult, fixture: Fixture) -> list:
     span = low if low == high else f"{low}-{high}"
     text = (
         "The fixture's tip comes from each point's mean contact: a contact that slides about its "
-        "mean while the stylus turns does not bias it, and its std holds the pose noise of those "
-        "means and the fixture's own std. The pivot-only std assumes a contact that holds still: "
+        "mean while the stylus turns does not bias it (where poses at one end of the turn were "
+        "left out, the mean of the rest is off: the part 'slide over poses left out', where a "
+        "slide is found), and its std holds the pose noise of those means and the fixture's own "
+        "std. The pivot-only std assumes a contact that holds still: "
         f"at these sessions' tilt, {SLIDE_STEP_MM:g} mm of slide moves a session's pivot tip "
         f"{span} mm along the stylus, unseen in its residuals and its std (the consistency test "
         "above is what sees it)."
