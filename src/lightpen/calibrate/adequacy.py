@@ -164,6 +164,9 @@ class Evidence:
         heights scored against the pivot model's residuals of the frames ``index`` (not only
         against their free poses': a focal length off mimics each frame's distance, which a
         free pose absorbs, but not the pivot the frames share).
+    false_alarm : float
+        The chance that a clean session has a frame flagged, and (separately) a file suspected:
+        :data:`FALSE_ALARM`, lower where several sessions are judged as one (a fixture's).
     """
 
     names: list
@@ -179,11 +182,12 @@ class Evidence:
     split_fit: Callable | None = None
     split_score: Callable | None = None
     pivot_suspects: Callable | None = None
+    false_alarm: float = FALSE_ALARM
 
     @property
     def threshold(self) -> float:
-        """The chi^2(3) quantile at 1 - FALSE_ALARM / K beyond which a frame does not fit."""
-        return float(chi2_isf(FALSE_ALARM / max(len(self.names), 1), 3))
+        """The chi^2(3) quantile at 1 - false_alarm / K beyond which a frame does not fit."""
+        return float(chi2_isf(self.false_alarm / max(len(self.names), 1), 3))
 
     @property
     def flagged(self) -> np.ndarray:
@@ -348,9 +352,10 @@ def _pivot_cause(ev: Evidence, index: np.ndarray, quiet: bool) -> Suspect | None
         return None
     found = ev.pivot_suspects(np.asarray(index, dtype=int))
     if quiet:
+        move = np.log(MOVE_ALARM * ev.false_alarm / FALSE_ALARM)
         found = [
             x for x in found
-            if x.significant and x.big and (x.cause != "moved" or x.log_p < np.log(MOVE_ALARM))
+            if x.significant and x.big and (x.cause != "moved" or x.log_p < move)
         ]  # fmt: skip
     else:
         misfit = float(np.sum(ev.excess[index])) - (3 * len(index) - 6)
@@ -509,6 +514,7 @@ def suspect_scores(
     project: Callable | None = None,
     min_share: float = SUSPECT_SHARE,
     keep_all: bool = False,
+    false_alarm: float = FALSE_ALARM,
 ) -> list[Suspect]:
     """Score test of each candidate file part against the free poses' residuals.
 
@@ -549,6 +555,8 @@ def suspect_scores(
     keep_all : bool
         Return every candidate scored (``significant`` says which pass), not only those that
         pass.
+    false_alarm : float
+        The chance that a clean session has a file suspected, shared by the candidates.
 
     Returns
     -------
@@ -602,7 +610,7 @@ def suspect_scores(
         theta = -(Vg @ (bg / eg))
         size = size_of(theta)
         significant = bool(
-            log_p < np.log(FALSE_ALARM / n_tests)
+            log_p < np.log(false_alarm / n_tests)
             and explained >= min_share * total
             and size >= floor
         )

@@ -11,6 +11,8 @@ residuals ``R_k p_ml + t_k - q_ml`` the noise of that mean. The fixture fit, the
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..camera import Camera
@@ -114,6 +116,10 @@ def calibrate_light_pen_on_fixture(
     sources = sources or {}
     for name in sessions:
         fixture.index(name)
+    options = options or MLOptions()
+    # one calibration judged on every session: each at its share of the false-alarm rate, or
+    # a 12-point fixture's clean sessions were refused 12 times as often as one session's
+    options = replace(options, false_alarm=options.false_alarm / max(len(sessions), 1))
     points, mls = {}, {}
     for name, frames in sessions.items():
         try:

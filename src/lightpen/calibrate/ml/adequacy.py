@@ -338,7 +338,16 @@ class _PivotParts:
             chosen["moved"] = (C, size, 0, 0.0, _CEILING["moved"])
         project = pivot_projector(lin, w, part.T)
         return suspect_scores(
-            None, lin.residuals, w, chosen, np.sqrt(self.floor), sources, project, 0.0, True
+            None,
+            lin.residuals,
+            w,
+            chosen,
+            np.sqrt(self.floor),
+            sources,
+            project,
+            0.0,
+            True,
+            self.opt.false_alarm,
         )
 
     def after_move(self, sub: np.ndarray) -> np.ndarray | None:
@@ -415,7 +424,13 @@ def session_evidence(
     if sig2 > opt.sigma_floor_px**2:
         candidates, sources = _candidates(camera, target, st.leds, Rf, tf, lin)
         suspects = suspect_scores(
-            A, lin.residuals, use.astype(float), candidates, np.sqrt(sig2), sources
+            A,
+            lin.residuals,
+            use.astype(float),
+            candidates,
+            np.sqrt(sig2),
+            sources,
+            false_alarm=opt.false_alarm,
         )
 
     parts = _PivotParts(camera, target, st, use, ssr_free, floor, opt)
@@ -437,6 +452,7 @@ def session_evidence(
         split_fit=parts.excess,
         split_score=split_score,
         pivot_suspects=parts.suspects,
+        false_alarm=opt.false_alarm,
     )
     return ev, Rf, tf
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import InputError
-from ..adequacy import MAX_NOISE_PX, check_max_noise
+from ..adequacy import FALSE_ALARM, MAX_NOISE_PX, check_max_noise
 
 _LOSSES = ("huber", "cauchy", "linear")
 _DEFAULT_SCALE = {"huber": 1.345, "cauchy": 2.385, "linear": np.inf}
@@ -52,6 +52,9 @@ class MLOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session whose frames fit their own
         poses, or the pivot model, worse than this is refused (``--max-noise``).
+    false_alarm : float
+        The chance that the adequacy test refuses a clean session, per part (a frame flagged, a
+        file suspected); a fixture's calibration shares it among its sessions.
     pivot_play_mm : float
         Declared play of the tip in the cone, mm (std per axis, frame to frame), for the
         uncertainty budget (:mod:`lightpen.model.budget`).
@@ -75,6 +78,7 @@ class MLOptions:
     sigma_floor_px: float = 1e-6
     pivot_play_mm: float = 0.0
     max_noise_px: float = MAX_NOISE_PX
+    false_alarm: float = FALSE_ALARM
 
     def __post_init__(self):
         if self.loss not in _LOSSES:
@@ -99,6 +103,8 @@ class MLOptions:
                 "--pivot-play",
             )
         check_max_noise(self.max_noise_px)
+        if not (np.isfinite(self.false_alarm) and 0 < self.false_alarm < 1):
+            raise InputError(f"false_alarm must be in (0, 1), got {self.false_alarm!r}")
         if int(self.min_frames) < 2:
             raise InputError(f"min_frames must be at least 2, got {self.min_frames!r}")
 
