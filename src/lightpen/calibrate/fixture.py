@@ -11,6 +11,8 @@ residuals ``R_k p_ml + t_k - q_ml`` the noise of that mean. The fixture fit, the
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..camera import Camera
@@ -77,6 +79,7 @@ def light_pen_session(
         residuals=res,
         used=np.ones(n, dtype=bool),
         poses_used=n,
+        poses_given=len(frames),
         rms_mm=float(np.sqrt(np.mean(np.sum(res * res, axis=1)))),
         source=source,
     )
@@ -113,6 +116,10 @@ def calibrate_light_pen_on_fixture(
     sources = sources or {}
     for name in sessions:
         fixture.index(name)
+    options = options or MLOptions()
+    # one calibration judged on every session: each at its share of the false-alarm rate, or
+    # a 12-point fixture's clean sessions were refused 12 times as often as one session's
+    options = replace(options, false_alarm=options.false_alarm / max(len(sessions), 1))
     points, mls = {}, {}
     for name, frames in sessions.items():
         try:
