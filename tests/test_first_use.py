@@ -206,4 +206,5 @@ def test_ref8_shows_no_dz_where_z_is_not_observable():
     cell = html.split("corrections (dx, dy, dz)</td>", 1)[1].split("</td>", 1)[0]
     assert cell.count("not observable") == 1 and cell.count(".") == 2, cell  # dx, dy only
     assert np.isfinite(raw).all()  # for the paper's study of the method, not the result
-    np.testing.assert_array_equal(raw[:2], result.details.corrections[:2])
+    # the corrections are the LM's less the image noise's bias (two_step.noise_bias): 0.01 mm
+    np.testing.assert_allclose(raw[:2], result.details.corrections[:2], atol=0.02)
