@@ -10,7 +10,10 @@ the files (``led_std``, ``intrinsics_std``: ``lightpen simulate --realistic``):
 - ``far``: the paper's bar at 1900 mm with 0.15 px centring noise and 8 % of the LEDs missing;
 - ``demo`` (asked for with ``--setup demo``): the sessions ``lightpen demo --points --seed K``
   calibrates, K = ``--seed``, ``--seed`` + 1, ...: the experiment's, seeded as the demo seeds
-  them (is the demo's first run typical?).
+  them (is the demo's first run typical?);
+- ``experiment-layout``, ``experiment-camera``: the experiment with only the layout, or only
+  the intrinsics, off their files (each declared): which of a real pen's errors a method's
+  budget misses.
 
 The clean presets (``paper-experiment``, ``paper-simulation``: the files exact) can be asked
 for with ``--setup``. Per setup and method, side by side in one run:
@@ -58,12 +61,16 @@ from tip_calibration import _wide_cross  # noqa: E402
 Z95 = 1.959963984540054
 
 
-def _real(base, **changes):
+LAYOUT_ONLY = dataclasses.replace(REALISTIC, focal_error=0.0, centre_error_px=0.0)
+CAMERA_ONLY = dataclasses.replace(REALISTIC, led_error_mm=0.0, led_height_error_mm=0.0)
+
+
+def _real(base, imperfections=REALISTIC, **changes):
     """A setup's scene maker: ``base`` (rng -> SceneSpec) with ``changes``, on a real pen."""
 
     def make(rng):
         spec = dataclasses.replace(base(rng), **changes)
-        return imperfect_spec(spec, REALISTIC, rng)
+        return imperfect_spec(spec, imperfections, rng)
 
     return make
 
@@ -83,6 +90,10 @@ SETUPS = {
     ),
     "demo": ("lightpen demo --points --seed K, K = 0, 1, ...: the experiment, real pen",
              _real(_experiment)),
+    "experiment-layout": ("the experiment, the layout off (declared), the camera exact",
+                          _real(_experiment, imperfections=LAYOUT_ONLY)),
+    "experiment-camera": ("the experiment, the intrinsics off (declared), the layout exact",
+                          _real(_experiment, imperfections=CAMERA_ONLY)),
     "paper-experiment": ("the paper's experiment, files exact", _experiment),
     "paper-simulation": (
         "the paper's simulation, files exact", lambda rng: preset("paper-simulation", rng)

@@ -193,16 +193,16 @@ def test_ref8_z_is_refused_where_its_normals_are_noise():
     if r.observable[2]:
         assert abs(r.tip[2] - s.truth.tip[2]) <= 3 * r.details.tip_std_total[2]
     else:
-        assert r.details.tilt_noise_share > 0.05
+        assert r.details.tilt_noise_share > 1.0  # (the homographies' normals: 1.7)
         assert any("z of the tip is not observable" in w for w in r.warnings)
 
 
 def test_the_image_noise_is_not_taken_for_the_declared_inputs():
     """The files declare a real pen's std but are exact: the homographies' residuals are
     the image noise alone, and the image-noise part is what it is without the declaration.
-    Before: x0.69-0.88 (a direction of the layout the homographies absorb to first order
-    responded with the residuals themselves, and was fitted out of them), so the cross's
-    two-step was 1.3 of its std off on every axis."""
+    Before: x0.64 here (a direction of the layout the homographies absorb to first order
+    responded with the residuals themselves, and was fitted out of them), and the cross's
+    two-step was 1.3 of its std off on x and y."""
     spec, s = _cross_session(0, 0.1)
     declared_target = dataclasses.replace(spec.target, led_std=0.02)
     std = spec.camera.camera_matrix[[0, 1, 0, 1], [0, 1, 2, 2]] * [3e-4, 3e-4, 0, 0] + [0, 0, 1, 1]
