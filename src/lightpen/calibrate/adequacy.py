@@ -75,6 +75,14 @@ CAMERA_CAUSES = ("distortion", "focal", "aspect")  # the suspects of the camera 
 """A file suspect must explain at least this share of the free poses' residuals."""
 
 
+SHARED_SLOT = {"aspect": "focal"}
+"""Candidates tested in another's share of the false-alarm rate: fx and fy's aspect and their
+common focal length are the two parts of one question, the camera file's focal lengths.
+Counted apart, the aspect's test lowered every other's level, and a cross session whose focal
+length is 3 % off (benchmarks/wrong_files.py) went from refused (p = 2.1e-3 against 2.5e-3)
+to a tip far off with exit 0."""
+
+
 def check_max_noise(value: float, flag: str = "--max-noise") -> float:
     """``max_noise_px`` validated: a finite number of px > 0 (InputError naming ``flag``)."""
     if not (np.isfinite(value) and 0 < value <= 100):
@@ -156,6 +164,9 @@ class Evidence:
         heights scored against the pivot model's residuals of the frames ``index`` (not only
         against their free poses': a focal length off mimics each frame's distance, which a
         free pose absorbs, but not the pivot the frames share).
+    false_alarm : float
+        The chance that a clean session has a frame flagged, and (separately) a file suspected:
+        :data:`FALSE_ALARM`, lower where several sessions are judged as one (a fixture's).
     """
 
     names: list
@@ -171,11 +182,12 @@ class Evidence:
     split_fit: Callable | None = None
     split_score: Callable | None = None
     pivot_suspects: Callable | None = None
+    false_alarm: float = FALSE_ALARM
 
     @property
     def threshold(self) -> float:
-        """The chi^2(3) quantile at 1 - FALSE_ALARM / K beyond which a frame does not fit."""
-        return float(chi2_isf(FALSE_ALARM / max(len(self.names), 1), 3))
+        """The chi^2(3) quantile at 1 - false_alarm / K beyond which a frame does not fit."""
+        return float(chi2_isf(self.false_alarm / max(len(self.names), 1), 3))
 
     @property
     def flagged(self) -> np.ndarray:
@@ -340,9 +352,10 @@ def _pivot_cause(ev: Evidence, index: np.ndarray, quiet: bool) -> Suspect | None
         return None
     found = ev.pivot_suspects(np.asarray(index, dtype=int))
     if quiet:
+        move = np.log(MOVE_ALARM * ev.false_alarm / FALSE_ALARM)
         found = [
             x for x in found
-            if x.significant and x.big and (x.cause != "moved" or x.log_p < np.log(MOVE_ALARM))
+            if x.significant and x.big and (x.cause != "moved" or x.log_p < move)
         ]  # fmt: skip
     else:
         misfit = float(np.sum(ev.excess[index])) - (3 * len(index) - 6)
@@ -501,6 +514,7 @@ def suspect_scores(
     project: Callable | None = None,
     min_share: float = SUSPECT_SHARE,
     keep_all: bool = False,
+    false_alarm: float = FALSE_ALARM,
 ) -> list[Suspect]:
     """Score test of each candidate file part against the free poses' residuals.
 
@@ -541,6 +555,8 @@ def suspect_scores(
     keep_all : bool
         Return every candidate scored (``significant`` says which pass), not only those that
         pass.
+    false_alarm : float
+        The chance that a clean session has a file suspected, shared by the candidates.
 
     Returns
     -------
@@ -561,7 +577,7 @@ def suspect_scores(
         Ai = np.linalg.pinv(np.einsum("knia,kn,knib->kab", Af, w, Af), hermitian=True)
     proj = free if project is None else project
     total = float(np.sum(w * np.sum(r * r, axis=-1)))
-    n_tests = max(len(candidates), 1)
+    n_tests = max(len({SHARED_SLOT.get(name, name) for name in candidates}), 1)
     ridge = None  # the declared inputs as nuisance parameters held by their std
     if sources is not None:
         var_s = np.minimum(np.asarray(sources[1], dtype=np.float64), 1e3) ** 2
@@ -594,7 +610,7 @@ def suspect_scores(
         theta = -(Vg @ (bg / eg))
         size = size_of(theta)
         significant = bool(
-            log_p < np.log(FALSE_ALARM / n_tests)
+            log_p < np.log(false_alarm / n_tests)
             and explained >= min_share * total
             and size >= floor
         )
