@@ -28,7 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...camera import Camera
-from ...model.budget import INTRINSIC_NAMES, _input_gram, _intrinsics_jacobian, _projector
+from ...model.budget import (
+    INTRINSIC_NAMES,
+    _input_gram,
+    _intrinsics_jacobian,
+    _projector,
+    _systematic_part,
+)
 from ...model.bundle import linearize, normal_blocks
 from .layout_prior import _shape_basis, _widened, declares_layout, shape_information
 from .options import MLOptions
@@ -123,6 +129,36 @@ def _linearized(camera, st: _State, led_std, sigma: float):
     return lin, (st.mask[idx] & lin.in_front).astype(float), T, H
 
 
+def _image_sigma(camera, st: _State, index, jac_n: int, led_std, floor: float) -> float:
+    """The images' noise at the fit ``st``, px: from the residuals orthogonal to what the
+    intrinsics (and the layout's shape, where the target file declares ``led_std``) can cause.
+
+    The fit's own sigma holds the residuals of the layout's error too (0.12 px on a realistic
+    pen at 1900 mm whose centring noise is 0.05 px: its LEDs 0.02 mm off their file move their
+    images by about 0.1 px); weighing the images by it understates what they say of the
+    intrinsics by that ratio squared. Net of the subspace those inputs span, with the degrees
+    of freedom it leaves, the estimate holds the noise alone whatever their draw is.
+    """
+    sigma, dof = _sigma_hat(camera, st)
+    idx = np.flatnonzero(st.active)
+    lin = linearize(camera, st.leds, st.p, st.q, st.R[idx], st.uv[idx])
+    w = (st.mask[idx] & lin.in_front).astype(float)
+    blk = normal_blocks(lin, w)
+    P_T, Ainv = _projector(blk, st.T)
+    P = (st.leds - st.p) @ np.swapaxes(st.R[idx], 1, 2) + st.q
+    cols = [_intrinsics_jacobian(camera, P, jac_n)[..., index]]
+    if declares_layout(led_std):
+        B = _shape_basis(st.leds, np.ravel(led_std) == 0)
+        N = st.leds.shape[0]
+        cols.append(-np.einsum("knab,nbz->knaz", lin.J_pq[..., :3], B.reshape(N, 3, -1)))
+    G, u = _input_gram(lin, w, np.concatenate(cols, axis=-1), blk, Ainv, P_T)
+    part, rank = _systematic_part(G, u)
+    ssr = float(np.sum(w[..., None] * lin.residuals**2))
+    if dof - rank <= 0:
+        return max(sigma, floor)
+    return max(float(np.sqrt(max(ssr - part, 0.0) / (dof - rank))), floor)
+
+
 def _step(camera, st: _State, index, offset, lam, sigma: float, jac_n: int, led_std):
     """One Gauss-Newton step of the intrinsics at the fit ``st`` (camera at ``offset``):
     the step and the posterior covariance at this linearization."""
@@ -172,14 +208,14 @@ def fit_intrinsics(camera: Camera, st: _State, sigma: float, opt: MLOptions, led
     st = copy.deepcopy(st)
     offset = np.zeros(index.size)
     cam = camera_at(camera, index, offset)
-    sig = max(float(sigma), opt.sigma_floor_px)
+    sig = _image_sigma(cam, st, index, jac_n, led_std, opt.sigma_floor_px)
     cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
     for _ in range(_ROUNDS):
         step, cov = _step(cam, st, index, offset, lam, sig, jac_n, led_std)
         offset = offset + step
         cam = camera_at(camera, index, offset)
         _lm(cam, st, "linear", np.inf, opt)
-        sig = max(_sigma_hat(cam, st)[0], opt.sigma_floor_px)
+        sig = _image_sigma(cam, st, index, jac_n, led_std, opt.sigma_floor_px)
         scale = np.where(np.isfinite(std), std, np.sqrt(np.maximum(np.diag(cov), 1e-300)))
         if np.all(np.abs(step) <= _STEP_TOL * scale):
             break
