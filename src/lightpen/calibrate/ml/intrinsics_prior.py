@@ -187,7 +187,9 @@ def fit_intrinsics(camera: Camera, st: _State, sigma: float, opt: MLOptions, led
     st : _State
         The finished fit (its active frames and inlier masks are kept).
     sigma : float
-        Its image noise, px (weighs the prior).
+        Its fitted sigma, px. Not what weighs the images against the prior: that is their noise
+        net of what the intrinsics and the layout's shape can cause (:func:`_image_sigma`),
+        refitted after each step.
     opt : MLOptions
     led_std : ndarray of shape (N, 3), optional
         The target file's declared layout std: the layout's shape a nuisance of the step.
