@@ -155,6 +155,20 @@ def test_std_is_honest_over_seeded_sessions():
     assert np.all((rms > 0.75) & (rms < 1.3)), rms
 
 
+def test_pnp_poses_find_the_tip_on_noisy_sessions():
+    # With --pose pnp, step 1 differentiated PnP refitted on shifted LEDs, whose answer to a
+    # small shift is its own stopping tolerance: the fit stayed at (dx, dy) = (0, 0) and gave
+    # the file's nominal tip, 19 mm off the truth with a std of 1e-4 mm. With 0.05 px of noise
+    # the tip's std is 0.02 mm in x and y, 0.2-0.3 mm in z: an honest session crosses 4 std
+    # with a chance of 2e-4 (and the nominal tip is 1000 std off).
+    for seed in (0,):
+        spec = preset("paper-experiment", seed)
+        s = simulate_session(spec, seed)
+        r = calibrate_two_step(spec.camera, spec.target, s.frames, TwoStepOptions("pnp"))
+        assert np.all(np.abs(r.tip - s.truth.tip) < 4 * r.tip_std), (r.tip, s.truth.tip, r.tip_std)
+        assert np.all(r.tip_std[:2] > 0.005)  # mm: a real std, not a stalled solver's
+
+
 def _slipped(shift_mm: float, seed: int = 3):
     """A session whose pivot moves by ``shift_mm`` (camera x) in the second half of group 2."""
     spec = preset("paper-experiment", seed)

@@ -22,6 +22,7 @@ quantities in its geometry and keep eq (7) true when the bar is not vertical in 
 from __future__ import annotations
 
 import dataclasses
+from collections import OrderedDict
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -120,20 +121,37 @@ def planar_poses(
         The paper's correction (dx, dy), added to every LED coordinate.
     method : {"homography", "pnp"}
     """
-    xy = leds_xy + np.asarray(shift_xy, dtype=np.float64)
+    shift = np.asarray(shift_xy, dtype=np.float64)
     if method == "homography":
+        xy = leds_xy + shift
         return homography_poses([xy[f.index] for f in frames], [f.xn for f in frames])
+    # PnP's pose of the shifted LEDs is its pose of the file's, moved: t - R (dx, dy, 0) exactly.
+    # Refitting PnP on the shifted points instead answers a small shift with its own stopping
+    # tolerance, and step 1's least squares, which differentiates it, stopped at (0, 0).
+    s3 = np.array([shift[0], shift[1], 0.0])
     out = []
     for f in frames:
-        if method == "homography":
-            out.append(homography_pose(xy[f.index], f.xn))
-        else:
-            obj = np.column_stack([xy[f.index], np.zeros(f.index.size)])
-            pose = pnp_pose(obj, f.xn)
-            if pose is None:
-                raise DegenerateError(f"frame {f.name!r}: PnP failed", "observations")
-            out.append(pose)
+        pose = _pnp_of_file(leds_xy[f.index], f.xn, f.name)
+        out.append(Pose(pose.R, pose.t - pose.R @ s3, pose.rms))
     return out
+
+
+_PNP_CACHE: OrderedDict = OrderedDict()
+
+
+def _pnp_of_file(xy: np.ndarray, xn: np.ndarray, name: str) -> Pose:
+    """PnP's pose of LEDs ``xy`` (M, 2) seen at ``xn`` (M, 2), kept for the solver's next calls
+    (step 1's least squares asks for the same frames at every shift)."""
+    key = (np.ascontiguousarray(xy).tobytes(), np.ascontiguousarray(xn).tobytes())
+    pose = _PNP_CACHE.get(key)
+    if pose is None:
+        pose = pnp_pose(np.column_stack([xy, np.zeros(len(xy))]), xn)
+        if pose is None:
+            raise DegenerateError(f"frame {name!r}: PnP failed", "observations")
+        _PNP_CACHE[key] = pose
+        if len(_PNP_CACHE) > 4096:
+            _PNP_CACHE.popitem(last=False)
+    return pose
 
 
 def _homography_batch(xy: np.ndarray, xn: np.ndarray) -> tuple:
