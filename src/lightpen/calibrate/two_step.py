@@ -246,6 +246,13 @@ def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) ->
     ndarray of shape (sum 2 M_k,)
     """
     focal = np.diag(camera.camera_matrix)[:2]
+    out = [(d * focal).ravel() for d in _homography_deviations(leds_xy, prepared)]
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _homography_deviations(leds_xy: np.ndarray, prepared: list) -> list:
+    """Per frame, its homography's images of the LEDs less the normalized image points,
+    (M_k, 2) each; the frames batched by their number of points."""
     out: list = [None] * len(prepared)
     sizes = np.array([f.index.size for f in prepared])
     for m in np.unique(sizes):
@@ -255,8 +262,8 @@ def homography_residuals(camera: Camera, leds_xy: np.ndarray, prepared: list) ->
             np.array([prepared[k].xn for k in idx]),
         )
         for j, k in enumerate(idx):
-            out[k] = (d[j] * focal).ravel()
-    return np.concatenate(out) if out else np.zeros(0)
+            out[k] = d[j]
+    return out
 
 
 def homography_fitted(leds_xy: np.ndarray, prepared: list) -> list:
@@ -273,17 +280,8 @@ def homography_fitted(leds_xy: np.ndarray, prepared: list) -> list:
     -------
     list of PreparedFrame
     """
-    out: list = [None] * len(prepared)
-    sizes = np.array([f.index.size for f in prepared])
-    for m in np.unique(sizes):
-        idx = np.flatnonzero(sizes == m)
-        _, d = _homography_batch(
-            np.array([leds_xy[prepared[k].index] for k in idx]),
-            np.array([prepared[k].xn for k in idx]),
-        )
-        for j, k in enumerate(idx):
-            out[k] = dataclasses.replace(prepared[k], xn=prepared[k].xn + d[j])
-    return out
+    deviations = _homography_deviations(leds_xy, prepared)
+    return [dataclasses.replace(f, xn=f.xn + d) for f, d in zip(prepared, deviations)]
 
 
 def in_plane_angles_deg(poses: list[Pose]) -> np.ndarray:
