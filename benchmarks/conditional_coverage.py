@@ -4,7 +4,8 @@ A user has one session: its poses are fixed, and what is random for them is the 
 and the declared inputs (the layout and the camera as they really are, within their files'
 ``led_std`` and ``intrinsics_std``). This takes one session of a setup of
 ``method_honesty.py`` (``demo``: the session ``lightpen demo --points --seed K`` calibrates;
-``far``, ``experiment``, ``cross``: that setup's scene drawn from ``default_rng(K)``), keeps its
+``far``, ``experiment``, ``cross``, ``experiment-layout``, ``experiment-camera``: that setup's scene
+drawn from ``default_rng(K)``), keeps its
 poses (each frame's rotation, the tip, the pivot) and the LEDs it saw, and redraws N times:
 
 - ``centring``: the centring noise only (the session's real layout and camera kept): the spread
@@ -36,6 +37,7 @@ import dataclasses
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -46,11 +48,19 @@ from lightpen.errors import LightpenError  # noqa: E402
 from lightpen.observations import Frame  # noqa: E402
 from lightpen.simulate import simulate_session  # noqa: E402
 from lightpen.simulate.imperfect import REALISTIC, imperfect_files  # noqa: E402
-from method_honesty import SETUPS  # noqa: E402
+from method_honesty import CAMERA_ONLY, LAYOUT_ONLY, SETUPS  # noqa: E402
 
 Z95 = 1.959963984540054
 MODES = ("centring", "inputs", "both", "unconditional")
-IMPERFECTIONS = {"demo": REALISTIC, "experiment": REALISTIC, "far": REALISTIC, "cross": REALISTIC}
+IMPERFECTIONS = {
+    "demo": REALISTIC,
+    "experiment": REALISTIC,
+    "far": REALISTIC,
+    "cross": REALISTIC,
+    "experiment-layout": LAYOUT_ONLY,
+    "experiment-camera": CAMERA_ONLY,
+}
+"""The real pen's errors each setup of ``method_honesty.py`` draws (the files declare them)."""
 
 
 def session_of(setup: str, seed: int):
@@ -137,6 +147,12 @@ def _fmt(v, d=2) -> str:
 
 
 def _row(mode: str, m: str, rec: dict, own: np.ndarray) -> str:
+    with warnings.catch_warnings():  # (an axis a method never reports: "-")
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _row_figures(mode, m, rec, own)
+
+
+def _row_figures(mode: str, m: str, rec: dict, own: np.ndarray) -> str:
     e, tot, noi = (np.array(rec[k]).reshape(-1, 3) for k in ("err", "total", "noise"))
     if not len(e):
         return f"{mode:<14}{m:<10}(all {rec['refused']} refused)"

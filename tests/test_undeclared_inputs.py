@@ -5,6 +5,7 @@ example, ``lightpen demo --points``) they were 4-5 of that std off the truth."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -211,3 +212,28 @@ def test_the_image_noise_is_not_taken_for_the_declared_inputs():
     declared = two_step.calibrate_two_step(declared_camera, declared_target, s.frames)
     ratio = declared.tip_std / plain.tip_std
     assert np.allclose(ratio, ratio[0]) and 0.93 < ratio[0] < 1.07, ratio
+
+
+def test_ref8_image_noise_is_net_of_the_inputs_in_its_own_residuals():
+    """ref8's image-noise part is scaled by its LM's residuals (the frames' tip positions about
+    the pivot), which a layout 0.02 mm off barely moves; it was made net of the declared inputs
+    by their share of the homographies' residuals, which the layout fills: x0.54 on this
+    session of the paper's experiment (seed 1, the layout off and declared), x0.29-0.61 over
+    seeds 0-5, ref8's y 1.2-1.4 of its total std on the bar (docs/benchmarks/method-honesty.md).
+    The same poses and noise with the layout as the file says, nothing declared, give the
+    image noise's std without any input in the residuals: within 20 % of it now (0.92 here;
+    0.72-1.14 over seeds 0-5, the layout's share of 27 degrees of freedom subtracted on
+    average)."""
+    rng = np.random.default_rng(1)
+    layout_only = dataclasses.replace(REALISTIC, focal_error=0.0, centre_error_px=0.0)
+    spec = imperfect_spec(preset("paper-experiment", rng), layout_only, rng)
+    same = copy.deepcopy(rng)
+    real = simulate_session(spec, rng)
+    exact = simulate_session(dataclasses.replace(spec, true_leds=None), same)
+    assert np.allclose(np.nan_to_num(real.truth.rotations), np.nan_to_num(exact.truth.rotations))
+    r = METHODS["ref8"](spec.camera, spec.target, real.frames)
+    plain = METHODS["ref8"](
+        spec.camera, dataclasses.replace(spec.target, led_std=None), exact.frames
+    )
+    ratio = r.tip_std[:2] / plain.tip_std[:2]
+    assert np.all((ratio > 0.8) & (ratio < 1.2)), ratio

@@ -45,6 +45,7 @@ from .two_step import (
     image_noise_var,
     invariance_solve,
     lm_cov_xyz,
+    lm_scatter,
     noise_bias,
     planar_poses,
     poor_fit_note,
@@ -245,10 +246,12 @@ def calibrate_ref8_with_raw(
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
+    details, (f, f_image) = _with_budget(
+        details, camera, target, frames, use, sol, residuals, cov, leds_xy
+    )
     cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
-        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f)
+        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f_image)
         tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
         tip[~np.isfinite(std)] = np.nan
         fixed = np.array([dx, dy, -dz])
@@ -298,8 +301,10 @@ REF8_NOISE = (
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Newton step of the LM from its estimate; and the factor on the image
-    noise's variance that leaves out their residuals."""
+    response is one Newton step of the LM from its estimate; and the factors on the image
+    noise's variance that leave out their residuals: of the LM's own residuals (the frames'
+    positions about the pivot, whose 3 x 3 scatter ``cov`` is scaled by), and of the
+    homographies' (the pooled image noise of the bias correction)."""
     names = [f.name for f in use]
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -310,13 +315,17 @@ def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds
     constant = np.array([False, False, False, True, True, True])  # (the pivot's columns: -I)
     fit = least_squares_response(residuals, sol.x, use, observed, constant)
 
-    def response(cam, moved):
-        by = {f.name: f for f in moved}
-        X = fit([by[n] for n in names])
-        res = homography_residuals(cam, leds_xy, [by[n] for n in names])
-        return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
+    # the positions' residuals whitened by their own scatter (x, y and z differ several times)
+    L = np.linalg.cholesky(lm_scatter(sol))
 
-    dof = sum(2 * f.index.size - 8 for f in use)
+    def response(cam, moved):
+        frames_moved = [{f.name: f for f in moved}[n] for n in names]
+        X = fit(frames_moved)
+        res = np.linalg.solve(L, residuals(X, frames_moved).reshape(-1, 3).T).T
+        hom = homography_residuals(cam, leds_xy, frames_moved)
+        return np.array([-X[0], -X[1], -X[2]]), (res, hom)  # the tip less its nominal
+
+    dof = (3 * len(use) - sol.x.size, sum(2 * f.index.size - 8 for f in use))
     budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
     return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
 
