@@ -214,16 +214,17 @@ def test_the_image_noise_is_not_taken_for_the_declared_inputs():
     assert np.allclose(ratio, ratio[0]) and 0.93 < ratio[0] < 1.07, ratio
 
 
-def test_ref8_image_noise_is_net_of_the_inputs_in_its_own_residuals():
-    """ref8's image-noise part is scaled by its LM's residuals (the frames' tip positions about
-    the pivot), which a layout 0.02 mm off barely moves; it was made net of the declared inputs
-    by their share of the homographies' residuals, which the layout fills: x0.54 on this
-    session of the paper's experiment (seed 1, the layout off and declared), x0.29-0.61 over
-    seeds 0-5, ref8's y 1.2-1.4 of its total std on the bar (docs/benchmarks/method-honesty.md).
-    The same poses and noise with the layout as the file says, nothing declared, give the
-    image noise's std without any input in the residuals: within 20 % of it now (0.92 here;
-    0.72-1.14 over seeds 0-5, the layout's share of 27 degrees of freedom subtracted on
-    average)."""
+def test_ref8_image_noise_is_the_image_noise():
+    """ref8's image-noise part was the frames' positions' own scatter about the pivot (which a
+    layout 0.02 mm off barely fills) made net of the declared inputs by their share of the
+    homographies' residuals (which it does fill): x0.54 on this session of the paper's
+    experiment (seed 1, the layout off and declared), x0.29-0.61 over seeds 0-5; ref8's y was
+    1.2-1.4 of its total std on the bar (docs/benchmarks/method-honesty.md). It is now each
+    frame's position through its pose from the pooled image noise, net of the inputs in the
+    same residuals (as two-step's step 1). The same poses and noise with the layout as the
+    file says and nothing declared give the image noise's std with no input in the
+    residuals: within 20 % of it (0.98, 0.95 here; 0.82-1.23 over seeds 0-3, the layout's
+    share of 88 degrees of freedom subtracted on average)."""
     rng = np.random.default_rng(1)
     layout_only = dataclasses.replace(REALISTIC, focal_error=0.0, centre_error_px=0.0)
     spec = imperfect_spec(preset("paper-experiment", rng), layout_only, rng)

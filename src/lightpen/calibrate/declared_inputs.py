@@ -56,12 +56,11 @@ __all__ = [
     "with_declared_inputs",
 ]
 
-Response = Callable[[Camera, list], tuple[np.ndarray, "np.ndarray | tuple[np.ndarray, ...]"]]
+Response = Callable[[Camera, list], tuple[np.ndarray, np.ndarray]]
 """``response(camera, prepared) -> (tip, residuals)``: the method's tip, ndarray of shape (3,),
 from these frames (a list of :class:`~lightpen.model.prepare.PreparedFrame`) read with this
 camera, and its per-frame pose fits' residuals, ndarray of shape (m,), stacked (in the units
-of the image noise the method fits from them); or a tuple of such arrays, one per set of
-residuals a noise is fitted from (:func:`declared_budget`'s ``dof`` then one per set)."""
+of the image noise the method fits from them)."""
 
 LED_STEP_MM = 1e-3
 """Forward-difference step of the layout, mm (a 0.005 px image move at 1900 mm: the response is
@@ -224,9 +223,8 @@ def noise_share(residuals: np.ndarray, Q: np.ndarray, dof: int) -> float:
 
 def declared_budget(
     response: Response | None, camera: Camera, target: Target, prepared: list[PreparedFrame],
-    poses: dict, noise_cov: np.ndarray, noise_label: str, method: str,
-    dof: int | tuple[int, ...] = 0,
-) -> tuple[Budget, float | tuple[float, ...]]:  # fmt: skip
+    poses: dict, noise_cov: np.ndarray, noise_label: str, method: str, dof: int = 0,
+) -> tuple[Budget, float]:  # fmt: skip
     """The tip's budget of a per-frame-pose method: its image-noise part and the declared inputs.
 
     Parameters
@@ -250,27 +248,20 @@ def declared_budget(
         What the image-noise part is, in words.
     method : str
         The method's name, for the budget's words.
-    dof : int or tuple of int
-        The degrees of freedom of the pose fits whose residuals ``response`` gives; one per set
-        where it gives several (a tuple), the first the set ``noise_cov`` is scaled by.
+    dof : int
+        The degrees of freedom of the pose fits whose residuals ``response`` gives.
 
     Returns
     -------
     budget : Budget
         The image-noise item first (net of the declared inputs), then ``LED layout`` and
         ``camera intrinsics`` where declared.
-    f : float or tuple of float
-        The factor applied to the image-noise variance (:func:`noise_share`; 1: none); with
-        several sets of residuals, each set's factor (the first applied).
+    f : float
+        The factor applied to the image-noise variance (:func:`noise_share`; 1: none).
     """
     cov = np.where(np.isfinite(noise_cov), noise_cov, 0.0)
-    sets = isinstance(dof, tuple)
-    dofs: tuple[int, ...] = dof if isinstance(dof, tuple) else (dof,)
     if response is None or not declares_inputs(camera, target):
-        return Budget((BudgetItem("image noise", noise_label, cov),)), (
-            (1.0,) * len(dofs) if sets else 1.0
-        )
-    response, sizes = _stacked(response)
+        return Budget((BudgetItem("image noise", noise_label, cov),)), 1.0
     base = response(camera, prepared)
     how = f"{method}'s tip's response to each, propagated"
     items, Qs, infinite = [], [], np.zeros(3, bool)
@@ -286,32 +277,14 @@ def declared_budget(
         G, Q, words = _intrinsics_part(response, camera, prepared, base)
         items.append(BudgetItem("camera intrinsics", f"{words}; {how}", G @ G.T, 0.0, True, G))
         Qs.append(Q)
-    Q = np.concatenate(Qs, axis=1)
-    ends = np.cumsum([0, *sizes])
-    fs = tuple(noise_share(base[1][a:b], Q[a:b], d) for a, b, d in zip(ends[:-1], ends[1:], dofs))
+    f = noise_share(base[1], np.concatenate(Qs, axis=1), dof)
     noise = BudgetItem(
-        "image noise", noise_label + f"; net of the declared inputs: x{np.sqrt(fs[0]):.2f}",
-        cov * fs[0],
-    )  # fmt: skip
+        "image noise", noise_label + f"; net of the declared inputs: x{np.sqrt(f):.2f}", cov * f
+    )
     for it in items:
         it.cov[infinite, :] = np.inf
         it.cov[:, infinite] = np.inf
-    return Budget((noise, *items)), (fs if sets else fs[0])
-
-
-def _stacked(response: Response) -> tuple[Callable, list]:
-    """``response`` with its sets of residuals stacked into one array, and each set's length
-    (filled at the first call)."""
-    sizes: list[int] = []
-
-    def stacked(camera, prepared):
-        tip, res = response(camera, prepared)
-        parts = res if isinstance(res, tuple) else (res,)
-        if not sizes:
-            sizes.extend(int(np.size(r)) for r in parts)
-        return tip, np.concatenate([np.ravel(r) for r in parts])
-
-    return stacked, sizes
+    return Budget((noise, *items)), f
 
 
 NEWTON_STEP = 1e-4

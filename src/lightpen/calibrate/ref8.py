@@ -45,10 +45,10 @@ from .two_step import (
     image_noise_var,
     invariance_solve,
     lm_cov_xyz,
-    lm_scatter,
     noise_bias,
     planar_poses,
     poor_fit_note,
+    propagated_cov_xyz,
 )
 
 __all__ = [
@@ -219,7 +219,7 @@ def calibrate_ref8_with_raw(
         )  # fmt: skip
 
     sol = solve(use)
-    cov = lm_cov_xyz(sol)[:3, :3].copy()
+    cov = _noise_cov(use, leds_xy, sol, opt.pose_method)
     dx, dy, dz = sol.x[:3]
     tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
     normals = np.array([p.R[:, 2] for p in positions(sol.x, use)[1]])
@@ -246,12 +246,10 @@ def calibrate_ref8_with_raw(
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    details, (f, f_image) = _with_budget(
-        details, camera, target, frames, use, sol, residuals, cov, leds_xy
-    )
+    details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
     cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
-        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f_image)
+        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f)
         tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
         tip[~np.isfinite(std)] = np.nan
         fixed = np.array([dx, dy, -dz])
@@ -274,6 +272,23 @@ def calibrate_ref8_with_raw(
     return result, raw
 
 
+def _noise_cov(use, leds_xy, sol, pose_method: str) -> np.ndarray:
+    """The image noise's covariance of (dx, dy, dz), mm^2: each frame's position through its
+    pose from the image noise pooled over the pose fits (frames differ: one that misses an LED
+    off the bar's line turns about the bar far more freely), by the LM's sandwich; the
+    positions' own scatter where no pose fit has a residual to spare."""
+    sigma2, dof = image_noise_var(use, leds_xy, sol.x[:2], pose_method)
+    if dof <= 0:
+        return lm_cov_xyz(sol)[:3, :3].copy()
+    xy, dz = leds_xy + sol.x[:2], sol.x[2]
+
+    def position(p):
+        return p.t - dz * p.R[:, 2]
+
+    C = [sigma2 * G @ G.T for G in (_frame_gradient(f, xy, pose_method, position) for f in use)]
+    return propagated_cov_xyz(sol.jac, np.array(C))[:3, :3].copy()
+
+
 def _debiased(use, leds_xy, x, z_observed: bool, f: float) -> np.ndarray:
     """(dx, dy, dz) of the LM's estimate ``x`` less the image noise's bias of them
     (:func:`~lightpen.calibrate.two_step.noise_bias`, the pooled noise scaled by ``f``, net of
@@ -294,17 +309,16 @@ def _positions(frames, leds_xy, X, pose_method: str) -> tuple:
 
 
 REF8_NOISE = (
-    "the frames' tip positions' scatter about the pivot, by its own 3 x 3 covariance; the "
-    "estimate corrected for the image noise's own bias (second order)"
+    "each frame's position through its pose from the image noise pooled over the frames' pose "
+    "fits; the estimate corrected for the image noise's own bias (second order)"
 )
 
 
 def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Newton step of the LM from its estimate; and the factors on the image
-    noise's variance that leave out their residuals: of the LM's own residuals (the frames'
-    positions about the pivot, whose 3 x 3 scatter ``cov`` is scaled by), and of the
-    homographies' (the pooled image noise of the bias correction)."""
+    response is one Newton step of the LM from its estimate; and the factor on the image
+    noise's variance (pooled over the pose fits: ``cov``'s and the bias correction's) that
+    leaves out their residuals."""
     names = [f.name for f in use]
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -315,17 +329,13 @@ def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds
     constant = np.array([False, False, False, True, True, True])  # (the pivot's columns: -I)
     fit = least_squares_response(residuals, sol.x, use, observed, constant)
 
-    # the positions' residuals whitened by their own scatter (x, y and z differ several times)
-    L = np.linalg.cholesky(lm_scatter(sol))
-
     def response(cam, moved):
-        frames_moved = [{f.name: f for f in moved}[n] for n in names]
-        X = fit(frames_moved)
-        res = np.linalg.solve(L, residuals(X, frames_moved).reshape(-1, 3).T).T
-        hom = homography_residuals(cam, leds_xy, frames_moved)
-        return np.array([-X[0], -X[1], -X[2]]), (res, hom)  # the tip less its nominal
+        by = {f.name: f for f in moved}
+        X = fit([by[n] for n in names])
+        res = homography_residuals(cam, leds_xy, [by[n] for n in names])
+        return np.array([-X[0], -X[1], -X[2]]), res  # the tip less its nominal
 
-    dof = (3 * len(use) - sol.x.size, sum(2 * f.index.size - 8 for f in use))
+    dof = sum(2 * f.index.size - 8 for f in use)
     budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
     return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
 

@@ -321,17 +321,11 @@ def lm_cov_xyz(res) -> np.ndarray:
     Parameters the data cannot determine (in the null space of the column-scaled Jacobian) get
     infinite variance; the others keep theirs.
     """
-    S = lm_scatter(res)
-    k = res.fun.size // 3
-    return _sandwich(res.jac, lambda Js: Js.T @ np.kron(np.eye(k), S) @ Js)
-
-
-def lm_scatter(res) -> np.ndarray:
-    """The 3 x 3 covariance of a position-invariance fit's residuals (xyz triples), mm^2: their
-    sum of outer products over the degrees of freedom (K - n / 3 for K frames, n unknowns)."""
     n = res.jac.shape[1]
     r = res.fun.reshape(-1, 3)
-    return (r.T @ r) / max(r.shape[0] - n / 3.0, 1.0)
+    k = r.shape[0]
+    S = (r.T @ r) / max(k - n / 3.0, 1.0)
+    return _sandwich(res.jac, lambda Js: Js.T @ np.kron(np.eye(k), S) @ Js)
 
 
 def propagated_cov_xyz(J: np.ndarray, C: np.ndarray) -> np.ndarray:
