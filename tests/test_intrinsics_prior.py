@@ -8,6 +8,8 @@ from lightpen.calibrate.ml import calibrate_ml
 from lightpen.simulate import preset, simulate_session
 from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
 
+from .wrong_sessions import wrong_focal
+
 
 def _realistic(i: int):
     # benchmarks/wrong_files.py's clean table: the realistic pen's session i (0-based), as
@@ -32,9 +34,9 @@ def test_the_aspect_posterior_is_the_images_information_at_their_noise(monkeypat
     noise = spec.pixel_noise
     seen = {}
 
-    def spy(camera, st, sigma, opt, led_std=None):
-        seen["args"] = (camera, st, led_std)
-        out = ip.fit_intrinsics(camera, st, sigma, opt, led_std)
+    def spy(camera, st, sigma, opt, led_std=None, start=None):
+        seen.setdefault("args", (camera, st, led_std))
+        out = ip.fit_intrinsics(camera, st, sigma, opt, led_std, start)
         seen["fit"] = out[0]
         return out
 
@@ -54,3 +56,30 @@ def test_the_aspect_posterior_is_the_images_information_at_their_noise(monkeypat
     K, Kt = camera.camera_matrix, spec.true_camera.camera_matrix
     drawn = (Kt[0, 0] - K[0, 0]) - (Kt[1, 1] - K[1, 1])
     assert abs(a @ fit.offset[:4] - drawn) < 3.0 * std_fit
+
+
+def test_what_the_file_focal_length_rejected_is_retested_at_the_fitted_one(monkeypatch):
+    # benchmarks/wrong_files.py --focal: the paper's experiment (1900 mm) with the camera
+    # file's fx and fy 2 % off, declared as their std; session 6 of the table. At the file's
+    # values the rejection rounds took three of LED 8's points in group 2 (4.4-6.3 sigma) for
+    # outliers: they show the focal length most. The intrinsics fitted without them stayed
+    # 3.6 posterior std (66 px) short of the real camera's, and the tip's z was 3.6 total std
+    # off, exit 0. Retested at the fitted camera they fit and are put back.
+    child = np.random.SeedSequence([0, 11, 200]).spawn(10)[6]
+    w = wrong_focal(np.random.default_rng(child), "paper-experiment", 0.02, 0.02)
+    seen = {}
+
+    def spy(*args, **kw):
+        out = ip.fit_intrinsics(*args, **kw)
+        seen["fit"] = out[0]
+        return out
+
+    monkeypatch.setattr(estimator, "fit_intrinsics", spy)
+    r = calibrate_ml(w.camera, w.target, w.frames)
+    fit = seen["fit"]
+    fx = w.camera.camera_matrix[0, 0]
+    true_offset = fx / 1.02 - fx  # the real camera's fx minus the file's, px
+    assert len(r.details.rejected_points) <= 1
+    assert abs(fit.offset[0] - true_offset) < 3.0 * fit.std[0], (fit.offset, fit.std)
+    std = np.asarray(r.details["tip_std_total"])
+    assert np.all(np.abs(r.tip - w.tip) < 3.0 * std), (r.tip - w.tip) / std

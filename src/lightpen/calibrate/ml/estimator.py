@@ -308,11 +308,35 @@ def _with_intrinsics(camera, target, fit: MLFit, opt: MLOptions):
     ifit, st = fit_intrinsics(camera, fit.st, fit.sigma, opt, target.led_std)
     if ifit is None:
         return camera, fit, None
+    rejected, points = dict(fit.rejected), dict(fit.points)
+    if _retest_at(ifit.camera, target, st, opt, rejected, points):
+        ifit, st = fit_intrinsics(camera, st, fit.sigma, opt, target.led_std, ifit.offset)
     cam = ifit.camera
     sigma, dof = _sigma_hat(cam, st)
-    new = dataclasses.replace(fit, st=st, sigma=sigma, dof=dof)
+    new = dataclasses.replace(fit, st=st, sigma=sigma, dof=dof, rejected=rejected, points=points)
     new.adequacy = _adequacy(cam, st, sigma, dof, fit.free)
     return cam, new, (ifit.index, ifit.cov, ifit.words())
+
+
+def _retest_at(camera, target, st: _State, opt: MLOptions, rejected: dict, points: dict) -> int:
+    """Retest at the fitted intrinsics what was rejected at the file's, and refit.
+
+    A camera file's focal length off within its declared std leaves residuals that grow with
+    the view; the rejection rounds, run at the file's values, took the LEDs and frames that
+    show it most for outliers, and an intrinsics fit without them stays short of the truth (a
+    paper-experiment session with fx and fy 2 % off, declared as their std: the fitted focal
+    length 3.6 of its std short, the tip's z 3.6 total std off). ``st``, ``rejected`` and
+    ``points`` are updated in place; returns the number of frames and points put back.
+    """
+    frames = [k for k, name in enumerate(st.names) if name in rejected and not st.active[k]]
+    if not frames and not points:
+        return 0
+    sigma, _ = _sigma_hat(camera, st)
+    back = _readmit(camera, st, sigma, opt, rejected, points, frames, list(points))
+    if back:
+        _set_gauge(st, target.tip, opt)
+        _lm(camera, st, "linear", np.inf, opt)
+    return back
 
 
 def _budget(

@@ -177,7 +177,9 @@ def _step(camera, st: _State, index, offset, lam, sigma: float, jac_n: int, led_
     return step, cov
 
 
-def fit_intrinsics(camera: Camera, st: _State, sigma: float, opt: MLOptions, led_std=None):
+def fit_intrinsics(
+    camera: Camera, st: _State, sigma: float, opt: MLOptions, led_std=None, start=None
+):
     """Fit the declared intrinsics of a finished joint fit under their prior, and refit.
 
     Parameters
@@ -193,6 +195,9 @@ def fit_intrinsics(camera: Camera, st: _State, sigma: float, opt: MLOptions, led
     opt : MLOptions
     led_std : ndarray of shape (N, 3), optional
         The target file's declared layout std: the layout's shape a nuisance of the step.
+    start : ndarray of shape (n,), optional
+        The offset to start from (a previous fit's, whose camera ``st`` is fitted at); the
+        file's values by default.
 
     Returns
     -------
@@ -208,7 +213,7 @@ def fit_intrinsics(camera: Camera, st: _State, sigma: float, opt: MLOptions, led
     lam = np.where(np.isfinite(std), 1.0 / np.maximum(std, 1e-300) ** 2, 0.0)
     jac_n = int(index.max()) + 1
     st = copy.deepcopy(st)
-    offset = np.zeros(index.size)
+    offset = np.zeros(index.size) if start is None else np.array(start, dtype=np.float64)
     cam = camera_at(camera, index, offset)
     sig = _image_sigma(cam, st, index, jac_n, led_std, opt.sigma_floor_px)
     cov = np.diag(np.where(np.isfinite(std), std, 0.0) ** 2)
