@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from lightpen.simulate.render import (
     render_session,
     write_session_images,
 )
+from lightpen.workflows.simulation import detect_rendered
 
 from .render_scenes import small_session
 
@@ -68,3 +71,26 @@ def test_perspective_correction_is_applied_at_the_identified_pose():
     seen = np.isfinite(plain.points[:, 0])
     assert np.allclose(off[seen], (centres - pts)[seen], atol=1e-4)
     assert np.all(np.hypot(*off.T) > 1e-3)
+
+
+def test_apparent_led_depth_is_corrected_at_the_identified_pose():
+    # LEDs whose emitting centre lies 0.5 mm deep (a die under its window): seen 30 deg off
+    # their axis, their spots move 0.25 mm towards the camera, 0.37 px here (1.5 px/mm), far
+    # beyond the 0.01 px these spots centre to. Declared in the target, detection subtracts it.
+    session = small_session(seed=4)
+    options = RenderOptions(led_depth_mm=0.5)
+    images = render_session(session, options, rng=5)
+    tgt = dataclasses.replace(session.spec.target, led_diameter_mm=5.0)
+    seen = {}
+    for depth in (0.0, 0.5):
+        target = dataclasses.replace(tgt, led_depth_mm=depth)
+        seen[depth] = detect_rendered(session, target, options, rendered=images)
+        assert len(seen[depth].frames) == len(session.frames)
+    left, std = seen[0.5].residual_depth()
+    # what is left of the 0.5 mm, within 3 std of 0 and below 0.01 mm (a tip 0.01 mm off in
+    # z at the most, a tenth of this scene's z std); undeclared, all of it is left
+    assert abs(left) < min(3 * std, 0.01), (left, std)
+    undeclared, std0 = seen[0.0].residual_depth()
+    assert abs(undeclared - 0.5) < 0.01, (undeclared, std0)
+    e = seen[0.5].errors[np.isfinite(seen[0.5].errors[..., 0])]
+    assert np.max(np.hypot(*e.T)) < 0.05  # every centre as good as a face-on LED's

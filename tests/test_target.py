@@ -84,3 +84,20 @@ def test_bad_led_diameter(tmp_path, value):
     assert "led_diameter" in msg and str(p) in msg and "\n" not in msg
     with pytest.raises(InputError):
         Target("x", builtin_target().leds, led_diameter_mm=-1.0)
+
+
+def test_led_depth_roundtrip_and_range(tmp_path):
+    t = Target("probe C", builtin_target().leds, led_diameter_mm=5.0, led_depth_mm=0.35)
+    save_target(t, tmp_path / "t.yaml")
+    assert "led_depth: 0.35" in (tmp_path / "t.yaml").read_text()
+    back = load_target(tmp_path / "t.yaml")
+    assert back.led_depth_mm == 0.35 and back.with_tip([1.0, 2.0, 3.0]).led_depth_mm == 0.35
+    assert builtin_target().led_depth_mm == 0.0  # absent: the LEDs' centres are what is seen
+    assert "led_depth" not in (save_target(builtin_target(), tmp_path / "b.yaml") or "")
+    assert "led_depth" not in (tmp_path / "b.yaml").read_text()
+    for value in ("1.0e+300", ".nan", "yes", "[0.1]", "-11"):
+        p = tmp_path / "bad.yaml"
+        p.write_text(f"leds: [[0,0,0],[1,0,0],[0,1,0],[1,1,0]]\nled_depth: {value}\n")
+        with pytest.raises(InputError, match="led_depth must be a number of mm") as info:
+            load_target(p)
+        assert str(p) in str(info.value)

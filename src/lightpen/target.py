@@ -8,6 +8,9 @@ File format (YAML)::
       ...
     tip: [0.0, 0.0, 0.0]   # optional, default the origin
     led_diameter: 5.0      # optional: diameter of the LEDs' emitting discs, mm; absent: unknown
+    led_depth: 0.02        # optional: the LEDs' apparent emitting depth, mm (default 0): seen at
+                           # a view angle theta, an LED's centre appears led_depth * sin(theta)
+                           # towards the camera (its die under a window)
     ball_diameter: 3.0     # optional: diameter of the probe's ball, mm (the tip is its centre)
     ball_diameter_std: 0.001  # optional: its standard uncertainty, mm (default 0)
     led_std: 0.02          # optional: standard uncertainty of the LED coordinates, mm: one
@@ -48,6 +51,8 @@ LED_DIAMETER_RANGE_MM = (0.05, 50.0)
 MAX_LED_STD_MM = 100.0
 #: Largest probe-ball diameter, mm.
 MAX_BALL_DIAMETER_MM = 100.0
+#: Largest |led_depth|, mm (an LED's die lies a fraction of a millimetre under its window).
+MAX_LED_DEPTH_MM = 10.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +78,14 @@ class Target:
         a measured surface lies one radius further. None: unknown.
     ball_diameter_std_mm : float
         Standard uncertainty of ``ball_diameter_mm``, mm (the file's ``ball_diameter_std``).
+    led_depth_mm : float
+        The LEDs' apparent emitting depth, mm (the file's ``led_depth``, default 0): seen at a
+        view angle theta from an LED's axis, its image centre is that of a point
+        ``led_depth_mm * sin(theta)`` towards the camera in the LED plane
+        (:func:`lightpen.model.led_image.emitting_centres`); detection subtracts that offset
+        with the perspective one. Left at 0 when the LEDs have such a depth, the images see the
+        layout about that far behind the file's, and the tip's z comes out that much larger
+        (the pivot and measured points do not move).
     """
 
     name: str
@@ -82,6 +95,7 @@ class Target:
     led_std: np.ndarray | None = None
     ball_diameter_mm: float | None = None
     ball_diameter_std_mm: float = 0.0
+    led_depth_mm: float = 0.0
 
     def __post_init__(self):
         leds = check_array(self.leds, "leds", (None, 3))
@@ -115,6 +129,7 @@ class Target:
         if isinstance(sd, bool) or not isinstance(sd, numbers.Real) or not (0 <= sd < math.inf):
             raise InputError(f"ball_diameter_std must be a number of mm >= 0, got {sd!r}")
         object.__setattr__(self, "ball_diameter_std_mm", float(sd))
+        object.__setattr__(self, "led_depth_mm", _check_led_depth(self.led_depth_mm))
 
     @property
     def n_leds(self) -> int:
@@ -174,6 +189,17 @@ def check_led_diameter_mm(value, name: str = "led_diameter") -> float | None:
     lo, hi = LED_DIAMETER_RANGE_MM
     if not (math.isfinite(value) and lo <= value <= hi):
         raise InputError(f"{name} must be between {lo:g} and {hi:g} mm, got {value:g}")
+    return value
+
+
+def _check_led_depth(value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputError(f"led_depth must be a number of mm, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and abs(value) <= MAX_LED_DEPTH_MM):
+        raise InputError(
+            f"led_depth must be a number of mm within +-{MAX_LED_DEPTH_MM:g}, got {value:g}"
+        )
     return value
 
 
@@ -265,6 +291,7 @@ def _parse(text: str, source: str) -> Target:
             led_std=_inf_from_file(doc.get("led_std")),
             ball_diameter_mm=doc.get("ball_diameter"),
             ball_diameter_std_mm=doc.get("ball_diameter_std", 0.0),
+            led_depth_mm=doc.get("led_depth", 0.0),
         )
     except InputError as exc:
         raise InputError(exc.message, source) from None
@@ -303,6 +330,8 @@ def save_target(target: Target, path: str | os.PathLike, comment: str | None = N
     lines.append(f"tip: [{x!r}, {y!r}, {z!r}]")
     if target.led_diameter_mm is not None:
         lines.append(f"led_diameter: {target.led_diameter_mm!r}  # mm")
+    if target.led_depth_mm != 0:
+        lines.append(f"led_depth: {target.led_depth_mm!r}  # mm, the LEDs' apparent depth")
     if target.ball_diameter_mm is not None:
         lines.append(f"ball_diameter: {target.ball_diameter_mm!r}  # mm, the probe's ball")
         if target.ball_diameter_std_mm > 0:

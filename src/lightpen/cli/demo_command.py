@@ -16,8 +16,14 @@ from ..calibrate.layout import calibrate_target
 from ..calibrate.result import Z95
 from ..errors import DegenerateError, InputError
 from ..fileio import write_json
-from ..observations import Frame
-from ..workflows.simulation import SESSION_FILES, build_session, render_options, write_session
+from ..workflows.simulation import (
+    SESSION_FILES,
+    build_session,
+    demo_render_options,
+    detect_rendered,
+    rendered_target,
+    write_session,
+)
 from . import COMMANDS
 from ._common import (
     add_force_argument,
@@ -55,43 +61,22 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _render_options(ideal: bool):
-    import dataclasses
-
-    return dataclasses.replace(render_options(not ideal), reflections=1, hot_pixels=20)
-
-
 def _from_pixels(session, target, options, seed: int):
-    """Render the session, detect every frame; frames, rejections and centring error (px).
+    """Render the session, detect every frame; frames, rejections, centring error (px), shape.
 
-    ``target`` is the session's target carrying the rendered LED diameter: detection takes it
-    from there to correct the perspective offset of the tilted LEDs' images, as ``calibrate``
-    does from a target file.
+    ``target`` is the session's target carrying the rendered LEDs' diameter and apparent depth:
+    detection takes them from there to correct the offsets of the LEDs' images from their
+    centres' projections, as ``calibrate`` does from a target file.
     """
-    from ..detect import DetectOptions, FrameDetector
-    from ..simulate.render import render_session
-
-    spec = session.spec
-    with Progress("render") as progress:
-        rendered = render_session(session, options, np.random.default_rng([seed, 1]), progress)
-    detect = DetectOptions(centring="disc", led_diameter_mm=target.led_diameter_mm)
-    detector = FrameDetector(target, spec.camera, detect)
-    groups = {f.name: f.group for f in session.frames}
-    frames, rejected, errors = [], {}, []
-    progress = Progress("detect")
-    for k, (name, image, truth) in enumerate(rendered):
-        progress(k, len(rendered))
-        result = detector(image)
-        if not result.ok:
-            rejected[name] = result.reason
-            continue
-        frames.append(Frame(name, result.points.copy(), groups[name]))
-        both = np.all(np.isfinite(result.points) & np.isfinite(truth), axis=1)
-        errors.append(result.points[both] - truth[both])
-    progress.close()
-    err = np.concatenate(errors) if errors else np.zeros((0, 2))
-    rms = float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) if len(err) else float("nan")
-    return frames, rejected, rms, rendered[0][1].shape
+    bars = {"render": Progress("render"), "detect": Progress("detect")}
+    try:
+        rendered = detect_rendered(
+            session, target, options, [seed, 1], lambda stage, k, n: bars[stage](k, n)
+        )
+    finally:
+        for bar in bars.values():
+            bar.close()
+    return rendered.frames, rendered.rejected, rendered.rms_px, rendered.shape
 
 
 DEMO_OUTPUTS = SESSION_FILES
@@ -118,11 +103,9 @@ def run(args) -> int:
         "paper-experiment", args.seed, imperfections=None if args.ideal else REALISTIC
     )
     spec, truth = session.spec, session.truth
-    options = None if args.points else _render_options(args.ideal)
-    # the rendered LEDs' size goes into the target, as `simulate --images` writes it
-    target = (
-        spec.target if options is None else spec.target.with_led_diameter(options.led_diameter_mm)
-    )
+    options = None if args.points else demo_render_options(args.ideal)
+    # the rendered LEDs' size and depth go into the target, as `simulate --images` writes it
+    target = spec.target if options is None else rendered_target(spec.target, options)
     # the paper's nominal 1900 mm; the pivot of its calibrated result lies 1932 mm deep and
     # 1952 mm from the camera (it sits 280 mm off the axis)
     distance = f"{truth.pivot[2]:.0f} mm deep (the paper's 1900 mm setup)"
@@ -143,7 +126,8 @@ def run(args) -> int:
             print(
                 "           a real pen: LEDs 0.02 mm off the target file, intrinsics off by "
                 "a calibration's error (both declared in the files), LED centres that move "
-                "with the view, 1 % pixel non-uniformity (--ideal: a perfect pen)"
+                "with the view (their apparent depth declared in the target file), 1 % pixel "
+                "non-uniformity (--ideal: a perfect pen)"
             )
         print(
             f"detected   {len(frames)} of {len(session.frames)} frames identified; LED centres "
@@ -184,7 +168,7 @@ def run(args) -> int:
         results["ml-refine-target" if m == "refine" else m] = r
     if args.out:  # all at once at the end, through a hidden folder: never a half demo folder
         with staged_folder(args.out) as tmp:
-            write_session(session, tmp, target.led_diameter_mm)
+            write_session(session, tmp, target.led_diameter_mm, target.led_depth_mm)
             for name, r in results.items():
                 write_json(os.path.join(tmp, f"result-{name}.json"), r.to_json())
         print(f"wrote {folder_name(args.out)}")

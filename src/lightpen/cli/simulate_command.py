@@ -131,8 +131,8 @@ def run(args) -> int:
     with staged_folder(args.out) as tmp:  # a run killed half-way leaves no half session
         if args.images:
             options = render_options(args.realistic, args.pixel_noise)
-            # target.yaml carries the rendered LED size: detection corrects perspective by default
-            write_session(session, tmp, led_diameter_mm=options.led_diameter_mm)
+            # target.yaml carries the rendered LEDs' size and depth: detection corrects both
+            write_session(session, tmp, options.led_diameter_mm, options.led_depth_mm)
             rng = np.random.default_rng([args.seed, 1])
             with Progress("render") as progress:
                 write_session_images(session, tmp, options, rng=rng, fmt="png", progress=progress)

@@ -126,11 +126,16 @@ _BORDER = ("cut by the image border", "too close to the image border")
 
 
 def _corrected(ident: Identification, target, camera, options: DetectOptions) -> Identification:
-    """Subtract the perspective offset of each LED's image (needs the LED size and a pose)."""
-    if not ident.ok or options.led_diameter_mm is None or ident.pose is None or camera is None:
+    """Subtract each LED image's offset from its centre's projection: the disc's perspective
+    offset (needs the LED size) and the apparent emitting depth (``target.led_depth_mm``),
+    at the identification's pose."""
+    diameter, depth = options.led_diameter_mm, target.led_depth_mm
+    if diameter is None and depth == 0:
+        return ident
+    if not ident.ok or ident.pose is None or camera is None:
         return ident
     pose = ident.pose
-    off = perspective_offsets(camera, pose.R, pose.t, target.leds, options.led_diameter_mm)
+    off = perspective_offsets(camera, pose.R, pose.t, target.leds, diameter, depth)
     return dataclasses.replace(ident, points=ident.points - off)
 
 

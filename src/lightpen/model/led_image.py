@@ -7,6 +7,14 @@ centre; the pose model needs the projection of the LED's centre. :func:`disc_ima
 exactly for a pinhole (the image conic of the disc through the plane homography), and
 :func:`perspective_offsets` the difference, which detection subtracts when the LED diameter is
 known. The renderer draws the same ellipses.
+
+A real LED's emitting centre is not at its nominal centre either: its die sits under a window,
+and seen at a view angle theta from the LED's axis it appears ``depth * sin(theta)`` towards the
+camera, in the LED plane (a die at depth h under a flat window of index n: depth = h / n).
+:func:`emitting_centres` gives that apparent centre; to the images it looks as if every LED lay
+about ``depth`` behind its centre, a shift of the whole layout along its normal that no image
+can tell from a tip ``depth`` further out. The target file's ``led_depth`` declares it, and
+detection subtracts its image offset too.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from ..camera import Camera
 from ..errors import InputError
 from ..target import LED_DIAMETER_RANGE_MM
 
-__all__ = ["disc_images", "perspective_offsets"]
+__all__ = ["disc_images", "emitting_centres", "perspective_offsets"]
 
 
 def disc_images(
@@ -78,9 +86,50 @@ def disc_images(
     return points, centres, maps, cos_view
 
 
+def emitting_centres(R: np.ndarray, t: np.ndarray, leds: np.ndarray, depth_mm: float) -> np.ndarray:
+    """Each LED's apparent emitting centre under a pose, target frame, mm, shape (N, 3).
+
+    The LED centre moved in the LED plane (the target's x and y) towards the camera by
+    ``depth_mm`` times the sine of the view angle: the in-plane part of the unit vector from the
+    LED to the camera, times ``depth_mm`` (see the module notes).
+
+    Parameters
+    ----------
+    R : ndarray of shape (3, 3)
+    t : ndarray of shape (3,)
+        target2camera pose.
+    leds : ndarray of shape (N, 3)
+        LED centres in the target frame, mm.
+    depth_mm : float
+        The LEDs' apparent depth (the target file's ``led_depth``), mm.
+    """
+    X = np.asarray(leds, dtype=np.float64)
+    if depth_mm == 0:
+        return X
+    to_cam = -(X @ R.T + t) @ R  # camera minus LED, in the target frame
+    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+    to_cam[:, 2] = 0.0
+    return X + float(depth_mm) * to_cam
+
+
 def perspective_offsets(
-    camera: Camera, R: np.ndarray, t: np.ndarray, leds: np.ndarray, diameter_mm: float
+    camera: Camera,
+    R: np.ndarray,
+    t: np.ndarray,
+    leds: np.ndarray,
+    diameter_mm: float | None,
+    depth_mm: float = 0.0,
 ) -> np.ndarray:
-    """Ellipse centre minus projected LED centre, px, shape (N, 2) (see the module notes)."""
-    points, centres, _, _ = disc_images(camera, R, t, leds, 0.5 * diameter_mm)
-    return centres - points
+    """Spot centre minus projected LED centre, px, shape (N, 2) (see the module notes).
+
+    The spot centre is the centre of the image ellipse of the disc of ``diameter_mm`` about
+    the LED's apparent emitting centre (:func:`emitting_centres` at ``depth_mm``), or that
+    centre's projection where the diameter is None (unknown).
+    """
+    P = np.asarray(leds, dtype=np.float64) @ R.T + t
+    moved = emitting_centres(R, t, leds, depth_mm)
+    if diameter_mm is None:
+        centres = camera.project(moved @ R.T + t)
+    else:
+        _, centres, _, _ = disc_images(camera, R, t, moved, 0.5 * diameter_mm)
+    return centres - camera.project(P)

@@ -144,10 +144,11 @@ class Imperfections:
 REALISTIC = Imperfections(0.02, 0.02, 3e-4, 1.0, 0.0)
 
 # A real pen's LED images (RenderOptions' fields): 1 % pixel response non-uniformity, an emitting
-# centre that moves 0.02 mm with the view, 0.04 px centring jitter.
+# centre that moves 0.02 mm with the view (led_depth_mm: the target file that goes with these
+# images declares it as led_depth), 0.04 px centring jitter.
 REALISTIC_RENDERING: dict[str, Any] = {
     "prnu": 0.01,
-    "centre_shift_mm": 0.02,
+    "led_depth_mm": 0.02,
     "centre_jitter_px": 0.04,
 }
 

@@ -38,6 +38,7 @@ import numpy as np
 from ..camera import Camera
 from ..geometry import rot_y, rot_z
 from ..measuring.sources import SourceFrame
+from ..model.led_image import emitting_centres
 from ..session_poses import paper_base_rotation
 from ..target import Target, builtin_target
 from .imperfect import REALISTIC, REALISTIC_RENDERING, Imperfections, imperfect_files
@@ -321,12 +322,8 @@ class SimulatedPen:
         t = tip - R @ self.scene.true_tip
         image = self._backgrounds[index % len(self._backgrounds)].copy()
         uv, centres, maps, cos_view = led_ellipses(cam, R, t, leds, 0.5 * o.led_diameter_mm)
-        if o.centre_shift_mm > 0:  # the emitting centre moves towards the camera (as render's)
-            to_cam = -(leds @ R.T + t) @ R
-            to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-            moved = leds + o.centre_shift_mm * np.concatenate(
-                [to_cam[:, :2], np.zeros((len(leds), 1))], axis=1
-            )
+        if o.led_depth_mm > 0:  # the emitting centre moves towards the camera (as render's)
+            moved = emitting_centres(R, t, leds, o.led_depth_mm)
             _, centres, maps, _ = led_ellipses(cam, R, t, moved, 0.5 * o.led_diameter_mm)
         if o.centre_jitter_px > 0:
             centres = centres + o.centre_jitter_px * self._rng.standard_normal(centres.shape)

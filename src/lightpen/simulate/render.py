@@ -41,7 +41,7 @@ from scipy.special import ndtr
 from ..camera import Camera, save_camera
 from ..errors import InputError
 from ..fileio import write_image, write_json
-from ..model.led_image import disc_images
+from ..model.led_image import disc_images, emitting_centres
 from .scene import Session
 
 __all__ = [
@@ -106,10 +106,12 @@ class RenderOptions:
     prnu : float
         Pixel response non-uniformity: relative std of each pixel's gain (a fixed pattern of
         the sensor, the same in every frame of a session).
-    centre_shift_mm : float
-        A real LED's apparent emitting centre moves with the viewing angle (its dome lens, the
-        die's offset): the spot is drawn at the LED centre moved by this times sin(view angle)
-        towards the camera, in the LED plane. The saved truth stays the LED centre.
+    led_depth_mm : float
+        A real LED's apparent emitting centre moves with the viewing angle (its die lies under
+        a window): the spot is drawn about the LED centre moved by this times sin(view angle)
+        towards the camera, in the LED plane
+        (:func:`lightpen.model.led_image.emitting_centres`). The saved truth stays the LED
+        centre; the target file's ``led_depth`` declares this to detection.
     centre_jitter_px : float
         Std (px, per image axis) of a random displacement of each drawn spot, per LED and frame:
         what non-uniform emission and the optics add to the centring error of real LED images
@@ -134,7 +136,7 @@ class RenderOptions:
     second_lights: int = 0
     hot_pixels: int = 0
     prnu: float = 0.0
-    centre_shift_mm: float = 0.0
+    led_depth_mm: float = 0.0
     centre_jitter_px: float = 0.0
 
     def __post_init__(self):
@@ -146,7 +148,7 @@ class RenderOptions:
                 raise InputError(f"{name} must be positive", "render")
         for name in (
             "led_level", "led_level_spread", "beam_exponent", "background", "prnu",
-            "centre_shift_mm", "centre_jitter_px",
+            "led_depth_mm", "centre_jitter_px",
         ):  # fmt: skip
             if not float(getattr(self, name)) >= 0:
                 raise InputError(f"{name} must be >= 0", "render")
@@ -321,15 +323,8 @@ def render_frame(
     W, H = camera.width, camera.height
     fw = options.full_well
     uv, centres, maps, cos_view = led_ellipses(camera, R, t, leds, 0.5 * options.led_diameter_mm)
-    if options.centre_shift_mm > 0:
-        # the apparent emitting centre: moved in the LED plane towards the camera by
-        # shift * sin(view angle) (the in-plane part of the unit vector to the camera)
-        X = np.asarray(leds, dtype=np.float64)
-        to_cam = -(X @ R.T + t) @ R  # camera minus LED, in the target frame
-        to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-        moved = X + options.centre_shift_mm * np.concatenate(
-            [to_cam[:, :2], np.zeros((len(X), 1))], axis=1
-        )
+    if options.led_depth_mm > 0:  # the apparent emitting centre, moved towards the camera
+        moved = emitting_centres(R, t, leds, options.led_depth_mm)
         _, centres, maps, _ = led_ellipses(camera, R, t, moved, 0.5 * options.led_diameter_mm)
     if options.centre_jitter_px > 0:
         centres = centres + options.centre_jitter_px * rng.standard_normal(centres.shape)
