@@ -10,14 +10,20 @@ import pytest
 from lightpen.calibrate.ml import calibrate_ml
 from lightpen.detect import DetectOptions, detect_frame, detect_images
 from lightpen.model.led_image import perspective_offsets
-from lightpen.simulate import preset, simulate_session
+from lightpen.simulate import Session, preset, simulate_session
+from lightpen.simulate.imperfect import REALISTIC
 from lightpen.simulate.render import (
     RenderOptions,
     led_ellipses,
     render_session,
     write_session_images,
 )
-from lightpen.workflows.simulation import detect_rendered
+from lightpen.workflows.simulation import (
+    build_session,
+    demo_render_options,
+    detect_rendered,
+    rendered_target,
+)
 
 from .render_scenes import small_session
 
@@ -94,3 +100,29 @@ def test_apparent_led_depth_is_corrected_at_the_identified_pose():
     assert abs(undeclared - 0.5) < 0.01, (undeclared, std0)
     e = seen[0.5].errors[np.isfinite(seen[0.5].errors[..., 0])]
     assert np.max(np.hypot(*e.T)) < 0.05  # every centre as good as a face-on LED's
+
+
+def test_the_demos_rendered_centres_carry_no_view_dependent_bias():
+    # `lightpen demo`'s session (seed 0, a real pen): its LEDs' centres move 0.02 mm x
+    # sin(view angle) towards the camera (up to 0.05 px in its tilted frames). The demo's
+    # target declares that depth; what the detected centres still carry of it (their
+    # least-squares factor of its image motion, against the renderer's truth) moves the tip's
+    # z by as much, and must stay below 0.01 mm: 2/3 of the 0.015 mm z std ml reports there and
+    # 3 std of this estimate (0.0035 mm from the 11 tilted frames at 0.04 px centring jitter).
+    # Undeclared (the demo before its target had led_depth) 0.016 mm is left: z 1.1 std off.
+    session = build_session("paper-experiment", 0, imperfections=REALISTIC)
+    tilted = [k for k, f in enumerate(session.frames) if f.group == 2]
+    t = session.truth
+    truth = dataclasses.replace(
+        t, rotations=t.rotations[tilted], translations=t.translations[tilted],
+        gamma_deg=t.gamma_deg[tilted], beta_deg=t.beta_deg[tilted], points=t.points[tilted],
+        names=tuple(t.names[k] for k in tilted),
+    )  # fmt: skip
+    session = Session(session.spec, [session.frames[k] for k in tilted], truth)
+    options = demo_render_options()
+    target = rendered_target(session.spec.target, options)
+    assert target.led_depth_mm == 0.02 and target.led_diameter_mm == 5.0
+    rendered = detect_rendered(session, target, options, rng=[0, 1])
+    assert len(rendered.frames) == 11
+    left, std = rendered.residual_depth()
+    assert abs(left) < 0.01 and std < 0.005, (left, std)
