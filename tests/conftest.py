@@ -167,7 +167,10 @@ COSTLY = {
         "test_calibrate_from_images_writes_overlays": 3,
         "test_frames_with_a_pose_flip_are_marked_in_the_observations": 3,
     },
-    "test_detect_e2e.py": {"test_paper_experiment_from_pixels_to_tip": 5},
+    "test_detect_e2e.py": {
+        "test_paper_experiment_from_pixels_to_tip": 5,
+        "test_the_demos_rendered_centres_carry_no_view_dependent_bias": 3,
+    },
     "test_measure_run.py": {"test_observations_path_is_honest_over_many_runs": 5},
     "test_bias.py": {"test_the_bias_at_the_truth_is_the_mean_error_of_noise_pairs": 5},
     "test_intervals.py": {

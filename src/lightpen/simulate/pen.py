@@ -121,7 +121,7 @@ class PenScene:
         label = (
             f"real (LEDs {imp.led_error_mm:g} mm off the target file, intrinsics off by a "
             f"calibration's error: f {100 * imp.focal_error:g} %, centre {imp.centre_error_px:g}"
-            " px; LED centres that move with the view, "
+            " px; LED centres that move with the view, their depth in the target file, "
             f"{REALISTIC_RENDERING['centre_jitter_px']:g} px centring noise, "
             f"{100 * REALISTIC_RENDERING['prnu']:g} % pixel non-uniformity)"
         )
@@ -170,7 +170,8 @@ class SimulatedPen:
         Distinct noisy backgrounds drawn at the start and cycled through.
     render : RenderOptions, optional
         Unless ``ideal``, a real pen's LED images (``REALISTIC_RENDERING``) replace its fields
-        of the same names.
+        of the same names. Its ``led_depth_mm`` goes into the scene's target file
+        (``led_depth``), as a real pen's file would declare it.
     ideal : bool
         A perfect pen: the scene as given and ``render`` as given.
     """
@@ -208,6 +209,9 @@ class SimulatedPen:
         self.options = render or RenderOptions()
         if not ideal:
             self.options = dataclasses.replace(self.options, **REALISTIC_RENDERING)
+        if self.scene.target.led_depth_mm != self.options.led_depth_mm:  # the file says it
+            target = dataclasses.replace(self.scene.target, led_depth_mm=self.options.led_depth_mm)
+            self.scene = dataclasses.replace(self.scene, target=target)
         self.description = f"simulated pen: {self.scene.label}, {self.rate_hz:g} frames/s"
         self._rng = np.random.default_rng(seed)
         self._mode = mode
