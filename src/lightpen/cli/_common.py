@@ -430,16 +430,20 @@ def led_diameter(args, target) -> tuple[float | None, str]:
     """The LED diameter that corrects the perspective offsets, mm (None: no correction).
 
     ``--led-diameter`` if given, else the target file's ``led_diameter``; also where it came
-    from, for the printed summary.
+    from, for the printed summary, with the target file's apparent LED depth where it has one
+    (detection corrects it whatever the diameter).
     """
+    depth = target.led_depth_mm
+    also = f"; LEDs' apparent depth {depth:g} mm (target file)" if depth else ""
     if getattr(args, "no_perspective_correction", False):
-        return None, "off (--no-perspective-correction)"
+        return None, "off (--no-perspective-correction)" + also
     given = check_led_diameter(args, target)
     if given is not None:
-        return given, f"LED diameter {given:g} mm (--led-diameter)"
+        return given, f"LED diameter {given:g} mm (--led-diameter)" + also
     if target.led_diameter_mm is not None:
-        return target.led_diameter_mm, f"LED diameter {target.led_diameter_mm:g} mm (target file)"
-    return None, "none (the target file has no led_diameter)"
+        d = target.led_diameter_mm
+        return d, f"LED diameter {d:g} mm (target file)" + also
+    return None, "none (the target file has no led_diameter)" + also
 
 
 MAX_SEED = 2**63 - 1
