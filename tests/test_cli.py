@@ -245,12 +245,15 @@ def _demo_tip_error(out: str, label: str = "ml (default)") -> tuple[np.ndarray, 
     return np.array(nums[3:6]), np.array(nums[6:9])
 
 
-def test_demo_from_pixels(capsys):
+def test_demo_from_pixels(tmp_path, capsys):
     # a real pen (the default): rendered frames -> detection -> calibration; with the layout
     # refined the truth lies within 3 std of the budget's total, and LED centres are as
     # imprecise as real ones (0.03-0.1 px, the paper assumes 0.05)
-    assert main(["demo"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "d")]) == 0
     out = capsys.readouterr().out
+    # its target file says what it rendered: 5 mm LEDs whose centres appear 0.02 mm deep
+    written = load_target(tmp_path / "d" / "target.yaml")
+    assert (written.led_diameter_mm, written.led_depth_mm) == (5.0, 0.02)
     assert "rendered the paper's experiment" in out and "a real pen" in out
     rms = float(out.split("; LED centres ")[1].split(" px")[0])
     assert 0.03 < rms < 0.1, out
