@@ -63,14 +63,20 @@ def _ratio(camera, target, frames, tip):
     return (r.tip - tip) / std
 
 
-def _centres(rendered):
-    """RMS error, mean error of the tilted LEDs along their depth offset (px), residual depth."""
+def _centres(rendered, centre):
+    """RMS error, mean error of the tilted LEDs along their depth offset (px), residual depth;
+    and per LED found: (du, dv, along, view angle deg, distance from the image centre px)."""
     e, g = rendered.errors, rendered.depth_offsets
-    ok = np.all(np.isfinite(e), axis=-1) & (rendered.cos_view < TILTED_COS)
-    unit = g[ok] / np.maximum(np.linalg.norm(g[ok], axis=1, keepdims=True), 1e-12)
-    along = np.sum(e[ok] * unit, axis=1)
+    found = np.all(np.isfinite(e), axis=-1)
+    unit = g[found] / np.maximum(np.linalg.norm(g[found], axis=1, keepdims=True), 1e-12)
+    along = np.sum(e[found] * unit, axis=1)
+    view = np.degrees(np.arccos(np.clip(rendered.cos_view[found], -1, 1)))
+    radius = np.linalg.norm(rendered.true_points[found] - centre, axis=1)
+    leds = np.column_stack([e[found], along, view, radius])
+    tilted = along[rendered.cos_view[found] < TILTED_COS]
     depth, depth_std = rendered.residual_depth()
-    return rendered.rms_px, float(along.mean()) if len(along) else np.nan, depth, depth_std
+    summary = rendered.rms_px, float(tilted.mean()) if len(tilted) else np.nan, depth, depth_std
+    return summary, leds
 
 
 def run_seed(seed: int, undeclared: bool, options) -> dict:
@@ -83,9 +89,10 @@ def run_seed(seed: int, undeclared: bool, options) -> dict:
     variants = [("pixels", target)]
     if undeclared:
         variants.append(("pixels, depth not declared", dataclasses.replace(target, led_depth_mm=0)))
+    centre = spec.real_camera.camera_matrix[:2, 2]
     for name, tgt in variants:
         rendered = detect_rendered(session, tgt, options, rendered=images)
-        out[name] = (_ratio(spec.camera, tgt, rendered.frames, tip), _centres(rendered))
+        out[name] = (_ratio(spec.camera, tgt, rendered.frames, tip), _centres(rendered, centre))
     return out
 
 
@@ -107,7 +114,7 @@ def _table(results: list[dict]) -> None:
     print(f"{'variant':<28} {'centres RMS px':>14}  {'tilted LEDs along px':>20}  "
           f"{'depth left mm':>14}")  # fmt: skip
     for name in results[0]:
-        c = np.array([r[name][1] for r in results if r[name][1] is not None])
+        c = np.array([r[name][1][0] for r in results if r[name][1] is not None])
         if not len(c):
             continue
         w = 1.0 / c[:, 3] ** 2  # the sessions' depths, weighted by their variance
@@ -116,6 +123,29 @@ def _table(results: list[dict]) -> None:
             f"{name:<28} {np.mean(c[:, 0]):>14.4f}  {np.mean(c[:, 1]):>+20.4f}  "
             f"{depth:>+8.4f} +- {depth_std:.4f}"
         )
+
+
+BINS = (("view angle", 3, (0, 10, 20, 30, 90), "deg"),
+        ("distance from the image centre", 4, (0, 400, 800, 1200, 4000), "px"))  # fmt: skip
+
+
+def _residuals(results: list[dict]) -> None:
+    """Mean detected minus true centre per bin of view angle and of image position, with its
+    standard error: du, dv and the component along the emitting centre's image motion."""
+    for name in results[0]:
+        if results[0][name][1] is None:
+            continue
+        leds = np.concatenate([r[name][1][1] for r in results])
+        print(f"\n{name}: detected minus true LED centre, px (mean +- its standard error)")
+        for label, col, edges, unit in BINS:
+            print(f"  {label:<32} {'LEDs':>6}  {'du':>16}  {'dv':>16}  {'along the motion':>16}")
+            for lo, hi in zip(edges[:-1], edges[1:]):
+                sel = leds[(leds[:, col] >= lo) & (leds[:, col] < hi)]
+                if not len(sel):
+                    continue
+                se = sel[:, :3].std(axis=0) / np.sqrt(len(sel))
+                cells = "  ".join(f"{m:+.4f} +- {s:.4f}" for m, s in zip(sel[:, :3].mean(0), se))
+                print(f"  {f'{lo:g}-{hi:g} {unit}':<32} {len(sel):>6}  {cells}")
 
 
 def main(argv=None) -> int:
@@ -135,6 +165,7 @@ def main(argv=None) -> int:
         f"{options.led_depth_mm:g} mm"
     )
     _table(results)
+    _residuals(results)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -124,6 +124,8 @@ class RenderedSession:
     errors : ndarray of shape (K, N, 2)
         Detected minus true image point of every LED of every rendered frame, px (the truth:
         the projection of the LED centre); NaN where either is missing.
+    true_points : ndarray of shape (K, N, 2)
+        The renderer's truth, px (NaN where an LED was not drawn).
     cos_view : ndarray of shape (K, N)
         Cosine of each LED's view angle in the true pose.
     depth_offsets : ndarray of shape (K, N, 2)
@@ -136,6 +138,7 @@ class RenderedSession:
     names: list
     shape: tuple
     errors: np.ndarray
+    true_points: np.ndarray
     cos_view: np.ndarray
     depth_offsets: np.ndarray
 
@@ -215,7 +218,7 @@ def detect_rendered(
         errors.append(result.points - true_points)
     return RenderedSession(
         frames, rejected, [r[0] for r in rendered], rendered[0][1].shape if rendered else (0, 0),
-        np.array(errors), np.array(cos_view), np.array(unit),
+        np.array(errors), np.array([r[2] for r in rendered]), np.array(cos_view), np.array(unit),
     )  # fmt: skip
 
 
