@@ -53,11 +53,15 @@ Z95 = 1.959963984540054
 TILTED_COS = np.cos(np.deg2rad(20.0))
 
 
-def _ratio(camera, target, frames, tip):
+REFUSALS: list = []  # (seed, variant, why) of every session refused
+
+
+def _ratio(camera, target, frames, tip, where=None):
     """ml's error / total std per axis on one session's frames (NaN where refused)."""
     try:
         r = calibrate(DEFAULT_METHOD, camera, target, frames)
-    except LightpenError:
+    except LightpenError as exc:
+        REFUSALS.append((*where, str(exc)))
         return np.full(3, np.nan)
     std = np.asarray(getattr(r.details, "tip_std_total", r.tip_std), dtype=float)
     return (r.tip - tip) / std
@@ -83,7 +87,8 @@ def run_seed(seed: int, undeclared: bool, options) -> dict:
     """Every variant's ratios and centre figures on the demo's session ``seed``."""
     session = build_session("paper-experiment", seed, imperfections=REALISTIC)
     spec, tip = session.spec, session.truth.tip
-    out = {"points": (_ratio(spec.camera, spec.target, session.frames, tip), None)}
+    ratio = _ratio(spec.camera, spec.target, session.frames, tip, (seed, "points"))
+    out = {"points": (ratio, None)}
     target = rendered_target(spec.target, options)
     images = render_session(session, options, np.random.default_rng([seed, 1]))
     variants = [("pixels", target)]
@@ -92,7 +97,8 @@ def run_seed(seed: int, undeclared: bool, options) -> dict:
     centre = spec.real_camera.camera_matrix[:2, 2]
     for name, tgt in variants:
         rendered = detect_rendered(session, tgt, options, rendered=images)
-        out[name] = (_ratio(spec.camera, tgt, rendered.frames, tip), _centres(rendered, centre))
+        ratio = _ratio(spec.camera, tgt, rendered.frames, tip, (seed, name))
+        out[name] = (ratio, _centres(rendered, centre))
     return out
 
 
@@ -166,6 +172,8 @@ def main(argv=None) -> int:
     )
     _table(results)
     _residuals(results)
+    for seed, name, why in REFUSALS:
+        print(f"\nrefused: seed {seed}, {name}: {why[:300]}")
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
