@@ -225,6 +225,24 @@ def test_a_third_of_the_frames_slipped_is_refused_not_rejected():
 PLAIN = MLOptions(loss="linear", reject=False, max_noise_px=100.0)
 
 
+def test_a_quiet_real_pen_keeps_frames_its_declared_layout_explains():
+    # A realistic pen at 1900 mm (LEDs 0.02 mm off the file, led_std 0.02 declared) centred to
+    # 0.02 px: at the file's layout its frames fit at 0.11-0.2 px, the images of the layout's
+    # error. The frame test weighed them by the robust noise alone (about 0.07 px) while the
+    # point test adds the declared layout's share; 19 of 22 frames were rejected as slipped and
+    # the clean session refused as "only 3 of 22 frames are usable".
+    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+
+    rng = np.random.default_rng([3, 5])
+    spec = imperfect_spec(preset("paper-experiment", rng), REALISTIC, rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.02)
+    s = simulate_session(spec, rng)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    assert not r.frames_rejected
+    std = np.asarray(r.details["tip_std_total"])
+    assert np.all(np.abs(r.tip - s.truth.tip) < 3.0 * std), (r.tip - s.truth.tip) / std
+
+
 def test_outliers_pull_plain_least_squares():
     # The same contamination without rejection moves the tip by many std: the test above is
     # not passing by luck.

@@ -56,7 +56,11 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     else:
         t_frames = np.sqrt(chi2_isf(alpha / K, dof) / dof)
     ssr = np.sum(np.where(keep, s * s, 0.0), axis=1)
-    ratios = np.sqrt(ssr / dof) / sigma
+    # (each point weighed as the point test weighs it: the frames of a realistic pen at 1900 mm
+    # fit at 0.11-0.2 px, the images of LEDs 0.02 mm off their file, where a robust noise
+    # estimate of 0.07 px rejected 21 of 22 frames as slipped)
+    ratios = np.sqrt(np.sum(np.where(keep, z2, 0.0), axis=1) / dof)
+    layout = "" if st.led_tol is None else " with the declared layout's share"
     reasons = []
     for r in range(K):
         nf = int(flagged[r].sum())
@@ -73,8 +77,9 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
             # outlier point pulls its rotation and inflates the other residuals)
             rms = np.sqrt(ssr[r] / n_keep[r])
             reason = (
-                f"residual RMS {rms:.3g} px is {ratios[r]:.1f} sigma (sigma = {sigma:.3g} px, "
-                f"limit {t_frames[r]:.1f}): the tip slipped in the cone or the frame is corrupt"
+                f"residual RMS {rms:.3g} px is {ratios[r]:.1f} sigma (sigma = {sigma:.3g} px"
+                f"{layout}, limit {t_frames[r]:.1f}): the tip slipped in the cone or the frame "
+                "is corrupt"
             )
         reasons.append(reason)
     return idx, s, np.sqrt(z2), flagged, reasons
