@@ -38,6 +38,7 @@ import numpy as np
 from ..camera import Camera
 from ..geometry import rot_y, rot_z
 from ..measuring.sources import SourceFrame
+from ..model.led_image import emitting_centres
 from ..session_poses import paper_base_rotation
 from ..target import Target, builtin_target
 from .imperfect import REALISTIC, REALISTIC_RENDERING, Imperfections, imperfect_files
@@ -120,7 +121,7 @@ class PenScene:
         label = (
             f"real (LEDs {imp.led_error_mm:g} mm off the target file, intrinsics off by a "
             f"calibration's error: f {100 * imp.focal_error:g} %, centre {imp.centre_error_px:g}"
-            " px; LED centres that move with the view, "
+            " px; LED centres that move with the view, their depth in the target file, "
             f"{REALISTIC_RENDERING['centre_jitter_px']:g} px centring noise, "
             f"{100 * REALISTIC_RENDERING['prnu']:g} % pixel non-uniformity)"
         )
@@ -169,7 +170,8 @@ class SimulatedPen:
         Distinct noisy backgrounds drawn at the start and cycled through.
     render : RenderOptions, optional
         Unless ``ideal``, a real pen's LED images (``REALISTIC_RENDERING``) replace its fields
-        of the same names.
+        of the same names. Its ``led_depth_mm`` goes into the scene's target file
+        (``led_depth``), as a real pen's file would declare it.
     ideal : bool
         A perfect pen: the scene as given and ``render`` as given.
     """
@@ -207,6 +209,9 @@ class SimulatedPen:
         self.options = render or RenderOptions()
         if not ideal:
             self.options = dataclasses.replace(self.options, **REALISTIC_RENDERING)
+        if self.scene.target.led_depth_mm != self.options.led_depth_mm:  # the file says it
+            target = dataclasses.replace(self.scene.target, led_depth_mm=self.options.led_depth_mm)
+            self.scene = dataclasses.replace(self.scene, target=target)
         self.description = f"simulated pen: {self.scene.label}, {self.rate_hz:g} frames/s"
         self._rng = np.random.default_rng(seed)
         self._mode = mode
@@ -321,12 +326,8 @@ class SimulatedPen:
         t = tip - R @ self.scene.true_tip
         image = self._backgrounds[index % len(self._backgrounds)].copy()
         uv, centres, maps, cos_view = led_ellipses(cam, R, t, leds, 0.5 * o.led_diameter_mm)
-        if o.centre_shift_mm > 0:  # the emitting centre moves towards the camera (as render's)
-            to_cam = -(leds @ R.T + t) @ R
-            to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-            moved = leds + o.centre_shift_mm * np.concatenate(
-                [to_cam[:, :2], np.zeros((len(leds), 1))], axis=1
-            )
+        if o.led_depth_mm > 0:  # the emitting centre moves towards the camera (as render's)
+            moved = emitting_centres(R, t, leds, o.led_depth_mm)
             _, centres, maps, _ = led_ellipses(cam, R, t, moved, 0.5 * o.led_diameter_mm)
         if o.centre_jitter_px > 0:
             centres = centres + o.centre_jitter_px * self._rng.standard_normal(centres.shape)
