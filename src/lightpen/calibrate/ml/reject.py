@@ -45,7 +45,8 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     n_k = ok.sum(axis=1)
     K, M = idx.size, int(ok.sum())
     alpha = opt.false_rejection_rate
-    z2 = e / (sigma * sigma + _layout_variance(camera, st, idx))
+    var = sigma * sigma + _layout_variance(camera, st, idx)
+    z2 = e / var
     t_point = opt.point_threshold**2 if opt.point_threshold else chi2_isf(alpha / M, 2)
     flagged = ok & (z2 > t_point)
     keep = ok & ~flagged
@@ -59,7 +60,7 @@ def _classify(camera, st: _State, sigma: float, opt: MLOptions, deleted=None):
     # (each point weighed as the point test weighs it: the frames of a realistic pen at 1900 mm
     # fit at 0.11-0.2 px, the images of LEDs 0.02 mm off their file, where a robust noise
     # estimate of 0.07 px rejected 21 of 22 frames as slipped)
-    ratios = np.sqrt(np.sum(np.where(keep, z2, 0.0), axis=1) / dof)
+    ratios = np.sqrt(np.sum(np.where(keep, s * s / var, 0.0), axis=1) / dof)
     layout = "" if st.led_tol is None else " with the declared layout's share"
     reasons = []
     for r in range(K):
