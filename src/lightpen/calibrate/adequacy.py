@@ -47,12 +47,16 @@ from ..stats import chi2_isf
 __all__ = [
     "MAX_NOISE_PX",
     "CAMERA_CAUSES",
+    "JOINT_CAMERA_SHARE",
+    "CameraScores",
     "Evidence",
     "Suspect",
     "check_max_noise",
     "diagnose",
     "check_rejections",
     "clusters",
+    "joint_camera_message",
+    "joint_camera_suspects",
     "pivot_message",
     "quiet_misfit",
     "suspect_scores",
@@ -167,6 +171,13 @@ class Evidence:
     false_alarm : float
         The chance that a clean session has a frame flagged, and (separately) a file suspected:
         :data:`FALSE_ALARM`, lower where several sessions are judged as one (a fixture's).
+    camera_scores : callable or None
+        ``camera_scores(index) -> CameraScores``: the pieces of the camera file's score test
+        against the pivot model's residuals of the frames ``index``, for a joint test of
+        several sessions (:func:`joint_camera_suspects`).
+    deferred : tuple of str
+        Causes of :data:`CAMERA_CAUSES` that this session's quiet test leaves to a joint test
+        of the sessions that share its camera (a fixture's): not judged here.
     """
 
     names: list
@@ -183,6 +194,8 @@ class Evidence:
     split_score: Callable | None = None
     pivot_suspects: Callable | None = None
     false_alarm: float = FALSE_ALARM
+    camera_scores: Callable | None = None
+    deferred: tuple = ()
 
     @property
     def threshold(self) -> float:
@@ -356,6 +369,7 @@ def _pivot_cause(ev: Evidence, index: np.ndarray, quiet: bool) -> Suspect | None
         found = [
             x for x in found
             if x.significant and x.big and (x.cause != "moved" or x.log_p < move)
+            and x.cause not in ev.deferred
         ]  # fmt: skip
     else:
         misfit = float(np.sum(ev.excess[index])) - (3 * len(index) - 6)
@@ -623,6 +637,135 @@ def suspect_scores(
                 )
             )  # fmt: skip
     return _simplest_first(out)
+
+
+JOINT_CAMERA_SHARE = 0.5
+"""The camera file's share of a fixture's false-alarm rate in its joint test: its two of a
+session's four suspect slots against the pivot model (the focal lengths, the distortion; the
+LEDs' heights, a moved tip), whose others stay with each session at its share."""
+
+
+@dataclass(frozen=True)
+class CameraScores:
+    """One session's pieces of the camera file's score test against the pivot model, for a
+    joint test of several sessions that share the camera and the target
+    (:func:`joint_camera_suspects`). All in units of the session's noise variance.
+
+    With Q the projector out of the pivot model's Jacobian, C the candidates' Jacobians
+    (stacked), Z the declared inputs' (the layout's tolerance, the intrinsics' std) and r the
+    residuals: ``info = C^T Q C``, ``score = C^T Q r``, ``cross = C^T Q Z``,
+    ``nuisance_info = Z^T Q Z``, ``nuisance_score = Z^T Q r``.
+
+    Parameters
+    ----------
+    columns : dict of str to slice
+        Each candidate's columns in the stacked vectors (``focal``, ``aspect``,
+        ``distortion``).
+    info : ndarray of shape (m, m)
+    score : ndarray of shape (m,)
+    cross : ndarray of shape (m, S)
+    nuisance_info : ndarray of shape (S, S)
+    nuisance_score : ndarray of shape (S,)
+    nuisance_var : ndarray of shape (S,)
+        The declared inputs' variances (shared by the sessions: one pen, one camera).
+    sizes : dict of str to (callable, float, float)
+        Per candidate: the size of a correction, the least size that counts and the largest a
+        linear correction can name (as :func:`suspect_scores`'s candidates).
+    """
+
+    columns: dict
+    info: np.ndarray
+    score: np.ndarray
+    cross: np.ndarray
+    nuisance_info: np.ndarray
+    nuisance_score: np.ndarray
+    nuisance_var: np.ndarray
+    sizes: dict
+
+
+def joint_camera_suspects(
+    scores: list[CameraScores], false_alarm: float = FALSE_ALARM * JOINT_CAMERA_SHARE
+) -> list[Suspect]:
+    """The camera file's parts scored against the pivot model's residuals of several sessions
+    at once: one test of the camera they share, at one false-alarm rate for them all.
+
+    The sessions are independent: their informations and scores add; the declared inputs are
+    the same pen's and the same camera's in every session, held once by their std. Per
+    candidate, with ``G = info - cross H^-1 cross^T``, ``b = score - cross H^-1
+    nuisance_score`` (sums over sessions, ``H = nuisance_info + diag(1 / nuisance_var)``),
+    ``b^T G^-1 b`` is chi^2 with the candidate's number of parameters.
+
+    Parameters
+    ----------
+    scores : list of CameraScores
+        One per session.
+    false_alarm : float
+        The chance that clean sessions have their camera suspected, shared by the candidates.
+
+    Returns
+    -------
+    list of Suspect
+        Every candidate scored (``significant`` and ``big`` say which count), the most
+        significant first; ``share`` and ``explained`` are 0 (not defined over sessions).
+
+    Notes
+    -----
+    No least size that counts (a session's test blames a focal length only from 0.5 % off):
+    a fixture's tip is the mean contacts' geometry, which the camera's scale moves with it. A
+    plate of four cones at 1930 mm whose camera file is 0.4 % off in focal length gave a
+    fixture tip 6-9 of its std off along the stylus, where the four sessions' joint test had
+    p = 4e-9 and an estimate of 0.38 %; the declared inputs (the layout's tolerance, the
+    intrinsics' std) are in the test's null hypothesis already.
+    """
+    if not scores:
+        return []
+    keys = ("info", "score", "cross", "nuisance_info", "nuisance_score")
+    total = {k: np.sum([getattr(s, k) for s in scores], axis=0) for k in keys}
+    first = scores[0]
+    H = total["nuisance_info"] + np.diag(1.0 / first.nuisance_var)
+    Hi = np.linalg.pinv(H, hermitian=True)
+    n_tests = max(len({SHARED_SLOT.get(name, name) for name in first.columns}), 1)
+    out = []
+    for name, cols in first.columns.items():
+        X = total["cross"][cols]
+        G = total["info"][cols, cols] - X @ Hi @ X.T
+        b = total["score"][cols] - X @ Hi @ total["nuisance_score"]
+        ev, V = np.linalg.eigh(0.5 * (G + G.T))
+        good = ev > 1e-9 * max(ev.max(), 1e-300)
+        if not good.any():
+            continue
+        bg = V[:, good].T @ b
+        stat = float(np.sum(bg * bg / ev[good]))
+        log_p = float(chi2.logsf(stat, int(good.sum())))
+        size_of, _, ceiling = first.sizes[name]
+        size = size_of(-(V[:, good] @ (bg / ev[good])))
+        significant = bool(log_p < np.log(false_alarm / n_tests))
+        out.append(Suspect(name, 0.0, log_p, size, 0, 0.0, int(good.sum()), significant,
+                           size <= ceiling))  # fmt: skip
+    return sorted(out, key=lambda s: s.log_p)
+
+
+def joint_camera_message(s: Suspect, n_sessions: int, camera_name: str = "the camera file") -> str:
+    """The refusal's line for a camera part that :func:`joint_camera_suspects` found."""
+    if s.cause == "focal":
+        what = f"a focal length about {100 * s.size:.2g} % off {camera_name}'s"
+        why = "its camera_matrix does not describe this camera (another lens, zoom or resolution?)"
+    elif s.cause == "aspect":
+        what = f"fx and fy {100 * s.size:.2g} % off {camera_name}'s in opposite ways (the aspect)"
+        why = (
+            "its camera_matrix does not describe this camera to the accuracy it declares "
+            "(intrinsics_std)"
+        )
+    else:
+        what = f"a lens distortion about {s.size:.2g} px at the image corner off {camera_name}'s"
+        why = (
+            "its distortion coefficients do not describe this lens (their sign, or a camera "
+            "calibrated with another lens or resolution)"
+        )
+    return (
+        f"the {n_sessions} sessions together (one camera) fit their pivots only with {what}: "
+        f"{why}; recalibrate the camera"
+    )
 
 
 def _simplest_first(suspects: list) -> list:

@@ -51,7 +51,7 @@ def run_fixture(args) -> int:
     options = MLOptions(pivot_play_mm=args.pivot_play)
     try:
         result, mls = calibrate_light_pen_on_fixture(
-            camera, target, fixture, sessions, options, sources=named
+            camera, target, fixture, sessions, options, sources=named, camera_source=args.camera
         )
     except LightpenError as exc:
         raise exc if exc.source else type(exc)(exc.message, args.fixture) from None

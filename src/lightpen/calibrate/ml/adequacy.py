@@ -20,8 +20,10 @@ from ...stats import chi2_isf, chi2_ppf, f_sf
 from ...target import Target
 from ...tracked.pivot import solve_pivot
 from ..adequacy import (
+    CAMERA_CAUSES,
     FALSE_ALARM,
     MAX_NOISE_PX,
+    CameraScores,
     Evidence,
     check_rejections,
     diagnose,
@@ -324,19 +326,46 @@ class _PivotParts:
             self.cache[key] = self._suspects(sub)
         return self.cache[key]
 
-    def _suspects(self, sub: np.ndarray) -> list:
+    def _linear(self, sub: np.ndarray):
+        """The part's pivot model at its fit: (lin, w, candidates, sources, projector)."""
         part, camera = self.fit(sub), self.camera
         R = part.R[sub]
         lin = linearize(camera, part.leds, part.p, part.q, R, part.uv[sub])
         w = (self.use[sub] & lin.in_front).astype(float)
         cands, sources = _candidates(camera, self.target, part.leds, R, part.q - R @ part.p, lin)
+        return lin, w, cands, sources, pivot_projector(lin, w, part.T)
+
+    def camera_scores(self, sub: np.ndarray) -> CameraScores:
+        """The camera file's score test pieces against the part's pivot-model residuals, in
+        units of the noise variance, for a joint test of sessions sharing the camera."""
+        lin, _, cands, (Z, std), project = self._linear(sub)
+        var = np.minimum(np.asarray(std, dtype=np.float64), 1e3) ** 2
+        Z = Z[..., var > 0]
+        C = np.concatenate([cands[name][0] for name in CAMERA_CAUSES], axis=-1)
+        ends = np.cumsum([cands[name][0].shape[-1] for name in CAMERA_CAUSES])
+        columns = {n: slice(int(e - cands[n][0].shape[-1]), int(e)) for n, e in
+                   zip(CAMERA_CAUSES, ends)}  # fmt: skip
+        r = lin.residuals[..., None]
+        s2 = self.floor
+        return CameraScores(
+            columns=columns,
+            info=project(C, C) / s2,
+            score=project(C, r)[:, 0] / s2,
+            cross=project(C, Z) / s2,
+            nuisance_info=project(Z, Z) / s2,
+            nuisance_score=project(Z, r)[:, 0] / s2,
+            nuisance_var=var[var > 0],
+            sizes={n: (cands[n][1], cands[n][3], _CEILING[n]) for n in CAMERA_CAUSES},
+        )
+
+    def _suspects(self, sub: np.ndarray) -> list:
+        lin, w, cands, sources, project = self._linear(sub)
         chosen = {name: cands[name] + (_CEILING[name],) for name in _PIVOT_CAUSES}
         after = self.after_move(sub)
         if after is not None:  # a tip of their own for the frames after the groups' boundary
             C = np.where(after[:, None, None, None], lin.J_pq[..., :3], 0.0)
             size = lambda th: float(np.linalg.norm(th[:3]))  # noqa: E731
             chosen["moved"] = (C, size, 0, 0.0, _CEILING["moved"])
-        project = pivot_projector(lin, w, part.T)
         return suspect_scores(
             None,
             lin.residuals,
@@ -453,6 +482,8 @@ def session_evidence(
         split_score=split_score,
         pivot_suspects=parts.suspects,
         false_alarm=opt.false_alarm,
+        camera_scores=parts.camera_scores,
+        deferred=CAMERA_CAUSES if opt.joint_camera else (),
     )
     return ev, Rf, tf
 

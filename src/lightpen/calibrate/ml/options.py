@@ -55,6 +55,11 @@ class MLOptions:
     false_alarm : float
         The chance that the adequacy test refuses a clean session, per part (a frame flagged, a
         file suspected); a fixture's calibration shares it among its sessions.
+    joint_camera : bool
+        Leave the camera file's suspects against the pivot model (its focal lengths and
+        distortion, :data:`lightpen.calibrate.adequacy.CAMERA_CAUSES`) to one joint test of
+        the sessions that share the camera (a fixture's,
+        :func:`lightpen.calibrate.adequacy.joint_camera_suspects`), not to this session's.
     pivot_play_mm : float
         Declared play of the tip in the cone, mm (std per axis, frame to frame), for the
         uncertainty budget (:mod:`lightpen.model.budget`).
@@ -79,6 +84,7 @@ class MLOptions:
     pivot_play_mm: float = 0.0
     max_noise_px: float = MAX_NOISE_PX
     false_alarm: float = FALSE_ALARM
+    joint_camera: bool = False
 
     def __post_init__(self):
         if self.loss not in _LOSSES:
