@@ -11,23 +11,24 @@ calibrate_on_fixture`, :func:`lightpen.calibrate.fixture.calibrate_light_pen_on_
 
 Printed per pose source, contact and fixture (and over all fixtures):
 
-- ``cover x y z``: how often the truth lies within the result's 95 % interval per axis
-  (tip +/- 1.96 tip_std_total);
-- ``inconsistent``: the share of runs with the verdict ``inconsistent`` (wanted: >= 95 % with
-  the slide, <= 2 % fixed);
-- ``std ratio x y z``: the median over runs of the fixture tip's std over the pivot-only tip's
-  std (side by side in each run: what the fixture costs in precision);
-
-- ``along err``: the RMS error of the result along the stylus, mm;
-- ``refused``: runs the library refused (a session's adequacy test: on these clean simulated
-  sessions, a false alarm); their messages are in the log, and they are left out of the other
-  columns.
+- ``runs``: every run, refused or not;
+- ``cover x y z``: over the runs accepted, how often the truth lies within the result's 95 %
+  interval per axis (tip +/- 1.96 tip_std_total);
+- ``consist.``, ``incons.``, ``refused``: the shares of all the runs whose verdict is
+  ``consistent``, ``inconsistent``, or that the library refused (an adequacy test: on these
+  clean simulated sessions, a false alarm; their messages are in the log); they add up to
+  100 % (wanted: ``incons.`` >= 95 % with the slide, ``consist.`` >= 98 % fixed);
+- ``ratio x y z``: over the runs accepted, the median of the fixture tip's std over the
+  pivot-only tip's std (side by side in each run: what the fixture costs in precision);
+- ``along mm``: over the runs accepted, the RMS error of the result along the stylus, mm.
 
 Then per pose source, the fixture's tip alone (the result where the verdict is
 ``inconsistent``), over the runs of both contacts: a slide about the mean leaves it as it was
 (``tests/test_fixture_fit.py``), so both contacts' runs measure its coverage. ``cover``: truth
-within its own 95 % interval; ``no Birge``: the same without the Birge ratio's widening;
-``z sd``: the std over runs of its error over its std per axis (1 for an honest std).
+within its own 95 % interval; ``no Birge``: the same with neither the Birge ratio's widening
+nor the part for a slide over the poses left out; ``no left-out``: without that part only (a
+run whose verdict is ``inconsistent`` and whose sessions left poses out has it); ``z sd``: the
+std over runs of its error over its std per axis (1 for an honest std).
 
 A tracker session's robust pivot draws 100 RANSAC samples (the command line 500: no outliers
 here).
@@ -53,7 +54,7 @@ from lightpen.simulate.fixture import (
     simulate_light_pen_fixture,
     simulate_tracker_fixture,
 )
-from lightpen.tracked.fixture import calibrate_on_fixture, session_from_poses
+from lightpen.tracked.fixture import UNBALANCED, calibrate_on_fixture, session_from_poses
 
 FIXTURES = ("plate", "phantom", "scale-bar")
 CONTACTS = {"fixed": 0.0, "slide": 1.0}
@@ -96,47 +97,65 @@ def _diagnostics(result, truth) -> dict:
         "pivot_err": (result.pivot_tip - truth.tip).tolist(),
         "pivot_cov": result.pivot_cov.tolist(),
         "axis": result.axis.tolist(),
-    }
+        "left_out_cov": f.budget[UNBALANCED].tolist() if UNBALANCED in f.budget else None,
+        "poses_left_out": sum((s.poses_given or s.poses_used) - s.poses_used
+                              for s in result.sessions),
+    }  # fmt: skip
 
 
 HEAD = (
     f"{'source / contact / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
-    f"{'incons.':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  {'along mm':>8}  {'refused':>7}"
+    f"{'consist.':>8} {'incons.':>7} {'refused':>7}   {'ratio x':>6} {'y':>6} {'z':>6}  "
+    f"{'along mm':>8}"
 )
 
 
 def _line(label: str, rows) -> str:
+    """Coverage, ratio and along-stylus error over the accepted runs; the verdicts' and the
+    refusals' shares over all of them (a refused run is neither consistent nor inconsistent)."""
     refused = sum(isinstance(r, str) for r in rows)
+    n = len(rows)
     rows = [r for r in rows if not isinstance(r, str)]
+    if not rows:
+        return f"{label:<32} {n:>5}  (every run refused)"
     z = np.array([r[0] for r in rows])
     cover = np.mean(np.abs(z) <= 1.96, axis=0)
-    inc = np.mean([r[1] for r in rows])
+    inc = sum(bool(r[1]) for r in rows)
     ratio = np.median(np.array([r[2] for r in rows]), axis=0)
     along = np.sqrt(np.mean(np.square([r[3] for r in rows])))
     return (
-        f"{label:<32} {len(rows):>5}  {cover[0]:6.1%} {cover[1]:6.1%} {cover[2]:6.1%}  "
-        f"{inc:7.1%}   {ratio[0]:6.2f} {ratio[1]:6.2f} {ratio[2]:6.2f}  {along:8.3f}  "
-        f"{refused:7d}"
+        f"{label:<32} {n:>5}  {cover[0]:6.1%} {cover[1]:6.1%} {cover[2]:6.1%}  "
+        f"{(len(rows) - inc) / n:8.1%} {inc / n:7.1%} {refused / n:7.1%}   "
+        f"{ratio[0]:6.2f} {ratio[1]:6.2f} {ratio[2]:6.2f}  {along:8.3f}"
     )
 
 
 ALONE_HEAD = (
     f"{'fixture tip alone / fixture':<32} {'runs':>5}  {'cover x':>6} {'y':>6} {'z':>6}  "
-    f"{'no Birge x':>11} {'y':>6} {'z':>6}  {'z sd x':>6} {'y':>6} {'z':>6}"
+    f"{'no Birge x':>11} {'y':>6} {'z':>6}  {'no left-out x':>14} {'y':>6} {'z':>6}  "
+    f"{'z sd x':>6} {'y':>6} {'z':>6}"
 )
 
 
 def _alone_line(label: str, diags: list) -> str:
-    """The fixture tip's own coverage (with and without the Birge widening) and its z sd."""
+    """The fixture tip's own coverage (with and without the Birge widening, and without the
+    part for a slide over the poses left out where the verdict gave it one) and its z sd."""
     err = np.array([d["fixture_err"] for d in diags])
-    std = np.sqrt(np.einsum("kii->ki", np.array([d["fixture_cov"] for d in diags])))
+    cov = np.array([d["fixture_cov"] for d in diags])
+    std = np.sqrt(np.einsum("kii->ki", cov))
     z = err / std
-    raw = z * np.sqrt(np.array([d["birge"] for d in diags]))[:, None]
-    cover, unwidened, sd = (np.mean(np.abs(z) <= 1.96, axis=0),
-                            np.mean(np.abs(raw) <= 1.96, axis=0), np.std(z, axis=0))  # fmt: skip
+    birge = np.array([d["birge"] for d in diags])
+    left = np.array([d.get("left_out_cov") or np.zeros((3, 3)) for d in diags])
+    raw = err / np.sqrt(np.einsum("kii->ki", cov - left) / birge[:, None])
+    kept = err / np.sqrt(np.einsum("kii->ki", cov - left))
+    cover, unwidened, no_left, sd = (
+        np.mean(np.abs(z) <= 1.96, axis=0), np.mean(np.abs(raw) <= 1.96, axis=0),
+        np.mean(np.abs(kept) <= 1.96, axis=0), np.std(z, axis=0),
+    )  # fmt: skip
     return (
         f"{label:<32} {len(diags):>5}  {cover[0]:6.1%} {cover[1]:6.1%} {cover[2]:6.1%}  "
         f"{unwidened[0]:11.1%} {unwidened[1]:6.1%} {unwidened[2]:6.1%}  "
+        f"{no_left[0]:14.1%} {no_left[1]:6.1%} {no_left[2]:6.1%}  "
         f"{sd[0]:6.2f} {sd[1]:6.2f} {sd[2]:6.2f}"
     )
 
