@@ -710,12 +710,15 @@ def joint_camera_suspects(
 
     Notes
     -----
-    No least size that counts (a session's test blames a focal length only from 0.5 % off):
-    a fixture's tip is the mean contacts' geometry, which the camera's scale moves with it. A
-    plate of four cones at 1930 mm whose camera file is 0.4 % off in focal length gave a
-    fixture tip 6-9 of its std off along the stylus, where the four sessions' joint test had
-    p = 4e-9 and an estimate of 0.38 %; the declared inputs (the layout's tolerance, the
-    intrinsics' std) are in the test's null hypothesis already.
+    The least sizes that count are a session's, except the focal length's (a session's test
+    blames it only from 0.5 % off): a fixture's tip is the mean contacts' geometry, whose scale
+    the focal length sets. A plate of four cones at 1930 mm whose camera file is 0.4 % off in
+    focal length gave a fixture tip 6-9 of its std off along the stylus, where the four
+    sessions' joint test had p = 4e-9 and an estimate of 0.38 %; the declared inputs (the
+    layout's tolerance, the intrinsics' std) are in the test's null hypothesis already. A
+    distortion under the least size (1 px at the image corner) moved that plate's fixture tip
+    by less than 2 of its std (k1 0.01 and 0.02 off), and a clean simulated phantom was
+    refused for 0.07 px without it.
     """
     if not scores:
         return []
@@ -737,11 +740,12 @@ def joint_camera_suspects(
         bg = V[:, good].T @ b
         stat = float(np.sum(bg * bg / ev[good]))
         log_p = float(chi2.logsf(stat, int(good.sum())))
-        size_of, _, ceiling = first.sizes[name]
+        size_of, floor, ceiling = first.sizes[name]
+        floor = 0.0 if name == "focal" else floor
         size = size_of(-(V[:, good] @ (bg / ev[good])))
-        significant = bool(log_p < np.log(false_alarm / n_tests))
+        significant = bool(log_p < np.log(false_alarm / n_tests) and size >= floor)
         out.append(Suspect(name, 0.0, log_p, size, 0, 0.0, int(good.sum()), significant,
-                           size <= ceiling))  # fmt: skip
+                           floor <= size <= ceiling))  # fmt: skip
     return sorted(out, key=lambda s: s.log_p)
 
 
