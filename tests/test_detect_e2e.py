@@ -2,18 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from lightpen.calibrate.ml import calibrate_ml
 from lightpen.detect import DetectOptions, detect_frame, detect_images
 from lightpen.model.led_image import perspective_offsets
-from lightpen.simulate import preset, simulate_session
+from lightpen.simulate import Session, preset, simulate_session
+from lightpen.simulate.imperfect import REALISTIC
 from lightpen.simulate.render import (
     RenderOptions,
     led_ellipses,
     render_session,
     write_session_images,
+)
+from lightpen.workflows.simulation import (
+    build_session,
+    demo_render_options,
+    detect_rendered,
+    rendered_target,
 )
 
 from .render_scenes import small_session
@@ -68,3 +77,52 @@ def test_perspective_correction_is_applied_at_the_identified_pose():
     seen = np.isfinite(plain.points[:, 0])
     assert np.allclose(off[seen], (centres - pts)[seen], atol=1e-4)
     assert np.all(np.hypot(*off.T) > 1e-3)
+
+
+def test_apparent_led_depth_is_corrected_at_the_identified_pose():
+    # LEDs whose emitting centre lies 0.5 mm deep (a die under its window): seen 30 deg off
+    # their axis, their spots move 0.25 mm towards the camera, 0.37 px here (1.5 px/mm), far
+    # beyond the 0.01 px these spots centre to. Declared in the target, detection subtracts it.
+    session = small_session(seed=4)
+    options = RenderOptions(led_depth_mm=0.5)
+    images = render_session(session, options, rng=5)
+    tgt = dataclasses.replace(session.spec.target, led_diameter_mm=5.0)
+    seen = {}
+    for depth in (0.0, 0.5):
+        target = dataclasses.replace(tgt, led_depth_mm=depth)
+        seen[depth] = detect_rendered(session, target, options, rendered=images)
+        assert len(seen[depth].frames) == len(session.frames)
+    left, std = seen[0.5].residual_depth()
+    # what is left of the 0.5 mm, within 3 std of 0 and below 0.01 mm (a tip 0.01 mm off in
+    # z at the most, a tenth of this scene's z std); undeclared, all of it is left
+    assert abs(left) < min(3 * std, 0.01), (left, std)
+    undeclared, std0 = seen[0.0].residual_depth()
+    assert abs(undeclared - 0.5) < 0.01, (undeclared, std0)
+    e = seen[0.5].errors[np.isfinite(seen[0.5].errors[..., 0])]
+    assert np.max(np.hypot(*e.T)) < 0.05  # every centre as good as a face-on LED's
+
+
+def test_the_demos_rendered_centres_carry_no_view_dependent_bias():
+    # `lightpen demo`'s session (seed 0, a real pen): its LEDs' centres move 0.02 mm x
+    # sin(view angle) towards the camera (up to 0.05 px in its tilted frames). The demo's
+    # target declares that depth; what the detected centres still carry of it (their
+    # least-squares factor of its image motion, against the renderer's truth) moves the tip's
+    # z by as much, and must stay below 0.01 mm: 2/3 of the 0.015 mm z std ml reports there and
+    # 3 std of this estimate (0.0035 mm from the 11 tilted frames at 0.04 px centring jitter).
+    # Undeclared (the demo before its target had led_depth) 0.016 mm is left: z 1.1 std off.
+    session = build_session("paper-experiment", 0, imperfections=REALISTIC)
+    tilted = [k for k, f in enumerate(session.frames) if f.group == 2]
+    t = session.truth
+    truth = dataclasses.replace(
+        t, rotations=t.rotations[tilted], translations=t.translations[tilted],
+        gamma_deg=t.gamma_deg[tilted], beta_deg=t.beta_deg[tilted], points=t.points[tilted],
+        names=tuple(t.names[k] for k in tilted),
+    )  # fmt: skip
+    session = Session(session.spec, [session.frames[k] for k in tilted], truth)
+    options = demo_render_options()
+    target = rendered_target(session.spec.target, options)
+    assert target.led_depth_mm == 0.02 and target.led_diameter_mm == 5.0
+    rendered = detect_rendered(session, target, options, rng=[0, 1])
+    assert len(rendered.frames) == 11
+    left, std = rendered.residual_depth()
+    assert abs(left) < 0.01 and std < 0.005, (left, std)
