@@ -7,6 +7,12 @@ import os
 # Detection's compiled loops, compiled at their first call (tests/test_jit.py tests the plain
 # ones and the background compile of a first run): set before lightpen is imported.
 os.environ.setdefault("LIGHTPEN_JIT", "compile")
+# NumPy's BLAS on one thread in each test process (and the commands it runs), unless set: the
+# tests run one process per core (pytest-xdist), and each process's BLAS threads on the same
+# 2 cores fought over them, spinning: the library's small matrices (an eigh of 30 x 30) took
+# 10-90x the CPU of one thread (docs/benchmarks/speed.md). Set before NumPy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import dataclasses  # noqa: E402
 
