@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from lightpen.camera import load_camera
-from lightpen.cli import main
 from lightpen.errors import InputError
 from lightpen.model.led_image import disc_images
 from lightpen.target import load_target
@@ -25,10 +24,13 @@ SEED = 5
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
+def session(tmp_path_factory, rendered_session):
+    """The rendered paper-experiment session (tests/conftest.py, rendered once a run), its
+    files linked into a folder of its own, with its true poses as a pose file."""
     d = tmp_path_factory.mktemp("fuzz-ranges") / "s"
-    assert main(["simulate", "--preset", "paper-experiment", "--seed", "5", "--images", "--out",
-                 str(d)]) == 0  # fmt: skip
+    d.mkdir()
+    for name in ("camera.yaml", "target.yaml", "observations.json", "truth.json", "group1"):
+        (d / name).symlink_to(rendered_session / name)
     truth = json.loads((d / "truth.json").read_text())
     rows = []
     for f in truth["frames"]:
