@@ -111,6 +111,7 @@ SLOW_TESTS = {
 # (``--dist loadgroup``, the mark ``xdist_group``), so that it is set up once, not once a worker.
 SHARED_FIXTURES = {
     "test_budget.py": {"layout_sessions"},  # 40 ml fits: 10 CPU s
+    "test_cli.py": {"images4"},  # 22 frames of 5 Mpx rendered and written: 5 CPU s
     "*": {"rendered_session"},  # 22 frames of 5 Mpx rendered and written
 }
 

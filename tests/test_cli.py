@@ -280,30 +280,40 @@ def test_demo_from_points(capsys):
     assert np.all(np.abs(err) < 4 * std), out
 
 
-def test_simulate_images_then_calibrate_the_folder(tmp_path, capsys):
-    d = tmp_path / "s"
+@pytest.fixture(scope="module")
+def images4(tmp_path_factory):
+    """``simulate --preset paper-experiment --seed 4 --images``: the session's files and its
+    22 rendered frames (group1/, group2/), rendered once for the tests that calibrate them
+    (on one worker: tests/conftest.py's SHARED_FIXTURES); read only."""
+    d = tmp_path_factory.mktemp("images4") / "s"
     assert main(["simulate", "--preset", "paper-experiment", "--seed", "4", "--images",
                  "--out", str(d)]) == 0  # fmt: skip
+    return d
+
+
+def test_simulate_images_then_calibrate_the_folder(images4, tmp_path, capsys):
+    d = images4
     assert len(list((d / "group1").glob("*.png"))) == 11
     assert len(list((d / "group2").glob("*.png"))) == 11
     cam, tgt = str(d / "camera.yaml"), str(d / "target.yaml")
-    args = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r.json"),
+    args = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(tmp_path / "r.json"),
             "--led-diameter", "5"]  # fmt: skip
     assert main(args + ["--observations", str(d)]) == 0
-    doc = json.loads((d / "r.json").read_text())
+    doc = json.loads((tmp_path / "r.json").read_text())
     truth = json.loads((d / "truth.json").read_text())
     err = np.array(doc["tip"]) - truth["tip"]
     assert np.all(np.abs(err) < 4 * np.array(doc["tip_std"])), (err, doc["tip_std"])
     # the two folders as --group1/--group2 give the same frames, with groups, for two-step
-    args2 = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r2.json"),
+    args2 = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(tmp_path / "r2.json"),
              "--group1", str(d / "group1"), "--group2", str(d / "group2"), "--method",
              "two-step"]  # fmt: skip
     assert main(args2) == 0
-    assert json.loads((d / "r2.json").read_text())["method"] == "two-step"
+    assert json.loads((tmp_path / "r2.json").read_text())["method"] == "two-step"
     # an empty folder: one line, exit 2
     (tmp_path / "empty").mkdir()
-    assert main(["calibrate", "--camera", cam, "--target", tgt, "--out", str(d / "r3.json"),
-                 "--observations", str(tmp_path / "empty")]) == 2  # fmt: skip
+    args3 = ["calibrate", "--camera", cam, "--target", tgt, "--out", str(tmp_path / "r3.json"),
+             "--observations", str(tmp_path / "empty")]  # fmt: skip
+    assert main(args3) == 2
     _one_line_error(capsys, "no image files found")
 
 
@@ -320,25 +330,23 @@ def test_console_script_has_no_traceback(tmp_path):
     assert "none.yaml: no such file" in p.stderr
 
 
-def test_simulated_images_carry_the_led_diameter_to_calibrate(tmp_path, capsys):
+def test_simulated_images_carry_the_led_diameter_to_calibrate(images4, tmp_path, capsys):
     # simulate --images writes the rendered LED size into target.yaml; calibrate on the image
     # folder then corrects the perspective offsets without being told (as with --led-diameter 5)
-    d = tmp_path / "s"
-    assert main(["simulate", "--preset", "paper-experiment", "--seed", "6", "--images",
-                 "--out", str(d)]) == 0  # fmt: skip
+    d = images4
     assert load_target(d / "target.yaml").led_diameter_mm == 5.0  # RenderOptions' default
     capsys.readouterr()
 
     def calibrate(name, *extra):
         args = ["calibrate", "--camera", str(d / "camera.yaml"), "--target", str(d / "target.yaml"),
-                "--observations", str(d), "--out", str(d / name), *extra]  # fmt: skip
+                "--observations", str(d), "--out", str(tmp_path / name), *extra]  # fmt: skip
         assert main(args) == 0
         out = capsys.readouterr().out
-        return json.loads((d / name).read_text()), next(
+        return json.loads((tmp_path / name).read_text()), next(
             ln for ln in out.splitlines() if "perspective" in ln
         )
 
-    default, line = calibrate("r.json", "--write-target", str(d / "calibrated.yaml"))
+    default, line = calibrate("r.json", "--write-target", str(tmp_path / "calibrated.yaml"))
     assert line == "detection  perspective correction: LED diameter 5 mm (target file)"
     flag, line = calibrate("r5.json", "--led-diameter", "5")
     assert "(--led-diameter)" in line
@@ -352,7 +360,7 @@ def test_simulated_images_carry_the_led_diameter_to_calibrate(tmp_path, capsys):
     # about 3 of its std (0.003 mm with seed 4 and 6): the correction is not applied there
     assert abs(off["tip"][2] - default["tip"][2]) > 1.5 * std[2], (off["tip"], default["tip"])
     # the calibrated target keeps the LED size for measure and detect
-    assert load_target(d / "calibrated.yaml").led_diameter_mm == 5.0
+    assert load_target(tmp_path / "calibrated.yaml").led_diameter_mm == 5.0
 
 
 def test_refine_target_shows_the_sessions_truth_and_its_bound_rule(sim, tmp_path, capsys):
