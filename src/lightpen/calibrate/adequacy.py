@@ -613,15 +613,11 @@ def suspect_scores(
             CZ = proj(C, ridge[0])
             G = G - CZ @ ridge[1] @ CZ.T
             b = b - CZ @ ridge[1] @ ridge[2]
-        ev, V = np.linalg.eigh(0.5 * (G + G.T))
-        good = ev > 1e-9 * max(ev.max(), 1e-300)
-        if not good.any():
+        test = _score_test(G, b, sigma**2)
+        if test is None:
             continue
-        Vg, eg = V[:, good], ev[good]
-        bg = Vg.T @ b
-        stat = float(np.sum(bg * bg / eg)) / sigma**2
-        log_p = float(chi2.logsf(stat, int(good.sum())))
-        theta = -(Vg @ (bg / eg))
+        stat, dof, theta = test
+        log_p = float(chi2.logsf(stat, dof))
         size = size_of(theta)
         significant = bool(
             log_p < np.log(false_alarm / n_tests)
@@ -632,7 +628,7 @@ def suspect_scores(
             out.append(
                 Suspect(
                     name.split(" ")[0], explained / total, log_p, size, led,
-                    explained / sigma**2, int(good.sum()), significant,
+                    explained / sigma**2, dof, significant,
                     floor <= size <= (ceiling[0] if ceiling else np.inf),
                 )
             )  # fmt: skip
@@ -733,18 +729,16 @@ def joint_camera_suspects(
         X = total["cross"][cols]
         G = total["info"][cols, cols] - X @ Hi @ X.T
         b = total["score"][cols] - X @ Hi @ total["nuisance_score"]
-        ev, V = np.linalg.eigh(0.5 * (G + G.T))
-        good = ev > 1e-9 * max(ev.max(), 1e-300)
-        if not good.any():
+        test = _score_test(G, b)
+        if test is None:
             continue
-        bg = V[:, good].T @ b
-        stat = float(np.sum(bg * bg / ev[good]))
-        log_p = float(chi2.logsf(stat, int(good.sum())))
+        stat, dof, theta = test
+        log_p = float(chi2.logsf(stat, dof))
         size_of, floor, ceiling = first.sizes[name]
         floor = 0.0 if name == "focal" else floor
-        size = size_of(-(V[:, good] @ (bg / ev[good])))
+        size = size_of(theta)
         significant = bool(log_p < np.log(false_alarm / n_tests) and size >= floor)
-        out.append(Suspect(name, 0.0, log_p, size, 0, 0.0, int(good.sum()), significant,
+        out.append(Suspect(name, 0.0, log_p, size, 0, 0.0, dof, significant,
                            floor <= size <= ceiling))  # fmt: skip
     return sorted(out, key=lambda s: s.log_p)
 
@@ -770,6 +764,19 @@ def joint_camera_message(s: Suspect, n_sessions: int, camera_name: str = "the ca
         f"the {n_sessions} sessions together (one camera) fit their pivots only with {what}: "
         f"{why}; recalibrate the camera"
     )
+
+
+def _score_test(G: np.ndarray, b: np.ndarray, scale: float = 1.0):
+    """The score statistic ``b^T G^+ b / scale`` over the well-determined directions of the
+    information ``G`` (m, m), its degrees of freedom and the correction ``-G^+ b`` (m,), or None
+    where ``G`` determines no direction."""
+    ev, V = np.linalg.eigh(0.5 * (G + G.T))
+    good = ev > 1e-9 * max(ev.max(), 1e-300)
+    if not good.any():
+        return None
+    Vg, eg = V[:, good], ev[good]
+    bg = Vg.T @ b
+    return float(np.sum(bg * bg / eg)) / scale, int(good.sum()), -(Vg @ (bg / eg))
 
 
 def _simplest_first(suspects: list) -> list:
