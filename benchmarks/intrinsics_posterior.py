@@ -82,9 +82,16 @@ def main(argv=None) -> int:
     ap.add_argument("--drop", type=float, default=0.08, help="share of LEDs missing")
     ap.add_argument("--seed", type=int, default=6)
     a = ap.parse_args(argv)
+    if a.sessions < 2:
+        ap.error(f"--sessions must be at least 2, got {a.sessions}")
+    if not (a.noise > 0 and 0 <= a.drop < 1):
+        ap.error(f"--noise must be > 0 px and --drop in [0, 1), got {a.noise:g} and {a.drop:g}")
     t0 = time.perf_counter()
     out = run(a.sessions, a.noise, a.drop, a.seed)
     za, zt = out["aspect"], out["tip"]
+    if len(za) < 2:
+        print(f"only {len(za)} of {a.sessions} sessions calibrated ({out['refused']} refused)")
+        return 1
     print(f"{len(za)} sessions calibrated, {out['refused']} refused "
           f"(noise {a.noise:g} px, {100 * a.drop:g} % of LEDs missing, seed {a.seed})")  # fmt: skip
     print(f"aspect (fitted - real) / posterior std: RMS {np.sqrt(np.mean(za**2)):.2f}, "
