@@ -50,7 +50,6 @@ from .two_step import (
     poor_fit_note,
     propagated_cov_xyz,
 )
-from .two_step_noise import invariance_noise_cov
 
 __all__ = [
     "calibrate_ref8",
@@ -281,8 +280,6 @@ def _noise_cov(use, leds_xy, sol, pose_method: str) -> np.ndarray:
     sigma2, dof = image_noise_var(use, leds_xy, sol.x[:2], pose_method)
     if dof <= 0:
         return lm_cov_xyz(sol)[:3, :3].copy()
-    if pose_method == "homography":
-        return invariance_noise_cov(use, leds_xy, sol.x, True, sigma2)[:3, :3].copy()
     xy, dz = leds_xy + sol.x[:2], sol.x[2]
 
     def position(p):
