@@ -145,3 +145,33 @@ def test_a_declared_layout_is_profiled_under_its_prior():
         for end in np.asarray(d.tip_interval95)[axis]:
             rise = _held_rise(spec.camera, fit, axis, end, target.led_std)
             assert rise == pytest.approx(level, rel=0.02), (axis, end)
+
+
+def test_declared_intrinsics_are_profiled_where_the_tip_answers_them_nonlinearly():
+    """Far from the camera the tip's x answers the pixels' aspect nonlinearly: the interval
+    profiles the intrinsics under the camera file's std, and reaches the truth.
+
+    The paper's bar at 1900 mm (0.15 px, 8 % of the LEDs missing), the camera's fx and fy
+    0.03 % off (about 3 px), declared. The fitted aspect is 5.5 px from the real one, 2.5 of its
+    posterior std; between them the tip's x moves 0.26 mm where the linear response says 0.11.
+    With the intrinsics held at their fitted values the interval's upper end stopped 0.14 mm
+    short of the truth (the total std 0.069 mm, the truth 4.2 of it off).
+    """
+    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+
+    imp = dataclasses.replace(
+        REALISTIC, led_error_mm=0.0, led_height_error_mm=0.0, centre_error_px=0.0
+    )
+    rng = np.random.default_rng(np.random.SeedSequence([6, 42]).spawn(2)[1])
+    spec = preset("paper-experiment", rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
+    spec = imperfect_spec(spec, imp, rng)
+    s = simulate_session(spec, rng)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    lo, hi = np.asarray(r.details.tip_interval95)[0]
+    truth = s.truth.tip[0]
+    assert r.tip[0] - truth < -0.2  # the session as described: x 0.29 mm low
+    assert lo < truth < hi, (lo, truth, hi)
+    # asymmetric: the upper end (toward the real aspect's tip) is the stretched one
+    assert hi - r.tip[0] > 1.5 * (r.tip[0] - lo)
+    assert any(b["source"] == NONLINEARITY for b in r.details.budget)

@@ -32,7 +32,7 @@ from .initial_poses import (
     refuse_too_few,
 )
 from .intervals import with_tip_interval
-from .intrinsics_prior import fit_intrinsics
+from .intrinsics_prior import camera_at, declared_intrinsics, fit_intrinsics
 from .layout_prior import LayoutPriorFit, declares_layout, fit_layout_prior
 from .options import MLOptions
 from .reject import _readmit, _reject
@@ -301,11 +301,12 @@ class _JointFit:
         )  # fmt: skip
 
 
-def _with_intrinsics(camera, target, fit: MLFit, opt: MLOptions):
+def _with_intrinsics(camera, target, fit: MLFit, opt: MLOptions, start=None):
     """The fit at the camera's intrinsics fitted under their declared std
-    (:mod:`.intrinsics_prior`): the camera there, the refitted fit, and the budget's
-    ``intrinsics`` entry; unchanged where the camera file declares no ``intrinsics_std``."""
-    ifit, st = fit_intrinsics(camera, fit.st, fit.sigma, opt, target.led_std)
+    (:mod:`.intrinsics_prior`): the camera there, the refitted fit, and the
+    :class:`~.intrinsics_prior.IntrinsicsFit` (None where the camera file declares no
+    ``intrinsics_std``: then the camera and fit are unchanged)."""
+    ifit, st = fit_intrinsics(camera, fit.st, fit.sigma, opt, target.led_std, start)
     if ifit is None:
         return camera, fit, None
     rejected, points = dict(fit.rejected), dict(fit.points)
@@ -315,7 +316,7 @@ def _with_intrinsics(camera, target, fit: MLFit, opt: MLOptions):
     sigma, dof = _sigma_hat(cam, st)
     new = dataclasses.replace(fit, st=st, sigma=sigma, dof=dof, rejected=rejected, points=points)
     new.adequacy = _adequacy(cam, st, sigma, dof, fit.free)
-    return cam, new, (ifit.index, ifit.cov, ifit.words())
+    return cam, new, ifit
 
 
 def _retest_at(camera, target, st: _State, opt: MLOptions, rejected: dict, points: dict) -> int:
@@ -367,6 +368,9 @@ def _budget(
     return with_fitted_layout(b, target.led_std, prior.cov_layout[:3, :3])
 
 
+_RESTARTS = 2  # the fit restarted from a lower objective its profile likelihood found
+
+
 def result_of_fit(
     camera, target, fit: MLFit, opt: MLOptions, layout_prior: bool = True,
     intrinsics: bool = False,
@@ -379,12 +383,49 @@ def result_of_fit(
     declares ``led_std``, the layout's shape is fitted with the images under that std
     (:mod:`.layout_prior`): the tip is that fit's, and the layout's share of its uncertainty is
     that fit's too, not a linear propagation.
+
+    The tip's interval is the profile likelihood's (:mod:`.intervals`). Where a profile finds
+    a lower objective than the fit's, the fit was not at the optimum (on the paper's bar at
+    1900 mm the rotations about the bar's axis and the pixels' aspect can hold it in a valley
+    8 chi-square units above another): it is restarted from there, up to ``_RESTARTS`` times.
     """
+    start = None
+    for attempt in range(_RESTARTS + 1):
+        result, better = _result_once(
+            camera, target, fit, opt, layout_prior, intrinsics, start, attempt == _RESTARTS
+        )
+        if better is None:
+            return result
+        fit, start = _restarted(camera, fit, better, opt)
+    return result
+
+
+def _restarted(camera, fit: MLFit, better, opt: MLOptions):
+    """The fit ``fit`` (at the camera file's intrinsics) moved to the profile's state ``better``
+    = (p, q, R, z, k) and refitted there (at the intrinsics k, where they are fitted): the fit,
+    and k to start the intrinsics' fit from (None where they are not fitted)."""
+    p, q, R, _, k = better
+    st = copy.deepcopy(fit.st)
+    st.p, st.q = np.array(p, dtype=np.float64), np.array(q, dtype=np.float64)
+    st.R[np.flatnonzero(st.active)] = R
+    cam = camera_at(camera, declared_intrinsics(camera), k) if k.size else camera
+    _lm(cam, st, "linear", np.inf, opt)
+    sigma, dof = _sigma_hat(cam, st)
+    return dataclasses.replace(fit, st=st, sigma=sigma, dof=dof), (k if k.size else None)
+
+
+def _result_once(camera, target, fit: MLFit, opt, layout_prior, intrinsics, start, last):
+    """:func:`result_of_fit` from one start: (result, None), or (result, the better state a
+    profile found) where the fit was not at its optimum (the result then without an interval,
+    unless ``last``: the linearised interval, with a warning)."""
     misfit, adequacy_warnings = check_adequacy(fit, opt.max_noise_px)  # at the files' values
-    fitted_intrinsics = None
+    fitted_intrinsics, profiled = None, None
     if intrinsics:
-        camera, fit, fitted_intrinsics = _with_intrinsics(camera, target, fit, opt)
-        if fitted_intrinsics is not None:
+        file_camera = camera
+        camera, fit, ifit = _with_intrinsics(camera, target, fit, opt, start)
+        if ifit is not None:
+            fitted_intrinsics = (ifit.index, ifit.cov, ifit.words())
+            profiled = (file_camera, ifit)
             misfit, more = check_adequacy(dataclasses.replace(fit, evidence=None), opt.max_noise_px)
             adequacy_warnings = more
     st, sigma, dof, rejected, points = fit.st, fit.sigma, fit.dof, fit.rejected, fit.points
@@ -466,7 +507,8 @@ def result_of_fit(
         details=details,
     )
     if not layout_prior:  # (a step of --refine-target, whose layout is not the file's)
-        return result
+        return result, None
     return with_tip_interval(
-        result, camera, fit.st, prior, sigma, dof, opt, target.led_std, fit.weights
-    )
+        result, camera, fit.st, prior, sigma, dof, opt, target.led_std, fit.weights, profiled,
+        last,
+    )  # fmt: skip

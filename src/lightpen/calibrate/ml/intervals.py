@@ -4,8 +4,9 @@ The joint fit is nonlinear least squares (with the layout's prior when the targe
 ``led_std``); its linearised covariance gives a symmetric interval, tip -/+ t * std, that is
 right only as far as the model is linear over the interval. The profile likelihood does not
 linearise: for each tip coordinate the fit is redone with that coordinate held at trial values,
-every other unknown (the pivot, each frame's rotation, the layout's shape) refitted, and the
-interval's ends are where the objective (SSR / sigma^2 plus the prior's chi^2) has risen by
+every other unknown (the pivot, each frame's rotation, the layout's shape, the camera's
+intrinsics where the camera file declares their std) refitted, and the interval's ends are where
+the objective (SSR / sigma^2 plus the priors' chi^2) has risen by
 t^2, Student's t of the fit's degrees of freedom at 97.5 %. Each end is found by secant steps on
 the signed root of the rise (linear in the coordinate for a linear model) from the linearised
 end: 1-3 warm-started refits per end.
@@ -26,7 +27,9 @@ from scipy import special
 from ...camera import Camera
 from ...geometry import rotvec_to_matrix
 from ...model import lm
-from ...model.bundle import NormalBlocks, linearize, normal_blocks
+from ...model.budget import _intrinsics_jacobian
+from ...model.bundle import Linearization, NormalBlocks, linearize, normal_blocks
+from .intrinsics_prior import camera_at
 from .layout_prior import _shape_basis, _widened, _with_prior, shape_information
 from .options import MLOptions
 from .solver import _solve_damped
@@ -35,6 +38,12 @@ __all__ = ["NONLINEARITY", "tip_interval", "with_tip_interval"]
 
 _PROFILE_STEPS = 4  # refits per end of an interval (the secant converges in 2-3)
 _PROFILE_TOL = 1e-7  # relative cost decrease at which a profile refit stops
+_WALK = 3.0  # where the rise stops growing, the profile is followed to this many half-widths
+_WALK_STEPS = 4  # ... in at most this many more refits
+_BETTER = 0.05  # a profile this share of the level below the fit's optimum: not the optimum
+# below this noise the images are exact to rounding (a pixel coordinate of 1e3 carries 1e-13)
+# and a lower objective is rounding, not another optimum
+_EXACT_PX = 1e-9
 
 
 def _pinv_gauge(S: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -77,10 +86,32 @@ def _frame_covariances(blk: NormalBlocks, T: np.ndarray, prior: np.ndarray | Non
 
 
 @dataclass(frozen=True)
-class _Problem:
-    """The joint fit's objective at a fixed noise: SSR / sigma^2 + z^T Lz z (unit noise).
+class _Intrinsics:
+    """The camera's intrinsics among the profile's unknowns, held to the camera file.
 
-    ``basis`` (3N, nz) spans the layout's fitted shape (nz = 0: the file's layout held).
+    ``camera`` is the file's; the unknowns are the offsets of the intrinsics ``index`` (into
+    :data:`lightpen.model.budget.INTRINSIC_NAMES`) from its values, under the prior
+    information ``L`` (nk, nk), per px^2 (unitless for distortion).
+    """
+
+    camera: Camera
+    index: np.ndarray
+    L: np.ndarray
+
+    @property
+    def jac_n(self) -> int:
+        return int(self.index.max()) + 1
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """The joint fit's objective at a fixed noise: SSR / sigma^2 + z^T Lz z (+ k^T L k with the
+    intrinsics among the unknowns), unit noise.
+
+    ``basis`` (3N, nz) spans the layout's fitted shape (nz = 0: the file's layout held);
+    ``intrinsics`` None: the camera ``camera`` held. The shared unknowns are, in this order,
+    the tip, the pivot, the shape coordinates z and the intrinsics' offsets k
+    (:meth:`split`).
     """
 
     camera: Camera
@@ -91,45 +122,79 @@ class _Problem:
     weights: np.ndarray
     sigma: float
     opt: MLOptions
+    intrinsics: _Intrinsics | None = None
+
+    @property
+    def nk(self) -> int:
+        return 0 if self.intrinsics is None else self.intrinsics.index.size
+
+    def split(self, x: np.ndarray):
+        """(p, q, z, k) of a vector of the shared unknowns."""
+        nz = self.basis.shape[1]
+        return x[:3], x[3:6], x[6 : 6 + nz], x[6 + nz : 6 + nz + self.nk]
+
+    def prior(self) -> np.ndarray:
+        """The priors' information on the shared unknowns, in the units of J^T J."""
+        nz, nk = self.basis.shape[1], self.nk
+        H = np.zeros((6 + nz + nk, 6 + nz + nk))
+        H[6 : 6 + nz, 6 : 6 + nz] = self.sigma**2 * self.Lz
+        if nk:
+            H[6 + nz :, 6 + nz :] = self.sigma**2 * self.intrinsics.L
+        return H
+
+    def linearize(self, p, q, R, z, k) -> Linearization:
+        """The model at (p, q, R, z, k), ``J_pq`` widened by z and k."""
+        if self.intrinsics is None:
+            return _widened(self.camera, self.leds, self.basis, z, p, q, R, self.uv)
+        ki = self.intrinsics
+        camera = camera_at(ki.camera, ki.index, k)
+        lin = _widened(camera, self.leds, self.basis, z, p, q, R, self.uv)
+        X = self.leds + (self.basis @ z).reshape(-1, 3)
+        P = (X - p) @ np.swapaxes(R, 1, 2) + q[None, None, :]
+        Jk = _intrinsics_jacobian(camera, P, ki.jac_n)[..., ki.index]
+        return Linearization(
+            lin.residuals, lin.J_rot, np.concatenate([lin.J_pq, Jk], axis=-1), lin.in_front
+        )
 
 
-def _objective(pb: _Problem, lin, z) -> float:
+def _objective(pb: _Problem, lin, z, k) -> float:
     ssr = float(np.sum(pb.weights * np.sum(lin.residuals**2, axis=-1)))
-    return ssr / pb.sigma**2 + float(z @ pb.Lz @ z)
+    out = ssr / pb.sigma**2 + float(z @ pb.Lz @ z)
+    if pb.intrinsics is not None:
+        out += float(k @ pb.intrinsics.L @ k)
+    return out
 
 
 def _refit(pb: _Problem, state, T: np.ndarray):
-    """Minimise the objective over the free directions T (of tip, pivot, layout), in place of
-    ``state`` = (p, q, R, z); returns the new state and its objective."""
-    n6, nz = 6, pb.basis.shape[1]
-    H = np.zeros((n6 + nz, n6 + nz))
-    H[n6:, n6:] = pb.sigma**2 * pb.Lz
+    """Minimise the objective over the free directions T (of tip, pivot, layout, intrinsics),
+    in place of ``state`` = (p, q, R, z, k); returns the new state and its objective."""
+    H = pb.prior()
     mask = pb.weights > 0
 
-    def lin_at(p, q, R, z):
-        return _widened(pb.camera, pb.leds, pb.basis, z, p, q, R, pb.uv)
-
-    def cost(lin, z):
-        return pb.sigma**2 * _objective(pb, lin, z)
+    def cost(lin, z, k):
+        return pb.sigma**2 * _objective(pb, lin, z, k)
 
     def normal(s):
-        return _with_prior(normal_blocks(s[4], pb.weights), H, np.concatenate([np.zeros(n6), s[3]]))
+        p, q, R, z, k, lin = s
+        x = np.concatenate([np.zeros(6), z, k])
+        return _with_prior(normal_blocks(lin, pb.weights), H, x)
 
     def propose(s, lam, blk):
-        p, q, R, z, lin = s
+        p, q, R, z, k, lin = s
         dx, drot = _solve_damped(blk, lam, T)
-        p1, q1, z1 = p + dx[:3], q + dx[3:6], z + dx[n6:]
+        dp, dq, dz, dk = pb.split(dx)
+        p1, q1, z1, k1 = p + dp, q + dq, z + dz, k + dk
         R1 = rotvec_to_matrix(drot) @ R
-        lin1 = lin_at(p1, q1, R1, z1)
+        lin1 = pb.linearize(p1, q1, R1, z1, k1)
         same = np.array_equal(lin1.in_front & mask, lin.in_front & mask)
-        return (p1, q1, R1, z1, lin1), (cost(lin1, z1) if same else np.inf)
+        return (p1, q1, R1, z1, k1, lin1), (cost(lin1, z1, k1) if same else np.inf)
 
-    p, q, R, z = state
-    lin = lin_at(p, q, R, z)
+    lin = pb.linearize(*state)
     s, c, _, _, _ = lm.minimize(
-        (p, q, R, z, lin), cost(lin, z), normal, propose, pb.opt.max_iterations, _PROFILE_TOL
-    )
-    return s[:4], c / pb.sigma**2
+        (*state, lin), cost(lin, state[3], state[4]), normal, propose, pb.opt.max_iterations,
+        _PROFILE_TOL,
+    )  # fmt: skip
+    return s[:5], c / pb.sigma**2
 
 
 def _without(T: np.ndarray, j: int) -> np.ndarray:
@@ -140,39 +205,49 @@ def _without(T: np.ndarray, j: int) -> np.ndarray:
     return U[:, sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)]
 
 
-def _profile_end(pb, state, F0, T, j, std, level, sign) -> float:
+def _profile_end(pb, state, F0, T, j, std, level, sign):
     """Where the profile of coordinate j rises by ``level`` on side ``sign``: secant steps on
     the signed root of the rise, which is linear in the coordinate for a linear model, from the
-    linearised end."""
+    linearised end.
+
+    Where the rise stops growing, the search walks on outward (to ``_WALK`` linearised
+    half-widths): a profile that falls there has found a lower objective than the fit's, whose
+    state is returned with the end (None otherwise) and the end is not to be used.
+    """
     Tj = _without(T, j)
     x0 = state[0][j]
     root = np.sqrt(level)
     ts, rs = [0.0], [0.0]
     t, cur = sign * root * std, state
-    for _ in range(_PROFILE_STEPS):
+    for _ in range(_PROFILE_STEPS + _WALK_STEPS):
         p = cur[0].copy()
         p[j] = x0 + t
-        cur, F = _refit(pb, (p, cur[1], cur[2], cur[3]), Tj)
+        cur, F = _refit(pb, (p, *cur[1:]), Tj)
+        if F < F0 - _BETTER * level and pb.sigma > _EXACT_PX:
+            return x0 + t, (cur, F)
         ts.append(t)
         rs.append(sign * np.sqrt(max(F - F0, 0.0)))
         slope = (rs[-1] - rs[-2]) / (ts[-1] - ts[-2])
         if not (np.isfinite(slope) and slope > 0):
-            break
+            if abs(t) >= _WALK * root * std:
+                break
+            t = ts[-1] + (ts[-1] - ts[-2])  # on outward by the last step
+            continue
         t = ts[-1] + (sign * root - rs[-1]) / slope
         if abs(rs[-1] - sign * root) <= 0.01 * root:
             break
-    return x0 + t
+    return x0 + t, None
 
 
-def profile_interval(pb: _Problem, state, T, tip_std, level: float) -> np.ndarray:
+def profile_interval(pb: _Problem, state, T, tip_std, level: float):
     """Each tip coordinate's interval where the profiled objective rises by at most ``level``.
 
     Parameters
     ----------
     pb : _Problem
     state : tuple
-        (p, q, R, z) at the fit's optimum.
-    T : ndarray of shape (6 + nz, m)
+        (p, q, R, z, k) at the objective's optimum.
+    T : ndarray of shape (6 + nz + nk, m)
         The fit's free directions.
     tip_std : ndarray of shape (3,)
         The linearised std of the tip at unit noise scale (the first guess), mm.
@@ -181,27 +256,34 @@ def profile_interval(pb: _Problem, state, T, tip_std, level: float) -> np.ndarra
 
     Returns
     -------
-    ndarray of shape (3, 2)
+    ends : ndarray of shape (3, 2)
         Lower and upper ends, mm (inf where the tip coordinate is not free).
+    better : tuple or None
+        A state (p, q, R, z, k) whose objective is lower than ``state``'s by more than
+        ``_BETTER`` x ``level``, found on a profile (the ends are then not to be used).
     """
-    p, q, R, z = state
-    lin = _widened(pb.camera, pb.leds, pb.basis, z, p, q, R, pb.uv)
-    F0 = _objective(pb, lin, z)
+    F0 = _objective(pb, pb.linearize(*state), state[3], state[4])
     out = np.full((3, 2), np.nan)
     for j in range(3):
         if not np.isfinite(tip_std[j]) or tip_std[j] <= 0:
             out[j] = (-np.inf, np.inf)
             continue
-        out[j, 0] = _profile_end(pb, state, F0, T, j, tip_std[j], level, -1.0)
-        out[j, 1] = _profile_end(pb, state, F0, T, j, tip_std[j], level, 1.0)
-    return out
+        for col, sign in ((0, -1.0), (1, 1.0)):
+            out[j, col], better = _profile_end(pb, state, F0, T, j, tip_std[j], level, sign)
+            if better is not None:
+                return out, better[0]
+    return out, None
 
 
 # --- the interval of a calibration ------------------------------------------------------------
 
 
-def _problem_of(camera, fit_st, prior, sigma: float, opt, led_std, weights):
-    """The objective of a finished fit, its optimum (p, q, R, z) and free directions."""
+def _problem_of(camera, fit_st, prior, sigma: float, opt, led_std, weights, intrinsics=None):
+    """The objective of a finished fit, its state (p, q, R, z, k) and free directions.
+
+    ``intrinsics`` (the camera file's camera, its :class:`IntrinsicsFit`): the intrinsics
+    among the unknowns, from their fitted offsets, under the file's std.
+    """
     idx = np.flatnonzero(fit_st.active)
     N = fit_st.leds.shape[0]
     if prior is None:
@@ -217,30 +299,35 @@ def _problem_of(camera, fit_st, prior, sigma: float, opt, led_std, weights):
         Lz = basis.T @ shape_information(fit_st.leds, led_std) @ basis
         z = basis.T @ np.ravel(st.leds - fit_st.leds)
         w, T = prior.weights, prior.T
-    pb = _Problem(camera, fit_st.leds, basis, Lz, st.uv[idx], w, sigma, opt)
-    return pb, (st.p.copy(), st.q.copy(), st.R[idx].copy(), z), T
+    ki, k = None, np.zeros(0)
+    if intrinsics is not None:
+        file_camera, ifit = intrinsics
+        std = np.asarray(ifit.prior_std, dtype=np.float64)
+        lam = np.where(np.isfinite(std), 1.0 / np.maximum(std, 1e-300) ** 2, 0.0)
+        ki, k = _Intrinsics(file_camera, np.asarray(ifit.index), np.diag(lam)), ifit.offset.copy()
+        nk = k.size
+        T = np.block([[T, np.zeros((T.shape[0], nk))], [np.zeros((nk, T.shape[1])), np.eye(nk)]])
+    pb = _Problem(camera, fit_st.leds, basis, Lz, st.uv[idx], w, sigma, opt, ki)
+    return pb, (st.p.copy(), st.q.copy(), st.R[idx].copy(), z, k), T
 
 
 def _linear_tip_std(pb: _Problem, state, T) -> np.ndarray:
-    """The tip's std of the linearised objective (image noise and the layout's prior), mm."""
-    p, q, R, z = state
-    lin = _widened(pb.camera, pb.leds, pb.basis, z, p, q, R, pb.uv)
-    blk = normal_blocks(lin, pb.weights)
-    n6, nz = 6, pb.basis.shape[1]
-    H = np.zeros((n6 + nz, n6 + nz))
-    H[n6:, n6:] = pb.sigma**2 * pb.Lz
-    _, P, _ = _frame_covariances(blk, T, H)
+    """The tip's std of the linearised objective (image noise and the priors), mm."""
+    blk = normal_blocks(pb.linearize(*state), pb.weights)
+    _, P, _ = _frame_covariances(blk, T, pb.prior())
     return pb.sigma * np.sqrt(np.clip(np.diag(P)[:3], 0.0, None))
 
 
 def tip_interval(
-    camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None
-) -> tuple[np.ndarray, np.ndarray]:
+    camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None,
+    intrinsics=None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The profile likelihood's 95 % interval of each tip coordinate, against the linearised one.
 
     Parameters
     ----------
     camera : Camera
+        The camera the fit is at.
     fit_st : _State
         The finished joint fit (the file's layout).
     prior : LayoutPriorFit or None
@@ -252,6 +339,13 @@ def tip_interval(
     opt : MLOptions
     led_std : ndarray of shape (N, 3), optional
     weights : ndarray of shape (K, N), optional
+    intrinsics : tuple (Camera, IntrinsicsFit), optional
+        The camera file's camera and the intrinsics fitted under its ``intrinsics_std``
+        (:mod:`.intrinsics_prior`): they are profiled too, under that std. The tip's response
+        to them is not linear at a distance: on the paper's bar at 1900 mm (0.15 px, 8 % of
+        the LEDs missing) the tip's x moved twice as far between the fitted and the real pixel
+        aspect as the linear response says, and the linearised interval missed x in 10 % of
+        the sessions.
 
     Returns
     -------
@@ -260,18 +354,25 @@ def tip_interval(
         model; inf where the coordinate is not free).
     ends : ndarray of shape (3, 2)
         The profile interval, mm.
+    better : tuple or None
+        A state (p, q, R, z, k) of lower objective than the fit's, found on a profile: the fit
+        is not at its optimum, and ``factor`` and ``ends`` are not to be used.
     """
     level = float(special.stdtrit(max(dof, 1), 0.975)) ** 2
-    pb, state, T = _problem_of(camera, fit_st, prior, sigma, opt, led_std, weights)
+    pb, state, T = _problem_of(camera, fit_st, prior, sigma, opt, led_std, weights, intrinsics)
+    # at the optimum of this objective, by the profile's own refits: the intrinsics' fit
+    # weighed their prior by the images' own noise, and a lower objective found on a profile
+    # must be another optimum, not the same one polished
+    state, _ = _refit(pb, state, T)
     std = _linear_tip_std(pb, state, T)
     free = np.linalg.norm(T[:3], axis=1) > 1e-9
     std = np.where(free, std, np.inf)
-    ends = profile_interval(pb, state, T, std, level)
+    ends, better = profile_interval(pb, state, T, std, level)
     half = np.sqrt(level) * std
     with np.errstate(invalid="ignore", divide="ignore"):
         factor = np.stack([(state[0] - ends[:, 0]) / half, (ends[:, 1] - state[0]) / half], axis=1)
     factor[~free] = np.inf
-    return factor, ends
+    return factor, ends, better
 
 
 NONLINEARITY = "nonlinearity of the fit"
@@ -280,9 +381,16 @@ NONLINEARITY = "nonlinearity of the fit"
 _STRETCH_MIN = 1.02
 
 
+NOT_OPTIMAL = (
+    "the profile likelihood still found a lower objective than the fit's after restarting the "
+    "fit from it: the likelihood has several optima; the tip's interval is the linearised one"
+)
+
+
 def with_tip_interval(
-    result, camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None
-):
+    result, camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None,
+    intrinsics=None, last: bool = True,
+):  # fmt: skip
     """The result with its 95 % interval and its total std widened where the fit is not linear.
 
     The profile likelihood (:func:`tip_interval`) gives, per end, the factor by which the
@@ -297,15 +405,29 @@ def with_tip_interval(
     ----------
     result : CalibrationResult
         ``ml``'s, with :class:`~lightpen.calibrate.details.MLDetails`.
-    camera, fit_st, prior, sigma, dof, opt, led_std, weights
+    camera, fit_st, prior, sigma, dof, opt, led_std, weights, intrinsics
         As :func:`tip_interval`.
+    last : bool
+        Where a profile finds a lower objective than the fit's: False, return the result
+        unchanged with that state (the caller restarts the fit from it); True, give the
+        linearised interval, with a warning.
 
     Returns
     -------
-    CalibrationResult
+    result : CalibrationResult
+    better : tuple or None
+        The state (p, q, R, z, k) of lower objective, where one was found and not ``last``.
     """
     d = result.details
-    factor, _ = tip_interval(camera, fit_st, prior, sigma, dof, opt, led_std, weights)
+    factor, _, better = tip_interval(
+        camera, fit_st, prior, sigma, dof, opt, led_std, weights, intrinsics
+    )
+    warnings = tuple(result.warnings)
+    if better is not None:
+        if not last:
+            return result, better
+        factor = np.where(np.isfinite(factor), 1.0, factor)
+        warnings += (NOT_OPTIMAL,)
     t = float(special.stdtrit(max(dof, 1), 0.975))
     total = np.asarray(d.tip_std_total, dtype=np.float64)
     tip = np.asarray(result.tip, dtype=np.float64)
@@ -328,4 +450,4 @@ def with_tip_interval(
         d, tip_interval95=ends, tip_interval_factor=np.where(ok[:, None], factor, np.inf),
         tip_cov_total=cov, tip_std_total=np.sqrt(np.diag(cov)), budget=budget,
     )  # fmt: skip
-    return dataclasses.replace(result, details=details)
+    return dataclasses.replace(result, details=details, warnings=warnings), None
