@@ -175,3 +175,28 @@ def test_declared_intrinsics_are_profiled_where_the_tip_answers_them_nonlinearly
     # asymmetric: the upper end (toward the real aspect's tip) is the stretched one
     assert hi - r.tip[0] > 1.5 * (r.tip[0] - lo)
     assert any(b["source"] == NONLINEARITY for b in r.details.budget)
+
+
+def test_a_lower_optimum_found_on_a_profile_restarts_the_fit():
+    """The likelihood can hold the fit in a valley above another optimum; the profile finds the
+    lower one and the fit restarts from it.
+
+    A real pen on the paper's bar at 1900 mm (0.15 px, 8 % of the LEDs missing; the layout
+    0.02 mm and the intrinsics a calibration's error off, both declared): the intrinsics' fit
+    converged with the aspect 0.6 px from the file where the camera's is 8.6 px off, and the
+    tip's x 0.35 mm from the truth, 5.8 total std. Held at the truth's x, the profile's refit
+    reached an objective 8 chi-square units lower.
+    """
+    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
+
+    rng = np.random.default_rng(np.random.SeedSequence([0, 2]).spawn(154)[153])
+    spec = preset("paper-experiment", rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
+    spec = imperfect_spec(spec, REALISTIC, rng)
+    s = simulate_session(spec, rng)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    err = np.abs(r.tip - s.truth.tip) / np.asarray(r.details.tip_std_total)
+    assert np.all(err < 2.5), err
+    lo, hi = np.asarray(r.details.tip_interval95).T
+    assert np.all((lo < s.truth.tip) & (s.truth.tip < hi))
+    assert not any("several optima" in w for w in r.warnings)
