@@ -35,15 +35,21 @@ from lightpen.calibrate.ml.intervals import NONLINEARITY
 from lightpen.errors import LightpenError
 from lightpen.planning import BIAS_LIMIT, plan_poses
 from lightpen.simulate import preset, simulate_session
-from lightpen.simulate.imperfect import perturbed_layout
+from lightpen.simulate.imperfect import Imperfections, imperfect_files, perturbed_layout
 from tip_calibration import _wide_cross
 
 Z95 = 1.959963984540054
 
 
-def _scene(base, noise, drop, led_error, distance=1.0):
+# a camera calibration's error (the real pen of ``method_honesty.py``): 0.03 % in fx and fy,
+# 1 px in the principal point, declared as the camera file's ``intrinsics_std``
+CAMERA_ERROR = Imperfections(focal_error=3e-4, centre_error_px=1.0)
+
+
+def _scene(base, noise, drop, led_error, distance=1.0, camera=False):
     """A setup's scene maker: ``base`` (rng -> SceneSpec) at this noise, share of LEDs missing,
-    layout error (declared) and distance (the pivot scaled from the camera)."""
+    layout error (declared), distance (the pivot scaled from the camera) and, with ``camera``,
+    the camera a calibration's error off its file (declared)."""
 
     def make(rng):
         spec = base(rng)
@@ -53,6 +59,10 @@ def _scene(base, noise, drop, led_error, distance=1.0):
         if led_error:
             changes["true_leds"] = perturbed_layout(spec.target.leds, led_error, rng=rng)
             changes["target"] = dataclasses.replace(spec.target, led_std=led_error)
+        if camera:
+            _, changes["camera"], _, changes["true_camera"] = imperfect_files(
+                spec.target, spec.camera, CAMERA_ERROR, rng
+            )
         return dataclasses.replace(spec, **changes)
 
     return make
@@ -79,6 +89,11 @@ SETUPS = {
     "experiment": (
         "paper's experiment, 1900 mm, 0.05 px, layout 0.02 mm off (declared)",
         _scene(_experiment, 0.05, 0.0, 0.02),
+    ),
+    "far-real": (
+        "paper's bar at 1900 mm, 0.15 px, 8 % of LEDs missing, layout 0.02 mm off and the camera "
+        "0.03 % (fx, fy) and 1 px (cx, cy) off, both declared",
+        _scene(_experiment, 0.15, 0.08, 0.02, camera=True),
     ),
     "far-noisy": (
         "paper's bar at 1900 mm, 0.3 px, 8 % missing, exact layout",

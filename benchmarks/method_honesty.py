@@ -24,7 +24,10 @@ for with ``--setup``. Per setup and method, side by side in one run:
 - **image noise only**: the same RMS with the image-noise std alone (``tip_std``), what two-step,
   ref8 and pivot reported before they propagated the declared inputs;
 - how many sessions the method refused, how many flagged an axis not observable (no std), the
-  worst |error| / total std and the share beyond 3 total std.
+  worst |error| / total std and the share beyond 3 total std;
+- **tip_interval95 covered**: for ml, the share of sessions whose truth is inside its
+  ``tip_interval95`` per axis (the profile likelihood's interval, asymmetric where the fit is
+  not linear: the 95 % interval the report and the JSON give); "-" for the other methods.
 
 The RMS of a ratio over N Gaussian errors has a relative sampling error of about 1 / sqrt(2 N)
 (5 % at N = 200); a coverage has sqrt(0.95 * 0.05 / N) (1.5 % at N = 200).
@@ -134,7 +137,7 @@ def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=Fa
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
     is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
     for the session's Cramer-Rao bound, which is not used here."""
-    out = {m: {"z": [], "z_noise": [], "refused": 0} for m in methods}
+    out = {m: {"z": [], "z_noise": [], "inside": [], "refused": 0} for m in methods}
     check = _judged_once()
     for module in (pnp_pivot, ref8, two_step):
         module.check_session = check  # type: ignore[attr-defined]
@@ -158,7 +161,19 @@ def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=Fa
             err = r.tip - s.truth.tip
             rec["z"].append(np.where(ok, err / np.where(ok, total, 1.0), np.nan))
             rec["z_noise"].append(np.where(ok, err / np.where(ok, r.tip_std, 1.0), np.nan))
+            rec["inside"].append(_inside(getattr(r.details, "tip_interval95", None), s.truth.tip))
     return out
+
+
+def _inside(interval, truth) -> np.ndarray:
+    """Per axis 1.0 where the truth is inside the method's ``tip_interval95`` (ml's profile
+    likelihood interval, the one the report and the JSON give), 0.0 outside, NaN where the
+    method or the axis has none."""
+    if interval is None:
+        return np.full(3, np.nan)
+    iv = np.asarray(interval, dtype=float)
+    ok = np.all(np.isfinite(iv), axis=1)
+    return np.where(ok, ((iv[:, 0] <= truth) & (truth <= iv[:, 1])).astype(float), np.nan)
 
 
 def _rms(z: np.ndarray) -> list:
@@ -173,7 +188,8 @@ def _fmt(v, d=2) -> str:
 def report(name: str, title: str, res: dict, n: int) -> None:
     print(f"\n## {name}: {title}, {n} sessions", flush=True)
     print(f"{'method':<10}{'RMS error/total std':<22}{'covered 95 %':<20}"
-          f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}refused")  # fmt: skip
+          f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}{'refused':<9}"
+          "tip_interval95 covered")  # fmt: skip
     for m, rec in res.items():
         z = np.array(rec["z"]).reshape(-1, 3)
         zn = np.array(rec["z_noise"]).reshape(-1, 3)
@@ -183,9 +199,12 @@ def report(name: str, title: str, res: dict, n: int) -> None:
         worst = np.nanmax(np.abs(z)) if ok.any() else np.nan
         beyond = 100 * np.mean(np.abs(z[ok]) > 3) if ok.any() else np.nan
         flagged = ",".join(str(int(f)) for f in (~ok).sum(axis=0))
+        inside = np.array(rec["inside"]).reshape(-1, 3)
+        iv = [100 * np.nanmean(inside[:, k]) if np.isfinite(inside[:, k]).any() else np.nan
+              for k in range(3)]  # fmt: skip
         print(
             f"{m:<10}{_fmt(_rms(z)):<22}{_fmt(cover, 1):<20}{_fmt(_rms(zn)):<19}{flagged:<9}"
-            f"{worst:<7.1f}{beyond:<5.1f} % {rec['refused']}"
+            f"{worst:<7.1f}{beyond:<5.1f} % {rec['refused']:<7d}{_fmt(iv, 1)}"
         )
 
 
