@@ -228,23 +228,27 @@ def _systematic_part(G: np.ndarray, u: np.ndarray) -> tuple[float, int]:
 
 
 def _intrinsics_jacobian(camera: Camera, P: np.ndarray, n: int) -> np.ndarray:
-    """d(u, v)/d(fx, fy, cx, cy, k1, ...) at camera-frame points P (K, N, 3): (K, N, 2, n)."""
+    """d(u, v)/d(fx, fy, cx, cy, k1, ...) at camera-frame points P (K, N, 3): (K, N, 2, n).
+
+    The pixels are linear in fx, fy, cx and cy (u = fx xd + s yd + cx, v = fy yd + cy at the
+    distorted normalised point (xd, yd)): those columns are exact from one projection; the
+    distortion coefficients' by central differences.
+    """
     J = np.zeros(P.shape[:-1] + (2, n))
     K0 = camera.camera_matrix
+    uv = camera.project(P)
+    yd = (uv[..., 1] - K0[1, 2]) / K0[1, 1]
+    xd = (uv[..., 0] - K0[0, 2] - K0[0, 1] * yd) / K0[0, 0]
+    for j, (du, dv) in enumerate([(xd, 0.0), (0.0, yd), (1.0, 0.0), (0.0, 1.0)][:n]):
+        J[..., 0, j], J[..., 1, j] = du, dv
     d0 = camera.dist_coeffs if camera.dist_coeffs.size else np.zeros(5)
-    for j in range(n):
-        K1, K2, d1, d2 = K0.copy(), K0.copy(), d0.copy(), d0.copy()
-        if j < 4:
-            r, c = [(0, 0), (1, 1), (0, 2), (1, 2)][j]
-            h = 1e-3 * max(abs(K0[r, c]), 1.0)
-            K1[r, c] += h
-            K2[r, c] -= h
-        else:
-            h = 1e-6
-            d1[j - 4] += h
-            d2[j - 4] -= h
-        c1 = Camera(K1, d1, camera.width, camera.height)
-        c2 = Camera(K2, d2, camera.width, camera.height)
+    for j in range(4, n):
+        h = 1e-6
+        d1, d2 = d0.copy(), d0.copy()
+        d1[j - 4] += h
+        d2[j - 4] -= h
+        c1 = Camera(K0, d1, camera.width, camera.height)
+        c2 = Camera(K0, d2, camera.width, camera.height)
         J[..., j] = (c1.project(P) - c2.project(P)) / (2 * h)
     return J
 
