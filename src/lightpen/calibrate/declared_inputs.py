@@ -123,14 +123,11 @@ def _shape_only(leds: np.ndarray) -> np.ndarray:
     return np.eye(G.shape[0]) - G @ np.linalg.pinv(G.T @ G) @ G.T
 
 
-def _layout_part(response, camera, target, prepared, poses, base):
-    """The tip's and the residuals' responses to the layout's shape, per unit of declared std:
-    (G (3, r), Q (m, r), infinite: bool (3,), an axis an unknown coordinate moves).
-
-    The declared errors' shape part has covariance W W^T, W = P D (P the shape projector, D the
-    declared std): the responses are taken along W's left singular vectors (3N - 7 of them at
-    most, each a move of every LED at once) and scaled by its singular values.
-    """
+def _shape_directions(target: Target, prepared: list) -> tuple:
+    """The declared layout errors' shape part W = P D (P the shape projector, D the declared
+    std, 0 for an LED no frame sees and for an unknown coordinate): its left singular vectors
+    (3N, r) and singular values (r,), mm, those above round-off; and the seen coordinates
+    declared unknown (inf), bool (3N,)."""
     N = target.n_leds
     s = np.broadcast_to(np.asarray(target.led_std, dtype=np.float64), target.leds.shape).ravel()
     seen = np.zeros(N, bool)
@@ -140,15 +137,35 @@ def _layout_part(response, camera, target, prepared, poses, base):
     fin = np.isfinite(s)
     U, sv, _ = np.linalg.svd(_shape_only(target.leds) * np.where(fin, s, 0.0))
     keep = sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)
-    G = np.zeros((3, int(keep.sum())))
-    Q = np.zeros((base[1].size, G.shape[1]))
-    for c, (u, w) in enumerate(zip(U[:, keep].T, sv[keep])):
+    return U[:, keep], sv[keep], ~fin
+
+
+def _layout_gradient(response, camera, target, prepared, poses, base, U, sv):
+    """The tip's and the residuals' responses (3, r), (m, r) along the directions ``U`` (3N, r),
+    per unit of their std ``sv`` (r,), by forward differences from ``base`` (tip, residuals)."""
+    N = target.n_leds
+    G = np.zeros((3, sv.size))
+    Q = np.zeros((base[1].size, sv.size))
+    for c, (u, w) in enumerate(zip(U.T, sv)):
         delta = LED_STEP_MM * u.reshape(N, 3)
         tip, res = response(camera, _displaced_frames(camera, target.leds, prepared, poses, delta))
         G[:, c] = (tip - base[0]) / LED_STEP_MM * w
         Q[:, c] = (res - base[1]) / LED_STEP_MM * w
+    return G, Q
+
+
+def _layout_part(response, camera, target, prepared, poses, base) -> tuple:
+    """The tip's and the residuals' responses to the layout's shape, per unit of declared std:
+    (G (3, r), Q (m, r), infinite: bool (3,), an axis an unknown coordinate moves).
+
+    The declared errors' shape part has covariance W W^T, W = P D (P the shape projector, D the
+    declared std): the responses are taken along W's left singular vectors (3N - 7 of them at
+    most, each a move of every LED at once) and scaled by its singular values.
+    """
+    U, sv, unknown = _shape_directions(target, prepared)
+    G, Q = _layout_gradient(response, camera, target, prepared, poses, base, U, sv)
     infinite = np.zeros(3, bool)
-    for c in np.flatnonzero(~fin):  # a coordinate declared unknown: does the tip move with it?
+    for c in np.flatnonzero(unknown):  # a coordinate declared unknown: does the tip move with it?
         i, a = divmod(int(c), 3)
         moved = _moved_frames(camera, target.leds, prepared, poses, i, a, LED_STEP_MM)
         infinite |= np.abs(response(camera, moved)[0] - base[0]) > 1e-9

@@ -242,6 +242,18 @@ def calibrate_pivot(
     )
 
 
+def _response(camera, target, prepared, Rs, ts):
+    """Pivot's tip and pose residuals on moved inputs (:data:`.declared_inputs.Response`): each
+    frame's pose by one Newton step from (Rs, ts) (:func:`pose_response`), solved again."""
+    poses = pose_response(camera, target, prepared, Rs, ts)
+
+    def response(cam, moved):
+        R, t, res = poses(cam, moved)
+        return solve_pivot(R, t).tip, res
+
+    return response
+
+
 def _with_budget(details, camera, target, frames, names, Rs, ts, cov, std):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`), and the factor
     on the image noise's variance that leaves out their residuals."""
@@ -250,11 +262,7 @@ def _with_budget(details, camera, target, frames, names, Rs, ts, cov, std):
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
         by_name = {f.name: f for f in prepare_frames(camera, frames)[0]}
         prepared = [by_name[n] for n in names]
-        poses = pose_response(camera, target, prepared, Rs, ts)
-
-        def response(cam, moved):
-            R, t, res = poses(cam, moved)
-            return solve_pivot(R, t).tip, res
+        response = _response(camera, target, prepared, Rs, ts)
 
     budget, f = declared_budget(
         response, camera, target, prepared, {n: (R, t) for n, R, t in zip(names, Rs, ts)}, cov,
