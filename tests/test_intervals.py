@@ -184,7 +184,7 @@ def test_a_lower_optimum_found_on_a_profile_restarts_the_fit():
     A real pen on the paper's bar at 1900 mm (0.15 px, 8 % of the LEDs missing; the layout
     0.02 mm and the intrinsics a calibration's error off, both declared): the intrinsics' fit
     converged with the aspect 0.6 px from the file where the camera's is 8.6 px off, and the
-    tip's x 0.35 mm from the truth, 5.8 total std. Held at the truth's x, the profile's refit
+    tip's x 0.35 mm from the truth, 4.1 total std. Held at the truth's x, the profile's refit
     reached an objective 8 chi-square units lower.
     """
     from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
