@@ -95,6 +95,11 @@ SETUPS = {
         "0.03 % (fx, fy) and 1 px (cx, cy) off, both declared",
         _scene(_experiment, 0.15, 0.08, 0.02, camera=True),
     ),
+    "near-real": (
+        "paper's bar at 1250 mm, 0.15 px, 8 % of LEDs missing, layout 0.02 mm off and the camera "
+        "0.03 % (fx, fy) and 1 px (cx, cy) off, both declared",
+        _scene(_experiment, 0.15, 0.08, 0.02, distance=0.65, camera=True),
+    ),
     "far-noisy": (
         "paper's bar at 1900 mm, 0.3 px, 8 % missing, exact layout",
         _scene(_experiment, 0.3, 0.08, 0.0),
