@@ -4,7 +4,9 @@ pivot propagates the declared layout (``led_std``) by the linear law: the tip's 
 each direction of the layout's shape, taken at the session's own data (the real layout, off
 the file). This takes one session of a setup of ``method_honesty.py`` (as
 ``conditional_coverage.py`` draws it), keeps its poses and centring noise and redraws the real
-layout N times (off the file as the setup's pen is), and prints per axis of the target frame:
+layout N times (off the file as the setup's pen is; on the setups whose pen has the camera off
+too, the real camera is redrawn with it, and its share is not in the layout part), and prints
+per axis of the target frame:
 
 - the spread of pivot's tip over the redraws (the truth the layout part must hold);
 - the linear layout part: its RMS over the redraws, the RMS of error / it and the coverage of
