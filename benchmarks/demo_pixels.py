@@ -11,7 +11,12 @@ files as given), side by side in one run on the same sessions:
   (``lightpen demo``);
 - **pixels, depth not declared** (``--undeclared``): the same images detected with a target
   file that declares the LEDs' diameter but not their apparent depth (``led_depth``), as the
-  demo did before the target file had it.
+  demo did before the target file had it;
+- **pixels' errors as Gaussian** (``--gaussian``): a control. The renderer's truth of the LEDs
+  detection found, plus independent Gaussian noise of the detected centres' own std (per image
+  axis, over the session): the same sessions, LEDs and noise level as **pixels**, without
+  whatever else the detected errors carry (bias, correlation, heteroscedasticity). If the pixel
+  path holds something the model lacks, **pixels** differs from this row beyond sampling error.
 
 Per variant and axis of the target frame: the mean and the RMS of error / total std (0 and 1
 if honest; the total std is the uncertainty budget's: image noise, the declared layout and
@@ -20,6 +25,13 @@ variants also the detected LED centres against the renderer's truth: their RMS e
 mean error of the LEDs seen more than 20 deg off their axis along the image direction in which
 their emitting centre moves (px), and the apparent depth the centres still carry (mm, the
 least-squares factor of the emitting centres' image motion; the renderer draws 0.02 mm).
+The structure of the detected errors (``--structure``): their mean and std per image axis, by
+view angle, by distance from the image centre and per LED; the variance of each frame's mean
+error over that of independent errors (1 if the LEDs of a frame err independently: above 1 for
+a shift common to a frame's LEDs), the same for each LED's mean over a session's frames (above
+1 for a bias an LED keeps from frame to frame), and the dispersion of the frames' mean squared
+errors (1 if every frame is as noisy: above 1 if some are noisier), each with its standard
+error under independent Gaussian errors.
 
 Over N sessions the mean of an honest ratio has a standard error of 1 / sqrt(N) (0.14 at 50),
 its RMS a relative one of about 1 / sqrt(2 N) (10 % at 50), a coverage sqrt(0.95 0.05 / N)
@@ -27,7 +39,11 @@ its RMS a relative one of about 1 / sqrt(2 N) (10 % at 50), a coverage sqrt(0.95
 
 Usage::
 
-    .venv/bin/python benchmarks/demo_pixels.py [--seeds 13] [--seed 0] [--undeclared]
+    .venv/bin/python benchmarks/demo_pixels.py [--seeds 13] [--seed 0] [--render-seed 1]
+        [--undeclared] [--gaussian] [--structure]
+
+``--render-seed R`` renders session K with ``np.random.default_rng([K, R])`` (1: as
+``lightpen demo``), another draw of the same sessions' image noise.
 """
 
 from __future__ import annotations
@@ -54,6 +70,7 @@ TILTED_COS = np.cos(np.deg2rad(20.0))
 
 
 REFUSALS: list = []  # (seed, variant, why) of every session refused
+GAUSSIAN = "pixels' errors as Gaussian"
 
 
 def _ratio(camera, target, frames, tip, where=None):
@@ -83,22 +100,43 @@ def _centres(rendered, centre):
     return summary, leds
 
 
-def run_seed(seed: int, undeclared: bool, options) -> dict:
+def _as_gaussian(rendered, rng) -> list:
+    """The identified frames with each found LED at the renderer's truth plus Gaussian noise
+    of the session's detected-centre std per image axis (the ``--gaussian`` control)."""
+    e = rendered.errors[np.all(np.isfinite(rendered.errors), axis=-1)]
+    std = e.std(axis=0)
+    index = {name: k for k, name in enumerate(rendered.names)}
+    frames = []
+    for f in rendered.frames:
+        truth = rendered.true_points[index[f.name]]
+        noisy = truth + std * rng.standard_normal(truth.shape)
+        noisy[~np.isfinite(f.points[:, 0])] = np.nan
+        frames.append(dataclasses.replace(f, points=noisy))
+    return frames
+
+
+def run_seed(seed: int, args, options) -> dict:
     """Every variant's ratios and centre figures on the demo's session ``seed``."""
     session = build_session("paper-experiment", seed, imperfections=REALISTIC)
     spec, tip = session.spec, session.truth.tip
     ratio = _ratio(spec.camera, spec.target, session.frames, tip, (seed, "points"))
     out = {"points": (ratio, None)}
     target = rendered_target(spec.target, options)
-    images = render_session(session, options, np.random.default_rng([seed, 1]))
+    images = render_session(session, options, np.random.default_rng([seed, args.render_seed]))
     variants = [("pixels", target)]
-    if undeclared:
+    if args.undeclared:
         variants.append(("pixels, depth not declared", dataclasses.replace(target, led_depth_mm=0)))
     centre = spec.real_camera.camera_matrix[:2, 2]
     for name, tgt in variants:
         rendered = detect_rendered(session, tgt, options, rendered=images)
         ratio = _ratio(spec.camera, tgt, rendered.frames, tip, (seed, name))
         out[name] = (ratio, _centres(rendered, centre))
+        if name == "pixels":
+            out[name] += (rendered.errors,)
+            if args.gaussian:
+                frames = _as_gaussian(rendered, np.random.default_rng([seed, args.render_seed, 3]))
+                ratio = _ratio(spec.camera, tgt, frames, tip, (seed, GAUSSIAN))
+                out[GAUSSIAN] = (ratio, None)
     return out
 
 
@@ -154,24 +192,93 @@ def _residuals(results: list[dict]) -> None:
                 print(f"  {f'{lo:g}-{hi:g} {unit}':<32} {len(sel):>6}  {cells}")
 
 
+def _ratio_stat(values: list) -> str:
+    """Mean of per-item statistics that are 1 on average for independent Gaussian errors, with
+    the standard error of that mean (from their own scatter)."""
+    v = np.asarray(values, dtype=float)
+    return f"{v.mean():.3f} +- {v.std() / np.sqrt(len(v)):.3f}"
+
+
+def _structure(results: list[dict]) -> None:
+    """The detected errors' structure (the pixels variant): see the module notes."""
+    errors = [r["pixels"][2] for r in results]
+    leds = np.concatenate([r["pixels"][1][1] for r in results])
+    e = leds[:, :2]
+    mean = e.mean(axis=0)
+    var = e.var(axis=0)
+    print("\npixels: structure of the detected minus true LED centres, px")
+    se = np.sqrt(var / len(e))
+    print(f"  {len(e)} LEDs: mean du, dv {mean[0]:+.4f} +- {se[0]:.4f}, {mean[1]:+.4f} +- "
+          f"{se[1]:.4f}; std {np.sqrt(var[0]):.4f}, {np.sqrt(var[1]):.4f}")  # fmt: skip
+    frames, persist, spread = ([], []), ([], []), []
+    for err in errors:
+        found = np.all(np.isfinite(err), axis=-1)
+        d = np.where(found[..., None], err - mean, 0.0)
+        n = found.sum(axis=1)  # LEDs per frame
+        for k in np.flatnonzero(n >= 2):
+            m = d[k].sum(axis=0) / n[k]
+            for a in (0, 1):
+                frames[a].append(m[a] ** 2 / (var[a] / n[k]))
+            spread.append((np.sum(d[k] ** 2 / var) / (2 * n[k]) - 1) ** 2 * n[k])
+        c = found.sum(axis=0)  # frames per LED
+        for i in np.flatnonzero(c >= 2):
+            m = d[:, i].sum(axis=0) / c[i]
+            for a in (0, 1):
+                persist[a].append(m[a] ** 2 / (var[a] / c[i]))
+    print("  (1 +- its standard error if the errors are independent and alike)")
+    print(f"  a frame's mean error, its variance / independent LEDs'   du {_ratio_stat(frames[0])}"
+          f"   dv {_ratio_stat(frames[1])}")  # fmt: skip
+    print(f"  an LED's mean over a session, the same                   du {_ratio_stat(persist[0])}"
+          f"   dv {_ratio_stat(persist[1])}")  # fmt: skip
+    print(f"  the frames' mean squared errors, their dispersion        {_ratio_stat(spread)}")
+    print(f"  {'std by':<32} {'LEDs':>6}  {'du':>7}  {'dv':>7}")
+    for label, col, edges, unit in BINS:
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = e[(leds[:, col] >= lo) & (leds[:, col] < hi)]
+            if len(sel):
+                sd = sel.std(axis=0)
+                print(f"  {f'{label.split()[0]} {lo:g}-{hi:g} {unit}':<32} {len(sel):>6}  "
+                      f"{sd[0]:.4f}   {sd[1]:.4f}")  # fmt: skip
+    per_led = np.concatenate([err for err in errors], axis=0)  # (frames, N, 2)
+    for i in range(per_led.shape[1]):
+        x = per_led[:, i][np.all(np.isfinite(per_led[:, i]), axis=-1)]
+        if len(x):
+            m, sd = x.mean(axis=0), x.std(axis=0)
+            print(f"  {f'LED {i + 1}':<32} {len(x):>6}  {sd[0]:.4f}   {sd[1]:.4f}   mean "
+                  f"{m[0]:+.4f}, {m[1]:+.4f} (+- {sd.mean() / np.sqrt(len(x)):.4f})")  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=13, help="sessions (default 13)")
     parser.add_argument("--seed", type=int, default=0, help="first demo seed (default 0)")
     parser.add_argument(
+        "--render-seed", type=int, default=1, help="the renderer's second seed (default 1)"
+    )
+    parser.add_argument(
         "--undeclared", action="store_true", help="also detect with led_depth not declared"
     )
+    parser.add_argument(
+        "--gaussian", action="store_true", help="also the pixels' errors as Gaussian (control)"
+    )
+    parser.add_argument(
+        "--structure", action="store_true", help="also the detected errors' structure"
+    )
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be at least 1, got {args.seeds}")
     options = demo_render_options()
     t0 = time.perf_counter()
-    results = [run_seed(args.seed + k, args.undeclared, options) for k in range(args.seeds)]
+    results = [run_seed(args.seed + k, args, options) for k in range(args.seeds)]
     print(
-        f"lightpen demo's sessions, seeds {args.seed}..{args.seed + args.seeds - 1}: "
-        f"{DEFAULT_METHOD} per axis (x, y, z) of the target frame; the renderer's LED depth "
-        f"{options.led_depth_mm:g} mm"
+        f"lightpen demo's sessions, seeds {args.seed}..{args.seed + args.seeds - 1}, rendered "
+        f"with seeds [K, {args.render_seed}]: {DEFAULT_METHOD} per axis (x, y, z) of the target "
+        f"frame; the renderer's LED depth {options.led_depth_mm:g} mm"
     )
     _table(results)
     _residuals(results)
+    if args.structure:
+        _structure(results)
     for seed, name, why in REFUSALS:
         print(f"\nrefused: seed {seed}, {name}: {why[:300]}")
     print(f"({time.perf_counter() - t0:.0f} s)")
