@@ -16,7 +16,12 @@ files as given), side by side in one run on the same sessions:
   detection found, plus independent Gaussian noise of the detected centres' own std (per image
   axis, over the session): the same sessions, LEDs and noise level as **pixels**, without
   whatever else the detected errors carry (bias, correlation, heteroscedasticity). If the pixel
-  path holds something the model lacks, **pixels** differs from this row beyond sampling error.
+  path holds something the model lacks, **pixels** differs from this row beyond sampling error;
+- **pixels, offsets at the true pose** (``--true-pose``): the detected spot centres with the
+  LEDs' image offsets (the disc's perspective offset, the emitting centre's motion) subtracted
+  at the true pose with the real layout and camera, instead of at the identification's pose
+  with the files' (which a bar nearly on one line turns about its axis by degrees): what the
+  offsets' pose costs.
 
 Per variant and axis of the target frame: the mean and the RMS of error / total std (0 and 1
 if honest; the total std is the uncertainty budget's: image noise, the declared layout and
@@ -40,7 +45,7 @@ its RMS a relative one of about 1 / sqrt(2 N) (10 % at 50), a coverage sqrt(0.95
 Usage::
 
     .venv/bin/python benchmarks/demo_pixels.py [--seeds 13] [--seed 0] [--render-seed 1]
-        [--undeclared] [--gaussian] [--structure]
+        [--undeclared] [--gaussian] [--true-pose] [--structure]
 
 ``--render-seed R`` renders session K with ``np.random.default_rng([K, R])`` (1: as
 ``lightpen demo``), another draw of the same sessions' image noise.
@@ -56,8 +61,9 @@ import numpy as np
 
 from lightpen.calibrate import DEFAULT_METHOD, calibrate
 from lightpen.errors import LightpenError
+from lightpen.model.led_image import perspective_offsets
 from lightpen.simulate.imperfect import REALISTIC
-from lightpen.simulate.render import render_session
+from lightpen.simulate.render import render_camera, render_session
 from lightpen.workflows.simulation import (
     build_session,
     demo_render_options,
@@ -71,6 +77,7 @@ TILTED_COS = np.cos(np.deg2rad(20.0))
 
 REFUSALS: list = []  # (seed, variant, why) of every session refused
 GAUSSIAN = "pixels' errors as Gaussian"
+TRUE_POSE = "pixels, offsets at true pose"
 
 
 def _ratio(camera, target, frames, tip, where=None):
@@ -115,6 +122,23 @@ def _as_gaussian(rendered, rng) -> list:
     return frames
 
 
+def _at_true_pose(session, rendered, target, options) -> list:
+    """The identified frames with the LEDs' image offsets subtracted at the true pose, with the
+    real layout and camera, instead of at the identification's (``--true-pose``)."""
+    spec, truth = session.spec, session.truth
+    camera = render_camera(spec.real_camera, options.size)
+    index = {name: k for k, name in enumerate(rendered.names)}
+    d, h = target.led_diameter_mm, target.led_depth_mm
+    frames = []
+    for f, pose in zip(rendered.frames, rendered.poses, strict=True):
+        k = index[f.name]
+        applied = perspective_offsets(spec.camera, pose.R, pose.t, target.leds, d, h)
+        R, t = truth.rotations[k], truth.translations[k]
+        true = perspective_offsets(camera, R, t, spec.real_leds, d, h)
+        frames.append(dataclasses.replace(f, points=f.points + applied - true))
+    return frames
+
+
 def run_seed(seed: int, args, options) -> dict:
     """Every variant's ratios and centre figures on the demo's session ``seed``."""
     session = build_session("paper-experiment", seed, imperfections=REALISTIC)
@@ -137,6 +161,9 @@ def run_seed(seed: int, args, options) -> dict:
                 frames = _as_gaussian(rendered, np.random.default_rng([seed, args.render_seed, 3]))
                 ratio = _ratio(spec.camera, tgt, frames, tip, (seed, GAUSSIAN))
                 out[GAUSSIAN] = (ratio, None)
+            if args.true_pose:
+                frames = _at_true_pose(session, rendered, tgt, options)
+                out[TRUE_POSE] = (_ratio(spec.camera, tgt, frames, tip, (seed, TRUE_POSE)), None)
     return out
 
 
@@ -260,6 +287,9 @@ def main(argv=None) -> int:
     )
     parser.add_argument(
         "--gaussian", action="store_true", help="also the pixels' errors as Gaussian (control)"
+    )
+    parser.add_argument(
+        "--true-pose", action="store_true", help="also the offsets subtracted at the true pose"
     )
     parser.add_argument(
         "--structure", action="store_true", help="also the detected errors' structure"

@@ -131,6 +131,9 @@ class RenderedSession:
     depth_offsets : ndarray of shape (K, N, 2)
         Image offset of each LED's apparent emitting centre per mm of apparent depth, in the
         true pose, px/mm (:func:`lightpen.model.led_image.emitting_centres`).
+    poses : tuple of Pose
+        The identification's pose of each of ``frames`` (the one detection subtracted the
+        LEDs' image offsets at); empty if not recorded.
     """
 
     frames: list
@@ -141,6 +144,7 @@ class RenderedSession:
     true_points: np.ndarray
     cos_view: np.ndarray
     depth_offsets: np.ndarray
+    poses: tuple = ()
 
     @property
     def rms_px(self) -> float:
@@ -202,7 +206,7 @@ def detect_rendered(
     detector = FrameDetector(target, spec.camera, detect)
     camera = render_camera(spec.real_camera, options.size)
     groups = {f.name: f.group for f in session.frames}
-    frames, rejected, errors, cos_view, unit = [], {}, [], [], []
+    frames, rejected, errors, cos_view, unit, poses = [], {}, [], [], [], []
     for k, (name, image, true_points) in enumerate(rendered):
         if progress is not None:
             progress("detect", k, len(rendered))
@@ -215,10 +219,12 @@ def detect_rendered(
             errors.append(np.full(true_points.shape, np.nan))
             continue
         frames.append(Frame(name, result.points.copy(), groups[name]))
+        poses.append(result.identification.pose)
         errors.append(result.points - true_points)
     return RenderedSession(
         frames, rejected, [r[0] for r in rendered], rendered[0][1].shape if rendered else (0, 0),
         np.array(errors), np.array([r[2] for r in rendered]), np.array(cos_view), np.array(unit),
+        tuple(poses),
     )  # fmt: skip
 
 
