@@ -9,7 +9,7 @@ import pytest
 
 from lightpen.calibrate.ml import calibrate_ml
 from lightpen.detect import DetectOptions, detect_frame, detect_images
-from lightpen.model.led_image import perspective_offsets
+from lightpen.model.led_image import emitting_centres, perspective_offsets
 from lightpen.simulate import Session, preset, simulate_session
 from lightpen.simulate.imperfect import REALISTIC
 from lightpen.simulate.render import (
@@ -126,3 +126,25 @@ def test_the_demos_rendered_centres_carry_no_view_dependent_bias():
     assert len(rendered.frames) == 11
     left, std = rendered.residual_depth()
     assert abs(left) < 0.01 and std < 0.005, (left, std)
+
+
+def test_detect_rendered_records_the_pose_its_offsets_were_subtracted_at():
+    # LEDs 0.5 mm deep (0.37 px of motion at 30 deg here), declared: detection subtracts the
+    # LEDs' image offsets at each frame's identified pose. Added back at that recorded pose, the
+    # centres are the spots' own: the renderer's ellipse about each emitting centre, to the
+    # 0.01 px these 7.5 px spots centre to (0.03 px: 3 sigma); at the true pose instead, the
+    # offsets give the true LED centres as well.
+    session = small_session(seed=4)
+    options = RenderOptions(led_depth_mm=0.5)
+    target = dataclasses.replace(session.spec.target, led_diameter_mm=5.0, led_depth_mm=0.5)
+    rendered = detect_rendered(session, target, options, rng=5)
+    assert len(rendered.poses) == len(rendered.frames) == len(session.frames)
+    cam, truth = session.spec.camera, session.truth
+    for k, (f, pose) in enumerate(zip(rendered.frames, rendered.poses, strict=True)):
+        spot = f.points + perspective_offsets(cam, pose.R, pose.t, target.leds, 5.0, 0.5)
+        R, t = truth.rotations[k], truth.translations[k]
+        drawn = led_ellipses(cam, R, t, emitting_centres(R, t, target.leds, 0.5), 2.5)[1]
+        seen = np.isfinite(f.points[:, 0])
+        assert np.all(np.hypot(*(spot - drawn)[seen].T) < 0.03), f.name
+        at_true = spot - perspective_offsets(cam, R, t, target.leds, 5.0, 0.5)
+        assert np.all(np.hypot(*(at_true - truth.points[k])[seen].T) < 0.03), f.name
