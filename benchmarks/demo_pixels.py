@@ -58,6 +58,7 @@ import dataclasses
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from lightpen.calibrate import DEFAULT_METHOD, calibrate
 from lightpen.errors import LightpenError
@@ -122,21 +123,25 @@ def _as_gaussian(rendered, rng) -> list:
     return frames
 
 
-def _at_true_pose(session, rendered, target, options) -> list:
+def _at_true_pose(session, rendered, target, options):
     """The identified frames with the LEDs' image offsets subtracted at the true pose, with the
-    real layout and camera, instead of at the identification's (``--true-pose``)."""
+    real layout and camera, instead of at the identification's (``--true-pose``); their errors
+    against the renderer's truth (as ``rendered.errors``) and the turn of each identification
+    pose from the true one about the target's x, y, z axes, deg, shape (frames, 3)."""
     spec, truth = session.spec, session.truth
     camera = render_camera(spec.real_camera, options.size)
     index = {name: k for k, name in enumerate(rendered.names)}
     d, h = target.led_diameter_mm, target.led_depth_mm
-    frames = []
+    frames, errors, turns = [], np.full_like(rendered.errors, np.nan), []
     for f, pose in zip(rendered.frames, rendered.poses, strict=True):
         k = index[f.name]
         applied = perspective_offsets(spec.camera, pose.R, pose.t, target.leds, d, h)
         R, t = truth.rotations[k], truth.translations[k]
         true = perspective_offsets(camera, R, t, spec.real_leds, d, h)
         frames.append(dataclasses.replace(f, points=f.points + applied - true))
-    return frames
+        errors[k] = frames[-1].points - rendered.true_points[k]
+        turns.append(R.T @ Rotation.from_matrix(pose.R @ R.T).as_rotvec(degrees=True))
+    return frames, errors, np.array(turns)
 
 
 def run_seed(seed: int, args, options) -> dict:
@@ -156,14 +161,15 @@ def run_seed(seed: int, args, options) -> dict:
         ratio = _ratio(spec.camera, tgt, rendered.frames, tip, (seed, name))
         out[name] = (ratio, _centres(rendered, centre))
         if name == "pixels":
-            out[name] += (rendered.errors,)
+            out[name] += ({"errors": rendered.errors},)
             if args.gaussian:
                 frames = _as_gaussian(rendered, np.random.default_rng([seed, args.render_seed, 3]))
                 ratio = _ratio(spec.camera, tgt, frames, tip, (seed, GAUSSIAN))
                 out[GAUSSIAN] = (ratio, None)
             if args.true_pose:
-                frames = _at_true_pose(session, rendered, tgt, options)
+                frames, errors, turns = _at_true_pose(session, rendered, tgt, options)
                 out[TRUE_POSE] = (_ratio(spec.camera, tgt, frames, tip, (seed, TRUE_POSE)), None)
+                out[name][2].update(true_errors=errors, turns=turns)
     return out
 
 
@@ -228,7 +234,7 @@ def _ratio_stat(values: list) -> str:
 
 def _structure(results: list[dict]) -> None:
     """The detected errors' structure (the pixels variant): see the module notes."""
-    errors = [r["pixels"][2] for r in results]
+    errors = [r["pixels"][2]["errors"] for r in results]
     leds = np.concatenate([r["pixels"][1][1] for r in results])
     e = leds[:, :2]
     mean = e.mean(axis=0)
@@ -237,6 +243,39 @@ def _structure(results: list[dict]) -> None:
     se = np.sqrt(var / len(e))
     print(f"  {len(e)} LEDs: mean du, dv {mean[0]:+.4f} +- {se[0]:.4f}, {mean[1]:+.4f} +- "
           f"{se[1]:.4f}; std {np.sqrt(var[0]):.4f}, {np.sqrt(var[1]):.4f}")  # fmt: skip
+    frames, persist, spread = _correlations(errors, mean, var)
+    print("  (1 +- its standard error if the errors are independent and alike)")
+    print(f"  a frame's mean error, its variance / independent LEDs'   du {_ratio_stat(frames[0])}"
+          f"   dv {_ratio_stat(frames[1])}")  # fmt: skip
+    print(f"  an LED's mean over a session, the same                   du {_ratio_stat(persist[0])}"
+          f"   dv {_ratio_stat(persist[1])}")  # fmt: skip
+    print(f"  the frames' mean squared errors, their dispersion        {_ratio_stat(spread)}")
+    if "turns" in results[0]["pixels"][2]:
+        _true_pose_structure(results)
+    _std_table(leds, errors)
+
+
+def _true_pose_structure(results: list[dict]) -> None:
+    """The identification poses' turn from the truth and the errors with the offsets subtracted
+    at the true pose (``--true-pose``)."""
+    turns = np.concatenate([r["pixels"][2]["turns"] for r in results])
+    rms = np.sqrt(np.mean(turns**2, axis=0))
+    print(f"  the identification's pose turned from the true one, RMS deg about the target's "
+          f"x {rms[0]:.3f}, y {rms[1]:.3f}, z {rms[2]:.3f}")  # fmt: skip
+    errors = [r["pixels"][2]["true_errors"] for r in results]
+    e = np.concatenate([x[np.all(np.isfinite(x), axis=-1)] for x in errors])
+    mean, var = e.mean(axis=0), e.var(axis=0)
+    frames, _, _ = _correlations(errors, mean, var)
+    print(f"  offsets at the true pose: mean du, dv {mean[0]:+.4f}, {mean[1]:+.4f}; std "
+          f"{np.sqrt(var[0]):.4f}, {np.sqrt(var[1]):.4f}")  # fmt: skip
+    print(f"  offsets at the true pose: a frame's mean error, as above  du {_ratio_stat(frames[0])}"
+          f"   dv {_ratio_stat(frames[1])}")  # fmt: skip
+
+
+def _correlations(errors: list, mean: np.ndarray, var: np.ndarray):
+    """Per frame (du, dv) and per LED and session (du, dv): the squared mean error over the
+    variance of a mean of independent errors; per frame: the mean squared error's dispersion
+    (each 1 on average for independent Gaussian errors of one variance)."""
     frames, persist, spread = ([], []), ([], []), []
     for err in errors:
         found = np.all(np.isfinite(err), axis=-1)
@@ -252,12 +291,12 @@ def _structure(results: list[dict]) -> None:
             m = d[:, i].sum(axis=0) / c[i]
             for a in (0, 1):
                 persist[a].append(m[a] ** 2 / (var[a] / c[i]))
-    print("  (1 +- its standard error if the errors are independent and alike)")
-    print(f"  a frame's mean error, its variance / independent LEDs'   du {_ratio_stat(frames[0])}"
-          f"   dv {_ratio_stat(frames[1])}")  # fmt: skip
-    print(f"  an LED's mean over a session, the same                   du {_ratio_stat(persist[0])}"
-          f"   dv {_ratio_stat(persist[1])}")  # fmt: skip
-    print(f"  the frames' mean squared errors, their dispersion        {_ratio_stat(spread)}")
+    return frames, persist, spread
+
+
+def _std_table(leds: np.ndarray, errors: list) -> None:
+    """The detected errors' std by view angle, by image position and per LED (with its mean)."""
+    e = leds[:, :2]
     print(f"  {'std by':<32} {'LEDs':>6}  {'du':>7}  {'dv':>7}")
     for label, col, edges, unit in BINS:
         for lo, hi in zip(edges[:-1], edges[1:]):
