@@ -225,6 +225,16 @@ def _residuals(results: list[dict]) -> None:
                 print(f"  {f'{lo:g}-{hi:g} {unit}':<32} {len(sel):>6}  {cells}")
 
 
+GROSS_PX = 1.0  # an error beyond this is a misidentified LED, not centring
+
+
+def _without_gross(errors: np.ndarray) -> np.ndarray:
+    """``errors`` (K, N, 2) with every frame that has an error over GROSS_PX set to NaN."""
+    out = errors.copy()
+    out[np.nanmax(np.abs(np.nan_to_num(errors)), axis=(1, 2)) > GROSS_PX] = np.nan
+    return out
+
+
 def _ratio_stat(values: list) -> str:
     """Mean of per-item statistics that are 1 on average for independent Gaussian errors, with
     the standard error of that mean (from their own scatter)."""
@@ -234,12 +244,16 @@ def _ratio_stat(values: list) -> str:
 
 def _structure(results: list[dict]) -> None:
     """The detected errors' structure (the pixels variant): see the module notes."""
-    errors = [r["pixels"][2]["errors"] for r in results]
+    errors = [_without_gross(r["pixels"][2]["errors"]) for r in results]
+    gross = sum(int(np.sum(np.isnan(a[..., 0]) & np.isfinite(r["pixels"][2]["errors"][..., 0])))
+                for a, r in zip(errors, results))  # fmt: skip
     leds = np.concatenate([r["pixels"][1][1] for r in results])
+    leds = leds[np.all(np.abs(leds[:, :2]) <= GROSS_PX, axis=1)]
     e = leds[:, :2]
     mean = e.mean(axis=0)
     var = e.var(axis=0)
-    print("\npixels: structure of the detected minus true LED centres, px")
+    print(f"\npixels: structure of the detected minus true LED centres, px; {gross} LEDs in frames "
+          f"with an error over {GROSS_PX:g} px (misidentified) left out")  # fmt: skip
     se = np.sqrt(var / len(e))
     print(f"  {len(e)} LEDs: mean du, dv {mean[0]:+.4f} +- {se[0]:.4f}, {mean[1]:+.4f} +- "
           f"{se[1]:.4f}; std {np.sqrt(var[0]):.4f}, {np.sqrt(var[1]):.4f}")  # fmt: skip
@@ -262,7 +276,7 @@ def _true_pose_structure(results: list[dict]) -> None:
     rms = np.sqrt(np.mean(turns**2, axis=0))
     print(f"  the identification's pose turned from the true one, RMS deg about the target's "
           f"x {rms[0]:.3f}, y {rms[1]:.3f}, z {rms[2]:.3f}")  # fmt: skip
-    errors = [r["pixels"][2]["true_errors"] for r in results]
+    errors = [_without_gross(r["pixels"][2]["true_errors"]) for r in results]
     e = np.concatenate([x[np.all(np.isfinite(x), axis=-1)] for x in errors])
     mean, var = e.mean(axis=0), e.var(axis=0)
     frames, _, _ = _correlations(errors, mean, var)
