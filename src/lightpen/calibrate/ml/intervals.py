@@ -138,7 +138,7 @@ class _Problem:
         nz, nk = self.basis.shape[1], self.nk
         H = np.zeros((6 + nz + nk, 6 + nz + nk))
         H[6 : 6 + nz, 6 : 6 + nz] = self.sigma**2 * self.Lz
-        if nk:
+        if self.intrinsics is not None:
             H[6 + nz :, 6 + nz :] = self.sigma**2 * self.intrinsics.L
         return H
 
@@ -321,7 +321,7 @@ def _linear_tip_std(pb: _Problem, state, T) -> np.ndarray:
 def tip_interval(
     camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None,
     intrinsics=None,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray, tuple | None]:  # fmt: skip
     """The profile likelihood's 95 % interval of each tip coordinate, against the linearised one.
 
     Parameters
