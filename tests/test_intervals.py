@@ -24,7 +24,7 @@ from lightpen.calibrate.ml.options import MLOptions
 from lightpen.calibrate.result import CalibrationResult
 from lightpen.geometry import matrix_to_rotvec, rotvec_to_matrix
 from lightpen.report.calibration_page import _numbers
-from lightpen.simulate.imperfect import perturbed_layout
+from lightpen.simulate.imperfect import REALISTIC, imperfect_spec, perturbed_layout
 from lightpen.simulate.scene import PoseSpec, preset, simulate_session
 
 
@@ -35,6 +35,17 @@ def _far_session(noise: float, seed: int, frames: int = 11, drop: float = 0.08):
     g2 = [PoseSpec(2, 0.0, float(b)) for b in np.linspace(0, 30, frames)]
     spec = dataclasses.replace(spec, poses=tuple(g1 + g2), pixel_noise=noise, drop_prob=drop)
     return spec, simulate_session(spec, seed)
+
+
+def _real_far_session(entropy, index: int, imperfections):
+    """Session ``index`` of ``benchmarks/method_honesty.py``'s far setup drawn from
+    ``SeedSequence(entropy)``: the paper's bar at 1900 mm, 0.15 px, 8 % of the LEDs missing, a
+    real pen off its files by ``imperfections`` (declared)."""
+    rng = np.random.default_rng(np.random.SeedSequence(entropy).spawn(index + 1)[index])
+    spec = preset("paper-experiment", rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
+    spec = imperfect_spec(spec, imperfections, rng)
+    return spec, simulate_session(spec, rng)
 
 
 def _held_rise(camera, fit, axis: int, value: float, led_std=None) -> float:
@@ -157,16 +168,10 @@ def test_declared_intrinsics_are_profiled_where_the_tip_answers_them_nonlinearly
     With the intrinsics held at their fitted values the interval's upper end stopped 0.14 mm
     short of the truth (the total std 0.069 mm, the truth 4.2 of it off).
     """
-    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
-
     imp = dataclasses.replace(
         REALISTIC, led_error_mm=0.0, led_height_error_mm=0.0, centre_error_px=0.0
     )
-    rng = np.random.default_rng(np.random.SeedSequence([6, 42]).spawn(2)[1])
-    spec = preset("paper-experiment", rng)
-    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
-    spec = imperfect_spec(spec, imp, rng)
-    s = simulate_session(spec, rng)
+    spec, s = _real_far_session([6, 42], 1, imp)
     r = calibrate_ml(spec.camera, spec.target, s.frames)
     lo, hi = np.asarray(r.details.tip_interval95)[0]
     truth = s.truth.tip[0]
@@ -187,16 +192,24 @@ def test_a_lower_optimum_found_on_a_profile_restarts_the_fit():
     tip's x 0.35 mm from the truth, 4.1 total std. Held at the truth's x, the profile's refit
     reached an objective 8 chi-square units lower.
     """
-    from lightpen.simulate.imperfect import REALISTIC, imperfect_spec
-
-    rng = np.random.default_rng(np.random.SeedSequence([0, 2]).spawn(154)[153])
-    spec = preset("paper-experiment", rng)
-    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
-    spec = imperfect_spec(spec, REALISTIC, rng)
-    s = simulate_session(spec, rng)
+    spec, s = _real_far_session([0, 2], 153, REALISTIC)
     r = calibrate_ml(spec.camera, spec.target, s.frames)
     err = np.abs(r.tip - s.truth.tip) / np.asarray(r.details.tip_std_total)
     assert np.all(err < 2.5), err
     lo, hi = np.asarray(r.details.tip_interval95).T
     assert np.all((lo < s.truth.tip) & (s.truth.tip < hi))
     assert not any("several optima" in w for w in r.warnings)
+
+
+def test_a_fit_still_not_at_its_optimum_gets_the_linearised_interval_and_says_so(monkeypatch):
+    """With no restart left, a lower objective found on a profile is not hidden: the interval
+    is the linearised one (factor 1 at both ends) and the result warns of several optima."""
+    import lightpen.calibrate.ml.estimator as estimator
+    from lightpen.calibrate.ml.intervals import NOT_OPTIMAL
+
+    monkeypatch.setattr(estimator, "_RESTARTS", 0)
+    spec, s = _real_far_session([0, 2], 153, REALISTIC)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    assert NOT_OPTIMAL in r.warnings
+    np.testing.assert_allclose(np.asarray(r.details.tip_interval_factor), 1.0)
+    assert not any(b["source"] == NONLINEARITY for b in r.details.budget)

@@ -426,7 +426,7 @@ def with_tip_interval(
     if better is not None:
         if not last:
             return result, better
-        factor = np.where(np.isfinite(factor), 1.0, factor)
+        factor = np.where(np.isinf(factor), factor, 1.0)  # (inf: not free; NaN: not profiled)
         warnings += (NOT_OPTIMAL,)
     t = float(special.stdtrit(max(dof, 1), 0.975))
     total = np.asarray(d.tip_std_total, dtype=np.float64)
