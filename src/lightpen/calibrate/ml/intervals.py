@@ -343,9 +343,9 @@ def tip_interval(
         The camera file's camera and the intrinsics fitted under its ``intrinsics_std``
         (:mod:`.intrinsics_prior`): they are profiled too, under that std. The tip's response
         to them is not linear at a distance: on the paper's bar at 1900 mm (0.15 px, 8 % of
-        the LEDs missing) the tip's x moved twice as far between the fitted and the real pixel
-        aspect as the linear response says, and the linearised interval missed x in 10 % of
-        the sessions.
+        the LEDs missing) the tip's x moves further between the fitted and the real pixel
+        aspect than the linear response says, and tip -/+ 1.96 total std missed x in 10 % of
+        200 sessions (``benchmarks/method_honesty.py``).
 
     Returns
     -------
