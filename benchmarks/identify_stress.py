@@ -69,10 +69,28 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, default=12, help="sessions per stress level")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--conditions", action="store_true", help="only the real-frame conditions")
+    ap.add_argument(
+        "--layout-error", action="store_true", help="only the real layout's error table"
+    )
+    ap.add_argument(
+        "--demo-seeds", type=int, default=0,
+        help="only lightpen demo's detection over this many seeds from --seed",
+    )  # fmt: skip
+    ap.add_argument(
+        "--baseline-src", default=None,
+        help="a copy of another commit's src/ folder (git archive COMMIT src | tar -x -C DIR: "
+        "give DIR/src): the --layout-error and --demo-seeds tables are also run on it, in a "
+        "subprocess, and printed beside this checkout's",
+    )  # fmt: skip
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.layout_error or args.demo_seeds:
+        side_by_side(args)
+        return
     if not args.conditions:
         levels_table(args)
     conditions_table(args)
+    side_by_side(args)
 
 
 def levels_table(args) -> None:
@@ -314,6 +332,156 @@ def _row(kind, name, st, why):
     common = why.most_common(1)[0][0] if why else ""
     print(f"{kind:<28} {name:<10} {st['frames']:>6} {st['ok']:>6} ({st['whole']:>3} whole)"
           f" {st['wrong']:>5}  {common}")  # fmt: skip
+
+
+# -- a real layout's error, and lightpen demo's frames -------------------------------------------
+
+# (name, preset, LED error std mm (declared as led_std), distance of the pivot mm or None: the
+# preset's). The paper's experiment at 1900 mm with the demo's 0.02 mm is the case of issue 23.
+LAYOUT_CASES = (
+    ("file layout exact", "paper-experiment", 0.0, None),
+    ("0.02 mm off, 1900 mm", "paper-experiment", 0.02, None),
+    ("0.05 mm off, 1900 mm", "paper-experiment", 0.05, None),
+    ("0.1 mm off, 1900 mm", "paper-experiment", 0.1, None),
+    ("0.02 mm off, 1500 mm", "paper-simulation", 0.02, None),
+    ("0.05 mm off, 1500 mm", "paper-simulation", 0.05, None),
+    ("0.02 mm off, 2500 mm", "paper-experiment", 0.02, 2500.0),
+)
+LAYOUT_NOISE_PX = 0.04  # the demo's centring jitter
+MISIDENTIFIED_PX = 2.0  # a reported point this far from its LED's truth is another spot
+
+
+def _layout_session(rng, preset_name, led_error, distance):
+    """A pivot session of a real pen whose LEDs are ``led_error`` mm off the target file (std
+    per coordinate, declared as ``led_std``), the camera off by a calibration's error."""
+    from lightpen.simulate.imperfect import Imperfections, imperfect_spec
+
+    spec = preset(preset_name, rng)
+    if distance is not None:
+        spec = dataclasses.replace(spec, pivot=spec.pivot * (distance / spec.pivot[2]))
+    spec = imperfect_spec(spec, Imperfections(led_error, led_error, 3e-4, 1.0, 0.0), rng)
+    return simulate_session(spec, rng)
+
+
+def layout_rows(args) -> list:
+    """Per case and spot kind (exact points, centring noise, noise and a reflection): frames,
+    identified, misidentified (a frame with any point more than MISIDENTIFIED_PX from its
+    LED's truth), and the commonest reason of the others."""
+    rows = []
+    for name, preset_name, led_error, distance in LAYOUT_CASES:
+        for kind in ("exact points", f"{LAYOUT_NOISE_PX} px noise", "noise + reflection"):
+            rng = np.random.default_rng([args.seed, len(rows)])
+            st, why = collections.Counter(), collections.Counter()
+            for _ in range(args.sessions):
+                s = _layout_session(rng, preset_name, led_error, distance)
+                cam, tgt = s.spec.camera, s.spec.target
+                for pts in s.truth.points:
+                    P = pts[np.isfinite(pts[:, 0])]
+                    if kind != "exact points":
+                        P = P + LAYOUT_NOISE_PX * rng.standard_normal(P.shape)
+                    if kind == "noise + reflection":
+                        P = np.vstack([P, _reflection(rng, P)])
+                    r = identify(P[rng.permutation(len(P))], tgt, cam)
+                    st["frames"] += 1
+                    if r.ok:
+                        st["ok"] += 1
+                        err = np.hypot(*(r.points - pts).T)
+                        st["wrong"] += int(np.any((r.index >= 0) & ~(err < MISIDENTIFIED_PX)))
+                    else:
+                        why[r.reason.split(":")[0].split("(")[0].strip()[:50]] += 1
+            common = why.most_common(1)[0][0] if why else ""
+            rows.append([name, kind, st["frames"], st["ok"], st["wrong"], common])
+    return rows
+
+
+def _reflection(rng, P):
+    """One reflection beside a random spot, as the demo renders them: 30-75 px from it (the
+    LEDs' images are about 28 px wide at 1900 mm)."""
+    ang = rng.uniform(0, 2 * np.pi)
+    return P[rng.integers(len(P))] + rng.uniform(30, 75) * np.array([np.cos(ang), np.sin(ang)])
+
+
+def demo_rows(args) -> list:
+    """``lightpen demo --seed K``'s detection (its rendering, reflection and hot pixels, the
+    real pen's errors) for K in --seed .. --seed + --demo-seeds - 1: frames identified and
+    misidentified (a frame with an LED centre more than MISIDENTIFIED_PX from the renderer's
+    truth) per seed."""
+    from lightpen.simulate.imperfect import REALISTIC
+    from lightpen.workflows.simulation import (
+        build_session,
+        demo_render_options,
+        detect_rendered,
+        rendered_target,
+    )
+
+    rows = []
+    options = demo_render_options(False)
+    for seed in range(args.seed, args.seed + args.demo_seeds):
+        session = build_session("paper-experiment", seed, imperfections=REALISTIC)
+        target = rendered_target(session.spec.target, options)
+        rendered = detect_rendered(session, target, options, [seed, 1])
+        err = np.hypot(*np.moveaxis(rendered.errors, -1, 0))
+        wrong = int(np.sum(np.any(np.nan_to_num(err) > MISIDENTIFIED_PX, axis=1)))
+        rows.append([seed, len(rendered.names), len(rendered.frames), wrong])
+    return rows
+
+
+def side_by_side(args) -> None:
+    """The real layout's table and lightpen demo's (with --demo-seeds), for this checkout and,
+    with --baseline-src, beside the same tables of the baseline, run in a subprocess."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    t0 = time.perf_counter()
+    mine = {"layout": layout_rows(args) if not args.demo_seeds else [],
+            "demo": demo_rows(args) if args.demo_seeds else []}  # fmt: skip
+    mine["seconds"] = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps(mine))
+        return
+    base = None
+    if args.baseline_src:
+        cmd = [
+            sys.executable,
+            os.path.abspath(__file__),
+            "--json",
+            "--seed",
+            str(args.seed),
+            "--sessions",
+            str(args.sessions),
+            "--demo-seeds",
+            str(args.demo_seeds),
+        ]
+        cmd += [] if args.demo_seeds else ["--layout-error"]  # fmt: skip
+        env = dict(os.environ, PYTHONPATH=os.path.abspath(args.baseline_src))
+        out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+        base = json.loads(out.strip().splitlines()[-1])
+    label = f"baseline {args.baseline_src}" if base else ""
+    if mine["layout"]:
+        side = f" (this checkout | {label})" if base else ""
+        print(f"\nA real layout's error, declared (led_std); {args.sessions} sessions a row; "
+              f"identified / misidentified frames{side}")  # fmt: skip
+        cols = "   | identified  wrong" if base else ""
+        print(f"{'layout, distance':<22} {'spots':<20} {'frames':>6} {'identified':>10} "
+              f"{'wrong':>5}{cols}  reason for the others")  # fmt: skip
+        for k, (name, kind, n, ok, wrong, why) in enumerate(mine["layout"]):
+            extra = f"   | {base['layout'][k][3]:>10} {base['layout'][k][4]:>6}" if base else ""
+            print(f"{name:<22} {kind:<20} {n:>6} {ok:>10} {wrong:>5}{extra}  {why}")
+    if mine["demo"]:
+        print("\nlightpen demo --seed K: frames identified, misidentified"
+              + (f" (this checkout | {label})" if base else ""))  # fmt: skip
+        tot = np.zeros(4, int)
+        for k, (seed, n, ok, wrong) in enumerate(mine["demo"]):
+            b = base["demo"][k] if base else None
+            tot += [n, ok, wrong, 0]
+            extra = f"   | {b[2]:>3} {b[3]:>3}" if b else ""
+            print(f"  seed {seed:>4}: {ok:>3} of {n} identified, {wrong} misidentified{extra}")
+        print(f"  total: {tot[1]} of {tot[0]} identified, {tot[2]} misidentified"
+              + (f"   | {sum(b[2] for b in base['demo'])} identified, "
+                 f"{sum(b[3] for b in base['demo'])} misidentified" if base else ""))  # fmt: skip
+    print(f"({mine['seconds']:.0f} s" + (f"; baseline {base['seconds']:.0f} s)" if base else ")"))
 
 
 if __name__ == "__main__":

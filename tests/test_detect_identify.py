@@ -16,6 +16,7 @@ from lightpen.detect.hypotheses import greedy_assign, target_layout
 from lightpen.detect.posefit import ippe_poses, refine_pose
 from lightpen.simulate import PoseSpec, preset, simulate_session
 from lightpen.simulate.detections import detected_spots
+from lightpen.simulate.imperfect import imperfect_spec
 from lightpen.target import Target, builtin_target
 
 # Centring noise of these synthetic spots, px (what the detector gives on bright LEDs).
@@ -376,7 +377,7 @@ def test_whole_line_shortcut_gives_the_full_search_answer(monkeypatch):
             cases.append((P, s.spec.target, cam, opt))
     quick = [identify(P, tgt, cam, opt) for P, tgt, cam, opt in cases]
     monkeypatch.setattr(
-        ident_module, "bar_hypotheses", lambda *a, whole_lines=False: full(*a, whole_lines=False)
+        ident_module, "bar_hypotheses", lambda *a, whole_lines=False, **k: full(*a, **k)
     )
     slow = [identify(P, tgt, cam, opt) for P, tgt, cam, opt in cases]
     assert sum(r.ok for r in quick) > len(cases) // 2
@@ -396,11 +397,39 @@ def test_too_many_spots_for_a_target_without_a_line_says_so():
     assert not r.ok and r.reason.startswith("13 LED-like spots: too many")
 
 
-def test_bar_homographies_score_as_plain_perspective_transforms():
-    # The compiled scoring of the homographies through the bar's end LEDs and two off-line
-    # spots, against OpenCV's getPerspectiveTransform and the plain count, for every ordered
-    # pair of free spots (the side-of-the-line pruning included: a pair it leaves out must
-    # score 0). Normalized coordinates: tol = 1 px / f.
+def _bar_homography(Q, row, p, q, layout, xy, pair):
+    """The bar hypothesis' homography (target x, y to image) in plain NumPy: the total
+    least-squares line through the row's bar spots, the 1D projective map of the bar onto it
+    by linear least squares, then the middle column from the off-line spots p, q."""
+    found = np.flatnonzero(row >= 0)
+    pts = Q[row[found]]
+    C = pts.mean(axis=0)
+    u = np.linalg.svd(pts - C)[2][0]
+    t, s = (pts - C) @ u, layout.s[found]
+    a, b, c = np.linalg.lstsq(np.c_[s, np.ones_like(s), -s * t], t, rcond=None)[0]
+    h_s, h_1 = np.r_[c * C + a * u, c], np.r_[C + b * u, 1.0]
+    e = (xy[layout.line[-1]] - xy[layout.line[0]]) / np.linalg.norm(
+        xy[layout.line[-1]] - xy[layout.line[0]]
+    )
+    rot = np.array([e, [-e[1], e[0]]])
+    rows, rhs = [], []
+    for o, spot in zip(pair, (p, q)):
+        so, wo = rot @ (xy[o] - xy[layout.line[0]])
+        g = h_s * so + h_1
+        uu, vv = Q[spot]
+        rows += [[0, -wo, wo * vv], [wo, 0, -wo * uu]]
+        rhs += [g[1] - vv * g[2], uu * g[2] - g[0]]
+    h_w = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
+    to_bar = np.eye(3)
+    to_bar[:2, :2], to_bar[:2, 2] = rot, -rot @ xy[layout.line[0]]
+    return np.column_stack([h_s, h_w, h_1]) @ to_bar
+
+
+def test_bar_homographies_score_as_their_plain_least_squares_fit():
+    # The compiled scoring of the homographies of the bar's spots and two off-line spots,
+    # against the same model in NumPy (lstsq, SVD) and the plain count, for every ordered pair
+    # of free spots on the sides of the bar's image line its off-line LEDs must be on (the
+    # others are left out). Normalized coordinates: tol = 1 px / f.
     HY = importlib.import_module("lightpen.detect.hypotheses")
     rng = np.random.default_rng(33)
     s = _scene(rng)
@@ -422,18 +451,22 @@ def test_bar_homographies_score_as_plain_perspective_transforms():
         assert len(pairs) == 1  # the paper's bar: (e1, e2, p, q) names a hypothesis of a row
         for r, row in enumerate(on_line):
             spots4, got, _ = HY._offline_scores(
-                on_line[r : r + 1], Q, tab.general, tab.inverse, tab.det, tab.side1,
-                tab.side2, tab.homogeneous, tol, 1,
+                on_line[r : r + 1], Q, tab.general, tab.side1, tab.side2, tab.bar_s,
+                tab.off_sw, tab.to_bar, tab.homogeneous, tol, 0.0, 1,
             )  # fmt: skip
             got = {tuple(q): int(c) for q, c in zip(spots4.tolist(), got)}
             found = np.flatnonzero(row >= 0)
-            i, j = layout.line[found[0]], layout.line[found[-1]]
             e1, e2 = row[found[0]], row[found[-1]]
             free = sorted(set(range(len(Q))) - set(row[row >= 0].tolist()))
-            for o1, o2 in pairs:
+            d12 = Q[e2] - Q[e1]
+            side = d12[0] * (Q[:, 1] - Q[e1, 1]) - d12[1] * (Q[:, 0] - Q[e1, 0])
+            for k, pair in enumerate(pairs):
                 for p, q in itertools.permutations(free, 2):
-                    src = xy[[i, j, o1, o2]].astype(np.float32)
-                    H = cv2.getPerspectiveTransform(src, Q[[e1, e2, p, q]].astype(np.float32))
+                    sides = (tab.side1[k, found[0], found[-1]], tab.side2[k, found[0], found[-1]])
+                    if not (side[p] * sides[0] > 0 and side[q] * sides[1] > 0):
+                        assert (e1, e2, p, q) not in got
+                        continue
+                    H = _bar_homography(Q, row, p, q, layout, xy, pair)
                     w = np.column_stack([xy, np.ones(len(xy))]) @ H.T
                     valid = (w[:, 2] > 0).all() or (w[:, 2] < 0).all()
                     # +z faces the camera: the map's Jacobian determinant is negative.
@@ -441,10 +474,10 @@ def test_bar_homographies_score_as_plain_perspective_transforms():
                     d = np.hypot(*(w[:, None, :2] / w[:, None, 2:] - Q[None]).transpose(2, 0, 1))
                     want = int((d.min(axis=1) <= tol).sum()) if valid else 0
                     key = (e1, e2, p, q)
-                    # float32 transforms: a prediction within 1e-4 px of tol may flip.
+                    # A prediction within 1e-6 px of tol may flip.
                     if key in got:
                         assert abs(got[key] - want) <= int(
-                            (np.abs(d.min(axis=1) - tol) < 1e-4 * tol).sum()
+                            (np.abs(d.min(axis=1) - tol) < 1e-6 * tol).sum()
                         ), (key, got[key], want)
                     else:
                         assert want == 0, key
@@ -687,3 +720,97 @@ def test_compiled_verification_steps_equal_their_numpy_formulas():
         worst, big, total, k = ident._residuals(pred, Q, assign)
         assert worst == idx[int(r2.argmax())] and k == len(idx)
         np.testing.assert_equal([big, total], [r2[r2.argmax()], r2.sum()])
+
+
+# -- a real layout's error (issue 23) -----------------------------------------------------------
+
+
+def _real_pen(seed, led_error=0.02):
+    """lightpen demo's session ``seed``: the paper's experiment (the bar about 1900 mm away)
+    with the LEDs ``led_error`` mm off the target file per coordinate, which declares it
+    (led_std), and the camera off by a calibration's error."""
+    from lightpen.simulate.imperfect import REALISTIC
+
+    rng = np.random.default_rng(seed)
+    spec = imperfect_spec(
+        preset("paper-experiment", rng), dataclasses.replace(REALISTIC, led_error_mm=led_error,
+                                                             led_height_error_mm=led_error), rng,
+    )  # fmt: skip
+    return simulate_session(spec, rng)
+
+
+def test_exact_image_points_of_a_layout_off_by_its_declared_std_are_identified_in_every_frame():
+    # Seed 136 of lightpen demo: its real LEDs up to 0.038 mm off the file (0.02 mm std, as
+    # declared) put the bar's middle LEDs 3.5-5.3 px off the homography through the bar's end
+    # LEDs and the two LEDs off it (that exact 4-point fit magnifies the 0.1-0.2 px image
+    # error 35 times), beyond the 3 px match tolerance: before, 4 of its 22 frames were
+    # identified from their exact image points. The other seeds: sessions of the same kind.
+    for seed in (136, 110, 7):
+        s = _real_pen(seed)
+        for k, pts in enumerate(s.truth.points):
+            r = identify(pts[np.isfinite(pts[:, 0])], s.spec.target, s.spec.camera)
+            assert r.ok, (seed, k, r.reason)
+            assert r.n_found == np.isfinite(pts[:, 0]).sum() and _wrong(r, pts) == 0
+            # the image error of a 0.02 mm layout error at 1900 mm (5.5 px/mm): 0.1-0.2 px
+            assert r.max_px < 0.5
+
+
+def test_a_declared_layout_error_widens_the_tolerances_by_its_image():
+    # 0.2 mm off per coordinate at 1900 mm is 1.1 px std in the image: a frame's largest
+    # residual is then often over max_residual_px (1 px). Declared, every frame is identified
+    # right; the same file without led_std identifies 25 of 66 frames (before, so did the
+    # declared one).
+    declared = undeclared = frames = 0
+    for seed in (0, 5, 9):
+        s = _real_pen(seed, led_error=0.2)
+        bare = dataclasses.replace(s.spec.target, led_std=None)
+        for pts in s.truth.points:
+            P = pts[np.isfinite(pts[:, 0])]
+            r = identify(P, s.spec.target, s.spec.camera)
+            assert r.ok and _wrong(r, pts) == 0, r.reason
+            frames += 1
+            declared += r.ok
+            undeclared += identify(P, bare, s.spec.camera).ok
+    assert declared == frames and undeclared < frames - 10
+
+
+def _shifted_reflection(s, k):
+    """Frame k's exact points and a reflection where LED 7 would be were the bar one LED
+    along (the bar's LEDs are 50 mm apart: LED 7 50 mm back towards LED 1)."""
+    spec = s.spec
+    R, t = s.truth.rotations[k], s.truth.translations[k]
+    ghost = spec.real_camera.project((R @ (spec.real_leds[6] - [50.0, 0.0, 0.0]) + t)[None])
+    return s.truth.points[k], ghost
+
+
+def test_a_bar_one_led_along_with_a_reflection_for_an_led_off_it_never_wins():
+    # Seed 136's frame g1-05 in lightpen demo: a reflection beside LED 6 lay where LED 7 of
+    # the bar shifted by one LED falls; the true assignment failed (test above), and the
+    # search for a bar with one LED off it accepted the shifted bar with the reflection as
+    # LED 7, every LED 272 px off. Now the truth wins (8 LEDs against 6); with LEDs 3 and 8
+    # hidden, the truth and the shifted bar both fit 6 LEDs: refused as ambiguous.
+    s = _real_pen(136)
+    for k in (0, 5, 13, 17):
+        pts, ghost = _shifted_reflection(s, k)
+        r = identify(np.vstack([pts, ghost]), s.spec.target, s.spec.camera)
+        assert r.ok and r.n_found == 8 and _wrong(r, pts) == 0, r.reason
+        hidden = pts.copy()
+        hidden[[2, 7]] = np.nan
+        spots = np.vstack([hidden[np.isfinite(hidden[:, 0])], ghost])
+        r = identify(spots, s.spec.target, s.spec.camera)
+        assert not r.ok and r.reason.startswith("ambiguous"), r.reason
+
+
+def test_the_search_for_one_led_off_the_bar_keeps_fits_of_both_as_rivals(monkeypatch):
+    # Should the usual search miss the true assignment (here it is made to propose nothing),
+    # the search for a bar seen with one LED off it finds it too (both LEDs off the bar fit
+    # its pose) and must rank it, not skip it: before, it skipped it and accepted the bar
+    # shifted by one LED with the reflection as LED 7.
+    ident_module = importlib.import_module("lightpen.detect.identify")
+    monkeypatch.setattr(ident_module, "bar_hypotheses", lambda *a, **k: ([], 6, False))
+    s = _real_pen(136)
+    for k in (0, 5, 13):
+        pts, ghost = _shifted_reflection(s, k)
+        r = identify(np.vstack([pts, ghost]), s.spec.target, s.spec.camera)
+        assert r.ok and r.n_found == 8 and _wrong(r, pts) == 0, r.reason
+        assert r.note is None and len(r.poses) == 1

@@ -5,16 +5,17 @@
 * :func:`bar_hypotheses`: for targets with a line of at least 4 LEDs. Image lines through at
   least 4 spots; every 4 spots of a line whose cross-ratio matches that of 4 bar LEDs (a table
   per target) propose a 1D projective map (order kept or reversed, as a perspective view of a
-  line keeps it) that predicts the bar's other LEDs on the line; then homographies through the
-  two outermost bar LEDs found and two off-line LEDs, scored by how many LEDs they predict onto
-  spots.
+  line keeps it) that predicts the bar's other LEDs on the line; then homographies fitted to
+  every bar LED found and two off-line LEDs (least squares: a homography exact through the
+  bar's two end LEDs and the two off-line ones magnifies a layout error 35 times on the
+  paper's bar), scored by how many LEDs they predict onto spots.
 * :func:`basis_hypotheses`: for other planar targets, homographies from every ordered 4-tuple of
   spots onto the best-conditioned 4-LED sets.
 
 Each hypothesis is the assignment of every LED its homography predicts onto a spot, with that
 count; the caller verifies it (:mod:`lightpen.detect.identify`). There is no library for these
 projective-invariant searches. The steps every frame takes (the line search and its line fit,
-the whole-line check, the homographies through the bar's ends and two off-line spots, the
+the whole-line check, the homographies of the bar and two off-line spots, the
 scoring of every homography) are compiled loops
 (:mod:`lightpen.detect._jit`): on a few dozen points each NumPy step costs more to set up than
 to run. The rest is batched NumPy.
@@ -300,12 +301,21 @@ def whole_line(
 
 
 def score_homographies(
-    H: np.ndarray, det: np.ndarray, leds_h: np.ndarray, Q: np.ndarray, tol: float, facing: str
+    H: np.ndarray,
+    det: np.ndarray,
+    leds_h: np.ndarray,
+    Q: np.ndarray,
+    tol: float,
+    facing: str,
+    sig: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """How many LEDs each homography (K, 3, 3) predicts within ``tol`` of a spot of Q (M, 2).
+    """How many LEDs each homography (K, 3, 3) predicts within tolerance of a spot of Q (M, 2).
 
     A homography that puts the line at infinity between LEDs, or shows the target from the side
-    its LEDs do not face (see :func:`facing_sign`), counts 0.
+    its LEDs do not face (see :func:`facing_sign`), counts 0. The tolerance of a homography is
+    sqrt(tol^2 + (sig * J)^2), J the largest image displacement per mm of LED displacement
+    in the plane over its LEDs (the largest singular value of its Jacobian there): ``sig``,
+    mm, is the part of the layout's error a prediction must allow for (0: ``tol`` alone).
 
     Parameters
     ----------
@@ -319,30 +329,32 @@ def score_homographies(
     counts : ndarray of shape (K,)
     dist2 : ndarray of shape (M, K, N)
         Squared distance of each spot from each predicted LED (inf where the prediction is not
-        finite). Spot-major: NumPy reduces over a short last axis slowly, over the first fast.
+        finite), times (``tol`` / the homography's tolerance)^2: ``tol`` is then every
+        homography's threshold. Spot-major: NumPy reduces over a short last axis slowly, over
+        the first fast.
     """
     H = np.ascontiguousarray(H, dtype=np.float64)
     det = np.ascontiguousarray(det, dtype=np.float64)
-    return _score_all(H, det, leds_h, Q, float(tol), _FACING[facing])
+    return _score_all(H, det, leds_h, Q, float(tol), float(sig), _FACING[facing])
 
 
 @jit
-def _score_all(H, det, leds_h, Q, tol, facing):
+def _score_all(H, det, leds_h, Q, tol, sig, facing):
     """:func:`score_homographies`, compiled."""
     K = len(H)
     counts = np.zeros(K, np.int64)
     D2 = np.empty((Q.shape[0], K, leds_h.shape[1]))
     P = np.empty((3, leds_h.shape[1]))
     for c in range(K):
-        counts[c] = _score(H[c], det[c], leds_h, Q, tol, facing, D2, c, P)
+        counts[c] = _score(H[c], det[c], leds_h, Q, tol, sig, facing, D2, c, P)
     return counts, D2
 
 
 @jit
-def _score(H, det, leds_h, Q, tol, facing, D2, c, P):
+def _score(H, det, leds_h, Q, tol, sig, facing, D2, c, P):
     """The count of :func:`score_homographies` for one homography H (3, 3) of determinant
-    ``det`` (``facing``: 0 any, 1 +z, -1 -z), its squared distances written to D2[:, c]; P
-    (3, N) is scratch."""
+    ``det`` (``facing``: 0 any, 1 +z, -1 -z), its scaled squared distances written to
+    D2[:, c]; P (3, N) is scratch."""
     n, m = leds_h.shape[1], Q.shape[0]
     ahead = behind = True  # every LED on one side of the horizon (NaN: neither)
     for j in range(n):
@@ -354,6 +366,18 @@ def _score(H, det, leds_h, Q, tol, facing, D2, c, P):
     if facing != 0:
         jac = np.sign(P[2, 0]) * det
         valid = valid and (jac < 0 if facing > 0 else jac > 0)
+    tol2 = tol * tol
+    if sig > 0.0:
+        big = 0.0  # the largest squared singular value of d(image)/d(x, y) over the LEDs
+        for j in range(n):
+            u, v, w = P[0, j] / P[2, j], P[1, j] / P[2, j], P[2, j]
+            a, b = (H[0, 0] - u * H[2, 0]) / w, (H[0, 1] - u * H[2, 1]) / w
+            cc, d = (H[1, 0] - v * H[2, 0]) / w, (H[1, 1] - v * H[2, 1]) / w
+            T, D = a * a + b * b + cc * cc + d * d, a * d - b * cc
+            big = max(big, 0.5 * (T + np.sqrt(max(T * T - 4.0 * D * D, 0.0))))
+        if big == big:  # (NaN: tol alone)
+            tol2 = tol2 + sig * sig * big
+    shrink = tol * tol / tol2
     hits = 0
     taken = 0  # bit s: spot s already counted for an LED (at most 63 spots are told apart)
     for j in range(n):
@@ -365,10 +389,10 @@ def _score(H, det, leds_h, Q, tol, facing, D2, c, P):
             d2 = du * du + dv * dv
             if not d2 == d2:
                 d2 = np.inf  # NaN: not finite
-            D2[s, c, j] = d2
+            D2[s, c, j] = d2 * shrink
             if d2 < near:
                 near, nearest = d2, s
-        if near <= tol * tol:
+        if near <= tol2:
             # One spot counts for one LED: a homography that folds two LEDs onto one spot
             # (nearly degenerate bases, e.g. along a line of LEDs) must not outscore the truth.
             bit = np.int64(1) << (nearest % 63)
@@ -459,6 +483,7 @@ def bar_hypotheses(
     match_tol: float,
     facing: str,
     whole_lines: bool = False,
+    sig: float = 0.0,
 ) -> tuple[list[tuple[int, np.ndarray]], int, bool]:
     """Starting assignments for a bar target (see the module notes), best first.
 
@@ -477,6 +502,9 @@ def bar_hypotheses(
         reversed (:func:`whole_line`), proposes only those: the hypotheses that assign every
         LED, the others left out. The caller must search again without it unless it verifies
         an assignment of every LED.
+    sig : float
+        The part of the layout's error, mm, the homographies' predictions allow for
+        (:func:`score_homographies`).
 
     Returns
     -------
@@ -504,8 +532,8 @@ def bar_hypotheses(
     on_line = on_line[counts >= best_line - 1]  # (h, L) spots
     tab = _bar_table(xy, layout, facing)
     spots4, counts, D2 = _offline_scores(
-        on_line, Q, tab.general, tab.inverse, tab.det, tab.side1, tab.side2, tab.homogeneous,
-        float(match_tol), _FACING[facing],
+        on_line, Q, tab.general, tab.side1, tab.side2, tab.bar_s, tab.off_sw, tab.to_bar,
+        tab.homogeneous, float(match_tol), float(sig), _FACING[facing],
     )  # fmt: skip
     if len(spots4) == 0:
         return [], best_line, shortcut
@@ -607,17 +635,29 @@ def _has_row(rows, n, row):
 
 
 @jit
-def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h, tol, facing):
-    """Scores of the homographies through the end bar LEDs found on a line and two off-line
-    LEDs (see :func:`bar_hypotheses`), compiled: a few dozen 3 x 3 homographies per frame cost
-    far less as loops than as some fifty NumPy steps.
+def _offline_scores(on_line, Q, general, side1, side2, bar_s, off_sw, to_bar, leds_h, tol, sig,
+                    facing):  # fmt: skip
+    """Scores of the homographies of every bar line and two off-line LEDs (see
+    :func:`bar_hypotheses`), compiled: a few dozen 3 x 3 homographies per frame cost far less
+    as loops than as some fifty NumPy steps.
 
-    ``on_line`` (h, L): the spots of the bar's LEDs (-1: none); ``general``, ``inverse``,
-    ``det_src``, ``side1``, ``side2``: the :class:`_BarTable` arrays; ``leds_h`` (3, N);
-    ``facing``: 0 any, 1 +z, -1 -z. Returns the spots (K, 4) of each homography (e1, e2, p, q:
-    the same order as ``np.nonzero`` over (pair, row, p, q)), its count of LEDs within ``tol``
-    of a spot (0 if not valid: the horizon between LEDs, or the wrong side facing) and the
-    squared distances (M, K, N) of every spot from its LEDs (inf where not finite).
+    Each row's bar LEDs found fix the bar's image (its line and the 1D projective map along
+    it, fitted to them all by :func:`_bar_map`); the two off-line spots p, q then fix the rest
+    (:func:`_off_column`, least squares: 3 unknowns, 4 image coordinates). Built on every bar
+    LED found, a layout error of a few hundredths of a millimetre moves the predictions by
+    about as much as it moves the LEDs' images; the homography through the bar's two end
+    LEDs and p, q (exact through 4 points) put the bar's middle LEDs 35 times that far off on
+    the paper's bar, where its off-line LEDs are 5 mm off a 250 mm bar.
+
+    ``on_line`` (h, L): the spots of the bar's LEDs (-1: none); ``general``, ``side1``,
+    ``side2``, ``bar_s``, ``off_sw``, ``to_bar``: the :class:`_BarTable` arrays; ``leds_h``
+    (3, N); ``sig``: the scoring tolerance's layout part, mm (:func:`_score`); ``facing``: 0
+    any, 1 +z, -1 -z. Returns the spots (K, 4) of each homography (e1, e2, p, q: the bar's
+    first and last LEDs found, then the off-line spots, in the order of ``np.nonzero`` over
+    (pair, row, p, q)), its count of LEDs within tolerance of a spot (0 if not valid: the
+    horizon between LEDs, or the wrong side facing) and the squared distances (M, K, N) of
+    every spot from its LEDs (inf where not finite), scaled by (``tol`` / the homography's
+    tolerance)^2.
     """
     h, L = on_line.shape
     m = Q.shape[0]
@@ -627,6 +667,8 @@ def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h,
     last = np.empty(h, np.int64)
     free = np.ones((h, m), np.bool_)
     side = np.empty((h, m))
+    maps = np.empty((h, 6))  # each row's bar map: columns h_s and h_1 of its homography
+    fitted = np.zeros(h, np.bool_)
     for r in range(h):
         first[r], last[r] = -1, -1
         for a in range(L):
@@ -640,6 +682,7 @@ def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h,
         dx, dy = Q[e2, 0] - Q[e1, 0], Q[e2, 1] - Q[e1, 1]
         for s in range(m):
             side[r, s] = dx * (Q[s, 1] - Q[e1, 1]) - dy * (Q[s, 0] - Q[e1, 0])
+        fitted[r] = _bar_map(Q, on_line[r], bar_s, maps[r])
     # The hypotheses, in the order of np.nonzero over (pair, row, p, q).
     spots = np.empty((n_pairs * h * m * m, 4), np.int64)
     rows = np.empty((n_pairs * h * m * m, 2), np.int64)
@@ -647,7 +690,7 @@ def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h,
     for k in range(n_pairs):
         for r in range(h):
             f, g = first[r], last[r]
-            if not general[k, f, g]:
+            if not (general[k, f, g] and fitted[r]):
                 continue
             for p in range(m):
                 if not free[r, p] or (facing != 0 and not side[r, p] * side1[k, f, g] > 0):
@@ -663,37 +706,129 @@ def _offline_scores(on_line, Q, general, inverse, det_src, side1, side2, leds_h,
                     K += 1
     counts = np.zeros(K, np.int64)
     D2 = np.empty((m, K, n))
-    B = np.empty((3, 3))
+    Hb = np.empty((3, 3))
     H = np.empty((3, 3))
     P = np.empty((3, n))
     for c in range(K):
         k, r = rows[c, 0], rows[c, 1]
-        f, g = first[r], last[r]
-        det = _basis4(Q, spots[c], B) * det_src[k, f, g]
-        inv = inverse[k, f, g]
+        for i in range(3):
+            Hb[i, 0], Hb[i, 2] = maps[r, i], maps[r, 3 + i]
+        if not _off_column(Q, spots[c, 2], spots[c, 3], off_sw[k], maps[r], Hb):
+            continue
         for i in range(3):
             for j in range(3):
-                H[i, j] = B[i, 0] * inv[0, j] + B[i, 1] * inv[1, j] + B[i, 2] * inv[2, j]
-        counts[c] = _score(H, det, leds_h, Q, tol, facing, D2, c, P)
+                H[i, j] = (
+                    Hb[i, 0] * to_bar[0, j] + Hb[i, 1] * to_bar[1, j] + Hb[i, 2] * to_bar[2, j]
+                )
+        det = (
+            H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+            - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+            + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
+        )
+        counts[c] = _score(H, det, leds_h, Q, tol, sig, facing, D2, c, P)
     return spots[:K], counts, D2
 
 
 @jit
-def _basis4(Q, spots, B):
-    """The projective basis (:func:`_basis`) of the 4 points ``Q[spots]`` into B (3, 3);
-    returns its determinant."""
-    area = np.empty(4)
-    for t in range(4):
-        a, b, c = _TRIANGLES[t, 0], _TRIANGLES[t, 1], _TRIANGLES[t, 2]
-        xa, ya = Q[spots[a], 0], Q[spots[a], 1]
-        xb, yb = Q[spots[b], 0], Q[spots[b], 1]
-        xc, yc = Q[spots[c], 0], Q[spots[c], 1]
-        area[t] = (xb - xa) * (yc - ya) - (xc - xa) * (yb - ya)
+def _bar_map(Q, row, bar_s, out):
+    """The bar's image from its LEDs found, ``row`` (L,) their spots (-1: none) at bar
+    coordinates ``bar_s`` (L,): the total least-squares line through the spots (centroid C,
+    direction u) and the 1D projective map t = (a s + b) / (c s + 1) of the bar coordinate
+    onto the spots' place t along it, by linear least squares on a s + b - c s t = t. Writes
+    the homography's columns h_s = c C + a u (with its third element c) and h_1 = C + b u
+    (third element 1) into ``out`` (6,); False if fewer than 3 LEDs or the fit is singular."""
+    L = len(row)
+    k = 0
+    for a in range(L):
+        if row[a] >= 0:
+            k += 1
+    if k < 3:
+        return False
+    members = np.empty(k, np.int64)
+    k = 0
+    for a in range(L):
+        if row[a] >= 0:
+            members[k] = row[a]
+            k += 1
+    cx, cy, ang = _line_fit(Q, members)
+    ux, uy = np.cos(ang), np.sin(ang)
+    M = np.zeros((3, 3))
+    g = np.zeros(3)
+    x = np.empty(3)
+    for a in range(L):
+        if row[a] < 0:
+            continue
+        t = (Q[row[a], 0] - cx) * ux + (Q[row[a], 1] - cy) * uy
+        x[0], x[1], x[2] = bar_s[a], 1.0, -bar_s[a] * t
+        for i in range(3):
+            g[i] += x[i] * t
+            for j in range(3):
+                M[i, j] += x[i] * x[j]
+    sol = np.empty(3)
+    if not _solve3(M, g, sol):
+        return False
+    a_, b_, c_ = sol[0], sol[1], sol[2]
+    out[0], out[1], out[2] = c_ * cx + a_ * ux, c_ * cy + a_ * uy, c_
+    out[3], out[4], out[5] = cx + b_ * ux, cy + b_ * uy, 1.0
+    return True
+
+
+@jit
+def _off_column(Q, p, q, sw, bar, Hb):
+    """The homography's middle column h_w (into Hb[:, 1]) from two off-line LEDs at bar
+    coordinates ``sw`` (2, 2) (s, w) seen at spots p and q, the bar's columns ``bar`` (6,)
+    (:func:`_bar_map`) fixed: (u, v, 1) x (h_s s + h_1 + h_w w) = 0 gives two equations
+    linear in h_w per LED, solved by least squares (4 equations, 3 unknowns); False if
+    singular."""
+    M = np.zeros((3, 3))
+    g = np.zeros(3)
+    x = np.empty(3)
+    for o in range(2):
+        spot = p if o == 0 else q
+        s, w = sw[o, 0], sw[o, 1]
+        u, v = Q[spot, 0], Q[spot, 1]
+        gx, gy, gz = bar[0] * s + bar[3], bar[1] * s + bar[4], bar[2] * s + bar[5]
+        for e in range(2):
+            if e == 0:
+                x[0], x[1], x[2] = 0.0, -w, w * v
+                rhs = gy - v * gz
+            else:
+                x[0], x[1], x[2] = w, 0.0, -w * u
+                rhs = u * gz - gx
+            for i in range(3):
+                g[i] += x[i] * rhs
+                for j in range(3):
+                    M[i, j] += x[i] * x[j]
+    sol = np.empty(3)
+    if not _solve3(M, g, sol):
+        return False
     for i in range(3):
-        B[0, i] = Q[spots[i], 0] * area[i]
-        B[1, i] = Q[spots[i], 1] * area[i]
-        B[2, i] = area[i]
-    return area[0] * area[1] * area[2] * area[3]
+        Hb[i, 1] = sol[i]
+    return True
+
+
+@jit
+def _solve3(M, g, out):
+    """Solve the 3 x 3 system M out = g by Cramer's rule; False if M is singular (its
+    determinant below 1e-14 of the product of its diagonal: the normal equations of a
+    rank-deficient fit)."""
+    d = (
+        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+    )
+    if not abs(d) > 1e-14 * abs(M[0, 0] * M[1, 1] * M[2, 2]):
+        return False
+    for c in range(3):
+        A = M.copy()
+        for i in range(3):
+            A[i, c] = g[i]
+        out[c] = (
+            A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
+        ) / d
+    return True
 
 
 @jit
@@ -724,14 +859,15 @@ def _whole_line(Q, members, ratio, tol):
 @dataclass(frozen=True)
 class _BarTable:
     """The target side of :func:`bar_hypotheses`' homographies, for every pair (first, last)
-    of bar LEDs (by their place on the line, L x L) and every pair of LEDs off it (P)."""
+    of bar LEDs found (by their place on the line, L x L) and every pair of LEDs off it (P)."""
 
     homogeneous: np.ndarray  # (3, N) the LEDs' (x, y, 1)
-    general: np.ndarray  # (P, L, L) the 4 LEDs determine a homography
-    inverse: np.ndarray  # (P, L, L, 3, 3) inverse of their projective basis (NaN: none)
-    det: np.ndarray  # (P, L, L) its determinant
+    general: np.ndarray  # (P, L, L) the 4 LEDs are in general position
     side1: np.ndarray  # (P, L, L) sign an image triangle (first, last, off LED 1) must have
     side2: np.ndarray  # (P, L, L) the same for off LED 2
+    bar_s: np.ndarray  # (L,) the bar LEDs' coordinate along the bar (layout.s), mm
+    off_sw: np.ndarray  # (P, 2, 2) each pair's off-line LEDs in bar coordinates (s, w), mm
+    to_bar: np.ndarray  # (3, 3) target (x, y, 1) to bar coordinates (s, w, 1): a rotation
 
 
 _BAR_TABLES: dict = {}
@@ -753,8 +889,6 @@ def _make_bar_table(xy: np.ndarray, layout: TargetLayout, facing: str) -> _BarTa
     n_line = len(layout.line)
     shape = (len(pairs), n_line, n_line)
     general = np.zeros(shape, bool)
-    inverse = np.full(shape + (3, 3), np.nan)
-    det = np.full(shape, np.nan)
     side1, side2 = np.zeros(shape), np.zeros(shape)
     # An image triangle's orientation is the target's times sign(det) of the map: with
     # image v down, -1 when the LEDs' +z side faces the camera (see facing_sign).
@@ -765,15 +899,22 @@ def _make_bar_table(xy: np.ndarray, layout: TargetLayout, facing: str) -> _BarTa
                 leds4 = [i, j, o1, o2]
                 if i == j or not in_general_position(xy[leds4]):
                     continue
-                B, d = _basis(xy[leds4])
                 general[k, a, b] = True
-                inverse[k, a, b] = np.linalg.inv(B)
-                det[k, a, b] = 1.0 / float(d)
                 u = xy[j] - xy[i]
                 for out, o in ((side1, o1), (side2, o2)):
                     v = xy[o] - xy[i]
                     out[k, a, b] = want * np.sign(u[0] * v[1] - u[1] * v[0])
-    return _BarTable(_homogeneous(xy), general, inverse, det, side1, side2)
+    origin = xy[layout.line[0]]
+    e = xy[layout.line[-1]] - origin
+    e = e / np.linalg.norm(e)
+    rot = np.array([e, [-e[1], e[0]]])  # rows: along the bar, across it (det +1)
+    to_bar = np.eye(3)
+    to_bar[:2, :2], to_bar[:2, 2] = rot, -rot @ origin
+    off_sw = np.array([[rot @ (xy[o] - origin) for o in pair] for pair in pairs]).reshape(-1, 2, 2)
+    return _BarTable(
+        _homogeneous(xy), general, side1, side2, np.ascontiguousarray(layout.s, dtype=float),
+        off_sw, to_bar,
+    )  # fmt: skip
 
 
 def _homogeneous(xy: np.ndarray) -> np.ndarray:
@@ -883,13 +1024,15 @@ def basis_hypotheses(
     max_bases: int = 4,
     max_spots: int = MAX_BASIS_SPOTS,
     calibrated: bool = False,
+    sig: float = 0.0,
 ) -> list[tuple[int, np.ndarray]]:
     """Starting assignments from every ordered spot 4-tuple onto the best 4-LED bases.
 
     Tries the first ``max_bases`` bases (so that some LEDs may be missing); with more than
     ``max_spots`` spots the search (M^4 tuples) is not attempted. Arguments as
     :func:`bar_hypotheses`; ``calibrated``: Q are normalized points (a camera is known), which
-    ranks the orderings of a 4-LED target (:func:`_rigid_best`).
+    ranks the orderings of a 4-LED target (:func:`_rigid_best`); ``sig``: as
+    :func:`bar_hypotheses`.
     """
     m = len(Q)
     if m < 4 or m > max_spots or not layout.basis:
@@ -905,7 +1048,7 @@ def basis_hypotheses(
     for quad in layout.basis[:max_bases]:
         src, src_det = _basis(xy[list(quad)])
         H = B @ np.linalg.inv(src)
-        counts, D2 = score_homographies(H, det / src_det, xy_h, Q, match_tol, facing)
+        counts, D2 = score_homographies(H, det / src_det, xy_h, Q, match_tol, facing, sig)
         if n == 4:
             out += _rigid_best(H, counts, tuples, quad, calibrated)
         else:

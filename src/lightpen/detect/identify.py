@@ -13,6 +13,10 @@ pose for a seeded assignment, refined by :func:`lightpen.detect.posefit.refine_p
 normalized points with a camera; a homography without one), keeping only views of the side the
 LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of its prediction;
 refit; drop the largest residual while it exceeds ``max_residual_px``; repeat until stable.
+Where the target file declares its layout's error (``led_std``), each tolerance also holds
+what that error does to an LED's image at the fitted pose's depth (added in quadrature: 5
+std for a residual, 5 sqrt(2) for a prediction, and so for the hypotheses' scores): a real
+target is off its file by that much, and its images with it.
 
 **Acceptance**: the best verified assignment (most LEDs, then smallest RMS) is reported only if
 
@@ -136,6 +140,24 @@ class _Geometry:
         self._distorted = camera is not None and camera.has_distortion
         self._leds = np.ascontiguousarray(self.leds, dtype=np.float64)
         self._facing = _FACING[options.facing]
+        self.layout_std = layout_std_mm(target)
+        self.hyp_sig = _PREDICTION_K * self.layout_std
+
+    def layout_part(self, idx, pts, pose: Pose | None) -> float:
+        """The image displacement std, in identification units, that the target file's
+        declared layout error (:func:`layout_std_mm`) gives an LED of the model fitted to LEDs
+        ``idx`` seen at ``pts`` (K, 2): the layout std over the nearest LED's depth with a
+        pose; without one, times the spots' spread over the LEDs' (the homography's scale,
+        px per mm, foreshortened). 0 if the file declares none."""
+        if self.layout_std == 0.0:
+            return 0.0
+        if pose is not None:
+            depth = float(np.min(self._leds @ pose.R[2] + pose.t[2]))
+            return self.layout_std / depth if depth > 0 else math.inf
+        X = self.leds[idx, :2]
+        spread = np.sqrt(np.mean(np.sum((X - X.mean(axis=0)) ** 2, axis=1)))
+        image = np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1)))
+        return self.layout_std * float(image / spread) if spread > 0 else math.inf
 
     def normalize(self, P: np.ndarray) -> np.ndarray:
         """Spots ``P`` (M, 2), raw pixels (M >= 1), in identification coordinates: the
@@ -312,6 +334,26 @@ def _refined(obj, xn, start: Pose) -> list[Pose]:
 _MIN_CHECKS = 4
 _DETERMINED: dict = {}
 
+# The tolerances' part from the target file's declared layout error (led_std, mm), in units of
+# the image displacement std it gives an LED (led_std over its depth, per image coordinate),
+# added in quadrature to the options' match_tol_px and max_residual_px (centring and the
+# hypotheses' own error). An LED predicted from a fit of the others is off its spot by at most
+# sqrt(1 + h) <= sqrt(2) of that std (h <= 1 its leverage in the fit); a fitted LED's residual
+# by sqrt(1 - h) <= 1 of it, and the largest of 8 LEDs' 2D residuals exceeds 5 std with a
+# chance of 8 exp(-25 / 2) = 3e-5 a frame.
+_PREDICTION_K = 5.0 * math.sqrt(2.0)
+_RESIDUAL_K = 5.0
+
+
+def layout_std_mm(target: Target) -> float:
+    """The largest finite standard uncertainty of the target file's LED coordinates
+    (``led_std``), mm; 0 if the file declares none (coordinates not determined, ``inf``, are
+    left out: identification then rests on the others' tolerance)."""
+    if target.led_std is None:
+        return 0.0
+    finite = target.led_std[np.isfinite(target.led_std)]
+    return float(finite.max()) if finite.size else 0.0
+
 
 @dataclass(frozen=True)
 class _Verified:
@@ -342,7 +384,8 @@ def _verify(
         if pred is None:
             return None
         fit = (assign, pred, pose)
-        new = greedy_assign(pred, Q, geo.match_tol)
+        sig = geo.layout_part(idx, Q[assign[idx]], pose)
+        new = greedy_assign(pred, Q, math.hypot(geo.match_tol, _PREDICTION_K * sig))
         if (new == assign).all():
             break
         assign = new
@@ -358,7 +401,8 @@ def _verify(
             _, pred, pose = fit
         fit = None
         worst, r2, total, k = _residuals(pred, Q, assign)
-        if r2 <= geo.max_res * geo.max_res:
+        cap = geo.max_res**2 + (_RESIDUAL_K * geo.layout_part(idx, Q[assign[idx]], pose)) ** 2
+        if r2 <= cap:
             r = math.sqrt(r2)
             rms = math.sqrt(total / k)
             if pose is not None:
@@ -514,6 +558,8 @@ def identify(
     if bar_target and camera is not None and not reason.startswith("ambiguous"):
         # (An ambiguity among fits with both LEDs off the bar stays one.)
         found, near = _one_off(geo, Q, seed_pose)
+        if isinstance(found, tuple) and np.count_nonzero(found[0].assign[layout.off] >= 0) > 1:
+            return accepted(found[0], False)  # every identity over-determined (see _one_off)
         if isinstance(found, tuple):
             v, poses = found
             note = (
@@ -553,12 +599,19 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
         # again in full unless that verifies an assignment of every LED (any rival of one
         # assigns the whole bar too, so the shortcut proposes it as well).
         hyps, bar, shortcut = bar_hypotheses(
-            target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing, whole_lines=True
+            target.leds,
+            layout,
+            Q,
+            geo.line_tol,
+            geo.match_tol,
+            geo.facing,
+            whole_lines=True,
+            sig=geo.hyp_sig,
         )
         verified = _search(geo, hyps, Q)
         if shortcut and not any(v.count == target.n_leds for v in verified.values()):
             hyps, bar, _ = bar_hypotheses(
-                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing
+                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing, sig=geo.hyp_sig
             )
             verified = _search(geo, hyps, Q)
         if bar:
@@ -575,7 +628,13 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
                 f"LEDs (at most {MAX_BASIS_SPOTS}; M^4 spot quadruples)"
             )
         hyps = basis_hypotheses(
-            target.leds, layout, Q, geo.match_tol, geo.facing, calibrated=camera is not None
+            target.leds,
+            layout,
+            Q,
+            geo.match_tol,
+            geo.facing,
+            calibrated=camera is not None,
+            sig=geo.hyp_sig,
         )
         none = "no arrangement of the spots fits the target's geometry"
         verified = _search(geo, hyps, Q)
@@ -695,7 +754,9 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
     Returns (found, near): ``found`` is (the verified assignment, its poses best first), a
     reason if spots fit but not unambiguously, or None if no fit has :data:`MIN_BAR_LEDS` bar
     LEDs; ``near``, when ``found`` is None, the best fit with 4 bar LEDs (not an
-    identification: what it predicts tells a rejected frame's reason), else None."""
+    identification: what it predicts tells a rejected frame's reason), else None. The fits
+    ranked include those that take in more than one LED off the bar (every identity
+    over-determined) that the usual search did not propose: the best of all is ``found``."""
     min_bar = 4
     layout = geo.layout
     counts, on_line = bar_line_assignments(layout, Q, geo.line_tol, geo.match_tol)
@@ -722,8 +783,13 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
                         continue
                     on_bar = int(np.count_nonzero(v.assign[layout.line] >= 0))
                     off = int(np.count_nonzero(v.assign[layout.off] >= 0))
-                    if on_bar < min_bar or v.assign[o] < 0 or off != 1:
-                        continue  # (both off: the usual search's, which did not accept it)
+                    if on_bar < min_bar or v.assign[o] < 0:
+                        continue
+                    if off > 1 and not geo.redundant((v.assign >= 0).nonzero()[0]):
+                        continue
+                    # (A fit with more LEDs off the bar, which the usual search did not
+                    # propose, stays a rival: a bar shifted by one LED with a reflection
+                    # taken for an LED off it must not win over it.)
                     entry = fits.setdefault(v.assign.tobytes(), (v, []))
                     if all(rotation_angle_deg(v.pose, q) > 0.5 for q in entry[1]):
                         entry[1].append(v.pose)
