@@ -32,8 +32,23 @@ identities (a point more than 0.2 px from its LED's spot in spot lists, more tha
 rendered frames, where a cut spot's centre moves by up to 1.1 px while LEDs are 17 px apart or
 more) and the first words of the commonest reason for the others.
 
-Run: ``.venv/bin/python benchmarks/identify_stress.py [--sessions 12] [--seed 0] [--conditions]``
-(``--conditions`` prints only the second table).
+A third table (``--layout-error``; run last by default) takes a real pen: pivot sessions whose
+LEDs are off the target file by 0.02-0.3 mm per coordinate (declared in the file as
+``led_std``, as ``lightpen demo``'s pen is), the camera off by a calibration's error (0.03 % in
+focal length, 1 px in the principal point), at 1500, 1900 and 2500 mm; each frame's spots are
+the exact image points of the real layout, those with the demo's 0.04 px centring noise, and
+those with a reflection 30-75 px beside a random LED. Printed per row: frames identified and
+misidentified (a frame with a point more than 2 px from its LED's truth).
+
+``--demo-seeds N`` prints ``lightpen demo``'s detection over N seeds from ``--seed`` (its
+rendering, reflection and hot pixels; frames identified, and misidentified against the
+renderer's truth). ``--baseline-src DIR`` runs the layout table (or the demo's) also on another
+commit's library, in a subprocess, and prints both side by side: ``mkdir -p /tmp/base && git
+archive COMMIT src | tar -x -C /tmp/base``, then ``--baseline-src /tmp/base/src``.
+
+Run: ``.venv/bin/python benchmarks/identify_stress.py [--sessions 12] [--seed 0] [--conditions |
+--layout-error | --demo-seeds N] [--baseline-src DIR]`` (``--conditions`` prints only the second
+table, ``--layout-error`` only the third).
 """
 
 from __future__ import annotations
@@ -343,6 +358,8 @@ LAYOUT_CASES = (
     ("0.02 mm off, 1900 mm", "paper-experiment", 0.02, None),
     ("0.05 mm off, 1900 mm", "paper-experiment", 0.05, None),
     ("0.1 mm off, 1900 mm", "paper-experiment", 0.1, None),
+    ("0.2 mm off, 1900 mm", "paper-experiment", 0.2, None),
+    ("0.3 mm off, 1900 mm", "paper-experiment", 0.3, None),
     ("0.02 mm off, 1500 mm", "paper-simulation", 0.02, None),
     ("0.05 mm off, 1500 mm", "paper-simulation", 0.05, None),
     ("0.02 mm off, 2500 mm", "paper-experiment", 0.02, 2500.0),
