@@ -452,7 +452,7 @@ def test_bar_homographies_score_as_their_plain_least_squares_fit():
         for r, row in enumerate(on_line):
             spots4, got, _ = HY._offline_scores(
                 on_line[r : r + 1], Q, tab.general, tab.side1, tab.side2, tab.bar_s,
-                tab.off_sw, tab.to_bar, tab.homogeneous, tol, 0.0, 1,
+                tab.off_sw, tab.to_bar, tab.homogeneous, tol, 0.0, 0.0, 1,
             )  # fmt: skip
             got = {tuple(q): int(c) for q, c in zip(spots4.tolist(), got)}
             found = np.flatnonzero(row >= 0)
@@ -814,3 +814,24 @@ def test_the_search_for_one_led_off_the_bar_keeps_fits_of_both_as_rivals(monkeyp
         r = identify(np.vstack([pts, ghost]), s.spec.target, s.spec.camera)
         assert r.ok and r.n_found == 8 and _wrong(r, pts) == 0, r.reason
         assert r.note is None and len(r.poses) == 1
+
+
+def test_a_wrong_pose_with_an_led_next_to_the_camera_does_not_widen_the_tolerances():
+    # Seed 13 of lightpen demo, frame g1-10: LEDs 7 and 8 beyond the image border, a
+    # reflection beside LED 4 (the 7 spots as detected). A fit of the reflection as LED 7
+    # turned the bar edge-on with LED 8 2 mm from the camera: the declared 0.02 mm layout
+    # error over that depth allowed hundreds of px, and the frame was accepted 90 px off. The
+    # layout's part is capped by the spots' own scale (5.5 px/mm here): the frame is
+    # identified as it is, one LED off the bar seen, every point right.
+    spots = np.array([
+        [140.278, 1352.519], [270.156, 1590.897], [400.258, 1829.292], [450.131, 1863.871],
+        [465.6, 1891.826], [530.372, 2068.113], [660.88, 2306.458],
+    ])  # fmt: skip
+    truth = np.array([
+        [660.92, 2306.435], [530.362, 2068.053], [450.094, 1863.86], [400.264, 1829.313],
+        [270.182, 1590.901], [140.305, 1352.488], [np.nan, np.nan], [np.nan, np.nan],
+    ])  # fmt: skip
+    s = _real_pen(13)
+    r = identify(spots, s.spec.target, s.spec.camera)
+    assert r.ok and r.n_found == 6 and r.max_px < 0.5, r.reason
+    assert np.nanmax(np.hypot(*(r.points - truth).T)) < 0.2

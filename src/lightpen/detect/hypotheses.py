@@ -308,6 +308,7 @@ def score_homographies(
     tol: float,
     facing: str,
     sig: float = 0.0,
+    cap: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """How many LEDs each homography (K, 3, 3) predicts within tolerance of a spot of Q (M, 2).
 
@@ -315,7 +316,9 @@ def score_homographies(
     its LEDs do not face (see :func:`facing_sign`), counts 0. The tolerance of a homography is
     sqrt(tol^2 + (sig * J)^2), J the largest image displacement per mm of LED displacement
     in the plane over its LEDs (the largest singular value of its Jacobian there): ``sig``,
-    mm, is the part of the layout's error a prediction must allow for (0: ``tol`` alone).
+    mm, is the part of the layout's error a prediction must allow for (0: ``tol`` alone), and
+    ``sig * J`` is at most ``cap`` (the units of Q: what the spots' own scale allows, so that
+    a homography that puts an LED next to the camera does not widen its tolerance).
 
     Parameters
     ----------
@@ -335,23 +338,23 @@ def score_homographies(
     """
     H = np.ascontiguousarray(H, dtype=np.float64)
     det = np.ascontiguousarray(det, dtype=np.float64)
-    return _score_all(H, det, leds_h, Q, float(tol), float(sig), _FACING[facing])
+    return _score_all(H, det, leds_h, Q, float(tol), float(sig), float(cap), _FACING[facing])
 
 
 @jit
-def _score_all(H, det, leds_h, Q, tol, sig, facing):
+def _score_all(H, det, leds_h, Q, tol, sig, cap, facing):
     """:func:`score_homographies`, compiled."""
     K = len(H)
     counts = np.zeros(K, np.int64)
     D2 = np.empty((Q.shape[0], K, leds_h.shape[1]))
     P = np.empty((3, leds_h.shape[1]))
     for c in range(K):
-        counts[c] = _score(H[c], det[c], leds_h, Q, tol, sig, facing, D2, c, P)
+        counts[c] = _score(H[c], det[c], leds_h, Q, tol, sig, cap, facing, D2, c, P)
     return counts, D2
 
 
 @jit
-def _score(H, det, leds_h, Q, tol, sig, facing, D2, c, P):
+def _score(H, det, leds_h, Q, tol, sig, cap, facing, D2, c, P):
     """The count of :func:`score_homographies` for one homography H (3, 3) of determinant
     ``det`` (``facing``: 0 any, 1 +z, -1 -z), its scaled squared distances written to
     D2[:, c]; P (3, N) is scratch."""
@@ -376,7 +379,7 @@ def _score(H, det, leds_h, Q, tol, sig, facing, D2, c, P):
             T, D = a * a + b * b + cc * cc + d * d, a * d - b * cc
             big = max(big, 0.5 * (T + np.sqrt(max(T * T - 4.0 * D * D, 0.0))))
         if big == big:  # (NaN: tol alone)
-            tol2 = tol2 + sig * sig * big
+            tol2 = tol2 + min(sig * sig * big, cap * cap)
     shrink = tol * tol / tol2
     hits = 0
     taken = 0  # bit s: spot s already counted for an LED (at most 63 spots are told apart)
@@ -533,7 +536,7 @@ def bar_hypotheses(
     tab = _bar_table(xy, layout, facing)
     spots4, counts, D2 = _offline_scores(
         on_line, Q, tab.general, tab.side1, tab.side2, tab.bar_s, tab.off_sw, tab.to_bar,
-        tab.homogeneous, float(match_tol), float(sig), _FACING[facing],
+        tab.homogeneous, float(match_tol), float(sig), _layout_cap(Q, xy, sig), _FACING[facing],
     )  # fmt: skip
     if len(spots4) == 0:
         return [], best_line, shortcut
@@ -562,6 +565,18 @@ def bar_line_assignments(
 
 
 _FACING = {"any": 0, "+z": 1, "-z": -1}
+
+
+def _layout_cap(Q: np.ndarray, xy: np.ndarray, sig: float) -> float:
+    """The largest layout part of a hypothesis' tolerance (:func:`score_homographies`):
+    ``sig`` times twice the spots' scale (the RMS distance of all spots Q (M, 2) from their
+    centroid over the LEDs' ``xy`` (N, 2): distractors can only raise it; the factor 2 allows
+    a view 60 deg off the target's axis); 0 if ``sig`` is."""
+    if sig == 0.0:
+        return 0.0
+    image = np.sqrt(np.mean(np.sum((Q - Q.mean(axis=0)) ** 2, axis=1)))
+    target = np.sqrt(np.mean(np.sum((xy - xy.mean(axis=0)) ** 2, axis=1)))
+    return float(2.0 * sig * image / target) if target > 0 else 0.0
 
 
 @jit
@@ -636,7 +651,7 @@ def _has_row(rows, n, row):
 
 @jit
 def _offline_scores(on_line, Q, general, side1, side2, bar_s, off_sw, to_bar, leds_h, tol, sig,
-                    facing):  # fmt: skip
+                    cap, facing):  # fmt: skip
     """Scores of the homographies of every bar line and two off-line LEDs (see
     :func:`bar_hypotheses`), compiled: a few dozen 3 x 3 homographies per frame cost far less
     as loops than as some fifty NumPy steps.
@@ -651,7 +666,8 @@ def _offline_scores(on_line, Q, general, side1, side2, bar_s, off_sw, to_bar, le
 
     ``on_line`` (h, L): the spots of the bar's LEDs (-1: none); ``general``, ``side1``,
     ``side2``, ``bar_s``, ``off_sw``, ``to_bar``: the :class:`_BarTable` arrays; ``leds_h``
-    (3, N); ``sig``: the scoring tolerance's layout part, mm (:func:`_score`); ``facing``: 0
+    (3, N); ``sig``, ``cap``: the scoring tolerance's layout part, mm, and its largest value
+    (:func:`score_homographies`); ``facing``: 0
     any, 1 +z, -1 -z. Returns the spots (K, 4) of each homography (e1, e2, p, q: the bar's
     first and last LEDs found, then the off-line spots, in the order of ``np.nonzero`` over
     (pair, row, p, q)), its count of LEDs within tolerance of a spot (0 if not valid: the
@@ -725,7 +741,7 @@ def _offline_scores(on_line, Q, general, side1, side2, bar_s, off_sw, to_bar, le
             - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
             + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
         )
-        counts[c] = _score(H, det, leds_h, Q, tol, sig, facing, D2, c, P)
+        counts[c] = _score(H, det, leds_h, Q, tol, sig, cap, facing, D2, c, P)
     return spots[:K], counts, D2
 
 
@@ -1048,7 +1064,8 @@ def basis_hypotheses(
     for quad in layout.basis[:max_bases]:
         src, src_det = _basis(xy[list(quad)])
         H = B @ np.linalg.inv(src)
-        counts, D2 = score_homographies(H, det / src_det, xy_h, Q, match_tol, facing, sig)
+        cap = _layout_cap(Q, xy, sig)
+        counts, D2 = score_homographies(H, det / src_det, xy_h, Q, match_tol, facing, sig, cap)
         if n == 4:
             out += _rigid_best(H, counts, tuples, quad, calibrated)
         else:

@@ -146,18 +146,21 @@ class _Geometry:
     def layout_part(self, idx, pts, pose: Pose | None) -> float:
         """The image displacement std, in identification units, that the target file's
         declared layout error (:func:`layout_std_mm`) gives an LED of the model fitted to LEDs
-        ``idx`` seen at ``pts`` (K, 2): the layout std over the nearest LED's depth with a
-        pose; without one, times the spots' spread over the LEDs' (the homography's scale,
-        px per mm, foreshortened). 0 if the file declares none."""
+        ``idx`` seen at ``pts`` (K, 2); 0 if the file declares none.
+
+        With a pose: the layout std over the nearest LED's depth, but at most twice the
+        spots' scale (their spread over the LEDs', per mm: an LED's image moves by at most
+        that per mm of its displacement, less the view's foreshortening, a factor of 2 at 60
+        deg), so that a wrong pose with an LED next to the camera cannot widen the tolerances
+        beyond what the spots show. Without one: the layout std times the spots' scale."""
         if self.layout_std == 0.0:
             return 0.0
-        if pose is not None:
-            depth = float(np.min(self._leds @ pose.R[2] + pose.t[2]))
-            return self.layout_std / depth if depth > 0 else math.inf
-        X = self.leds[idx, :2]
-        spread = np.sqrt(np.mean(np.sum((X - X.mean(axis=0)) ** 2, axis=1)))
-        image = np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1)))
-        return self.layout_std * float(image / spread) if spread > 0 else math.inf
+        scale = _spread_ratio(pts, self.leds[idx, :2])
+        if pose is None:
+            return self.layout_std * scale
+        depth = float(np.min(self._leds @ pose.R[2] + pose.t[2]))
+        near = 1.0 / depth if depth > 0 else math.inf
+        return self.layout_std * min(near, 2.0 * scale)
 
     def normalize(self, P: np.ndarray) -> np.ndarray:
         """Spots ``P`` (M, 2), raw pixels (M >= 1), in identification coordinates: the
@@ -343,6 +346,15 @@ _DETERMINED: dict = {}
 # chance of 8 exp(-25 / 2) = 3e-5 a frame.
 _PREDICTION_K = 5.0 * math.sqrt(2.0)
 _RESIDUAL_K = 5.0
+
+
+def _spread_ratio(pts: np.ndarray, xy: np.ndarray) -> float:
+    """RMS distance of the points ``pts`` (K, 2) from their centroid over that of the LEDs
+    ``xy`` (K, 2), mm: the image's scale per mm of the target, foreshortened (inf if the LEDs
+    coincide)."""
+    image = np.sqrt(np.mean(np.sum((pts - pts.mean(axis=0)) ** 2, axis=1)))
+    target = np.sqrt(np.mean(np.sum((xy - xy.mean(axis=0)) ** 2, axis=1)))
+    return float(image / target) if target > 0 else math.inf
 
 
 def layout_std_mm(target: Target) -> float:
