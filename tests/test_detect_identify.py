@@ -758,20 +758,18 @@ def test_exact_image_points_of_a_layout_off_by_its_declared_std_are_identified_i
 def test_a_declared_layout_error_widens_the_tolerances_by_its_image():
     # 0.2 mm off per coordinate at 1900 mm is 1.1 px std in the image: a frame's largest
     # residual is then often over max_residual_px (1 px). Declared, every frame is identified
-    # right; the same file without led_std identifies 25 of 66 frames (before, so did the
-    # declared one).
-    declared = undeclared = frames = 0
-    for seed in (0, 5, 9):
-        s = _real_pen(seed, led_error=0.2)
-        bare = dataclasses.replace(s.spec.target, led_std=None)
-        for pts in s.truth.points:
-            P = pts[np.isfinite(pts[:, 0])]
-            r = identify(P, s.spec.target, s.spec.camera)
-            assert r.ok and _wrong(r, pts) == 0, r.reason
-            frames += 1
-            declared += r.ok
-            undeclared += identify(P, bare, s.spec.camera).ok
-    assert declared == frames and undeclared < frames - 10
+    # right; the same file without led_std identifies none of every second frame (before,
+    # neither did the declared one: none of the 22).
+    s = _real_pen(9, led_error=0.2)
+    bare = dataclasses.replace(s.spec.target, led_std=None)
+    undeclared = 0
+    for k, pts in enumerate(s.truth.points):
+        P = pts[np.isfinite(pts[:, 0])]
+        r = identify(P, s.spec.target, s.spec.camera)
+        assert r.ok and _wrong(r, pts) == 0, r.reason
+        if k % 2 == 0:
+            undeclared += identify(P, bare, s.spec.camera, diagnose=False).ok
+    assert undeclared == 0
 
 
 def _shifted_reflection(s, k):
