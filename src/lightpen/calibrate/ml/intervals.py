@@ -24,6 +24,7 @@ import numpy as np
 from scipy import special
 
 from ...model.bundle import linearize, normal_blocks
+from .intrinsics_marginal import marginal_ends
 from .layout_prior import _shape_basis, shape_information
 from .profile import _frame_covariances, _Intrinsics, _Problem, _refit, profile_interval
 
@@ -120,6 +121,8 @@ def tip_interval(
     free = np.linalg.norm(T[:3], axis=1) > 1e-9
     std = np.where(free, std, np.inf)
     ends, better = profile_interval(pb, state, T, std, level)
+    if better is None:
+        ends, better = marginal_ends(pb, state, T, ends, level)
     half = np.sqrt(level) * std
     with np.errstate(invalid="ignore", divide="ignore"):
         factor = np.stack([(state[0] - ends[:, 0]) / half, (ends[:, 1] - state[0]) / half], axis=1)

@@ -33,7 +33,7 @@ _PROFILE_STEPS = 4  # refits per end of an interval (the secant converges in 2-3
 _PROFILE_TOL = 1e-7  # relative cost decrease at which a profile refit stops
 _WALK = 3.0  # where the rise stops growing, the profile is followed to this many half-widths
 _WALK_STEPS = 4  # ... in at most this many more refits
-_BETTER = 0.05  # a profile this share of the level below the fit's optimum: not the optimum
+_BETTER = 0.5  # a profile this share of the level below the fit's optimum: not the optimum
 # below this noise the images are exact to rounding (a pixel coordinate of 1e3 carries 1e-13)
 # and a lower objective is rounding, not another optimum
 _EXACT_PX = 1e-9
