@@ -213,3 +213,72 @@ def test_a_fit_still_not_at_its_optimum_gets_the_linearised_interval_and_says_so
     assert NOT_OPTIMAL in r.warnings
     np.testing.assert_allclose(np.asarray(r.details.tip_interval_factor), 1.0)
     assert not any(b["source"] == NONLINEARITY for b in r.details.budget)
+
+
+def _exact_camera_declared(index: int):
+    """Session ``index`` of 200 from ``SeedSequence(0)``: the paper's bar at 1900 mm, 0.15 px,
+    8 % of the LEDs missing, the layout 0.02 mm off (declared), the camera exactly its file's
+    but the file declaring a calibration's std (0.03 % in fx and fy, 1 px in cx and cy)."""
+    rng = np.random.default_rng(np.random.SeedSequence(0).spawn(200)[index])
+    spec = preset("paper-experiment", rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
+    true_leds = perturbed_layout(spec.target.leds, 0.02, rng=rng)
+    K = spec.camera.camera_matrix
+    std = np.array([K[0, 0] * 3e-4, K[1, 1] * 3e-4, 1.0, 1.0, 0.0])
+    spec = dataclasses.replace(
+        spec,
+        true_leds=true_leds,
+        target=dataclasses.replace(spec.target, led_std=0.02),
+        camera=dataclasses.replace(spec.camera, intrinsics_std=std),
+        true_camera=spec.camera,
+    )
+    return spec, simulate_session(spec, rng)
+
+
+def test_two_optima_of_a_fold_in_the_aspect_are_both_in_the_interval():
+    """On the bar at 1900 mm the pixels' aspect turns several frames about the bar's axis
+    together, between two optima of their rotations that coexist over a range of the aspect (a
+    fold): the tip's x jumps by several std there, and the interval holds both optima.
+
+    Session 9: the fit takes the aspect 6.3 px from the file's (2 of its prior std), where the
+    data fit 3.8 chi-square units better than near the file's aspect, and x is 0.33 mm low
+    (5.3 total std before). With the camera held at the file, x is 0.03 mm from the truth: the
+    other optimum. Profiling the intrinsics, the interval's upper end stopped 0.2 mm below the
+    truth; the marginal over the aspect reaches the other optimum's tip.
+    """
+    spec, s = _exact_camera_declared(9)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    assert r.tip[0] - s.truth.tip[0] < -0.25  # the session as described
+    held = calibrate_ml(
+        dataclasses.replace(spec.camera, intrinsics_std=None), spec.target, s.frames
+    )
+    assert abs(held.tip[0] - s.truth.tip[0]) < 0.1
+    lo, hi = np.asarray(r.details.tip_interval95)[0]
+    assert lo < r.tip[0] and hi > held.tip[0], (lo, r.tip[0], hi, held.tip[0])
+    # the total std follows the interval: the truth no longer 5 std off
+    assert abs(r.tip[0] - s.truth.tip[0]) / r.details.tip_std_total[0] < 3.5
+
+
+def test_an_optimum_nearly_as_low_as_the_fit_s_is_kept_in_the_interval_not_restarted_from():
+    """Session 40: a profile finds an optimum 0.3 chi-square units below the fit's, in the other
+    valley of the fold; restarting from it, the intrinsics' fit went back to the first (three
+    times, then the linearised interval with a warning of several optima, the truth outside
+    it). Two optima that close are one valley to the data: the interval holds both."""
+    from lightpen.calibrate.ml.intervals import NOT_OPTIMAL
+
+    spec, s = _exact_camera_declared(40)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    assert NOT_OPTIMAL not in r.warnings
+    lo, hi = np.asarray(r.details.tip_interval95).T
+    assert np.all((lo < s.truth.tip) & (s.truth.tip < hi)), (lo - s.truth.tip, hi - s.truth.tip)
+
+
+def test_the_mixture_s_ends_are_a_component_s_and_span_two_apart():
+    from lightpen.calibrate.ml.intrinsics_marginal import _mixture_ends
+
+    p_lo = float(special.ndtr(-1.96))
+    one = _mixture_ends(np.array([1.0]), np.array([1.0]), np.array([0.1]), np.array([0.3]), p_lo)
+    np.testing.assert_allclose(one, (1.0 - 0.196, 1.0 + 0.588), rtol=1e-6)
+    m, s = np.array([0.0, 10.0]), np.full(2, 1.0)
+    lo, hi = _mixture_ends(m, np.full(2, 0.5), s, s, p_lo)
+    assert lo < -1.5 and hi > 11.5  # each component's own 2.5 % (-2.24, 12.24) tail or so
