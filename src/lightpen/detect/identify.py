@@ -565,11 +565,22 @@ def identify(
         return rejected(searched)
     bar_target, hyps, verified, none = searched
     reason, model = _decide(geo, hyps, verified, none, Q)
-    if reason is None:
+    # An accepted fit that leaves bar LEDs out while spots are left over is checked against
+    # the fits with one LED off the bar: a wrong spot taken for an LED off the bar (a merged
+    # blob) can pull the others' predictions off, where dropping it fits more LEDs.
+    gap = (
+        reason is None and bar_target and camera is not None
+        and bool(np.any(model.assign[layout.line] < 0)) and model.count < len(Q)
+    )  # fmt: skip
+    if reason is None and not gap:
         return accepted(model, False)
-    if bar_target and camera is not None and not reason.startswith("ambiguous"):
+    if bar_target and camera is not None and (gap or not reason.startswith("ambiguous")):
         # (An ambiguity among fits with both LEDs off the bar stays one.)
         found, near = _one_off(geo, Q, seed_pose)
+        if gap and not (isinstance(found, tuple) and found[0].count > model.count):
+            if isinstance(found, str):
+                return rejected(found)  # a rival with as many LEDs or more
+            return accepted(model, False)
         if isinstance(found, tuple) and np.count_nonzero(found[0].assign[layout.off] >= 0) > 1:
             return accepted(found[0], False)  # every identity over-determined (see _one_off)
         if isinstance(found, tuple):
