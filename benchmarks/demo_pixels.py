@@ -60,7 +60,7 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lightpen.calibrate import DEFAULT_METHOD, calibrate
+from lightpen.calibrate import METHODS, calibrate_target, screen_frames
 from lightpen.errors import LightpenError
 from lightpen.model.led_image import perspective_offsets
 from lightpen.simulate.imperfect import REALISTIC
@@ -79,17 +79,51 @@ TILTED_COS = np.cos(np.deg2rad(20.0))
 REFUSALS: list = []  # (seed, variant, why) of every session refused
 GAUSSIAN = "pixels' errors as Gaussian"
 TRUE_POSE = "pixels, offsets at true pose"
+EXACT = "exact points"
+METHOD_NAMES = ("ml", "refine", "two-step", "ref8", "pivot")
+"""``--methods``' names: ``refine`` is ml with ``--refine-target``, the others :data:`METHODS`'."""
+TIP_ONLY = ("two-step", "ref8", "pivot")  # the methods whose x seed 0 puts outside together
 
 
-def _ratio(camera, target, frames, tip, where=None):
-    """ml's error / total std per axis on one session's frames (NaN where refused)."""
-    try:
-        r = calibrate(DEFAULT_METHOD, camera, target, frames)
-    except LightpenError as exc:
-        REFUSALS.append((*where, str(exc)))
-        return np.full(3, np.nan)
-    std = np.asarray(getattr(r.details, "tip_std_total", r.tip_std), dtype=float)
-    return (r.tip - tip) / std
+def _one(method, camera, target, frames):
+    """One method's result on a session's frames, as ``lightpen demo`` runs it (without the
+    Cramer-Rao bound, which is not used here)."""
+    if method == "refine":
+        return calibrate_target(camera, target, [frames]).results[0]
+    kept, _ = screen_frames(camera, frames)
+    return METHODS[method](camera, target, kept)
+
+
+def _ratio(camera, target, frames, tip, methods, where=None) -> dict:
+    """Per method: error / total std per axis on one session's frames (all NaN where the
+    method refused the session, NaN on an axis it does not report)."""
+    out = {}
+    for m in methods:
+        try:
+            r = _one(m, camera, target, frames)
+        except LightpenError as exc:
+            REFUSALS.append((*where, m, str(exc)))
+            out[m] = np.full(3, np.nan)
+            continue
+        total = getattr(r.details, "tip_std_total", None)
+        std = np.asarray(r.tip_std if total is None else total, dtype=float)
+        ok = np.asarray(r.observable) & np.isfinite(std) & (std > 0)
+        out[m] = np.where(ok, (r.tip - tip) / np.where(ok, std, 1.0), np.nan)
+    return out
+
+
+def _exact(session) -> list:
+    """The session's frames with each seen LED at its exact image point (the real layout and
+    camera, no noise): what the files' errors alone make of the tip (``--exact``)."""
+    spec, truth = session.spec, session.truth
+    X = np.einsum("kij,nj->kni", truth.rotations, spec.real_leds) + truth.translations[:, None]
+    uv = spec.real_camera.project(X)
+    frames = []
+    for f, points in zip(session.frames, uv, strict=True):
+        points = points.copy()
+        points[~np.isfinite(f.points[:, 0])] = np.nan
+        frames.append(dataclasses.replace(f, points=points))
+    return frames
 
 
 def _centres(rendered, centre):
@@ -148,8 +182,13 @@ def run_seed(seed: int, args, options) -> dict:
     """Every variant's ratios and centre figures on the demo's session ``seed``."""
     session = build_session("paper-experiment", seed, imperfections=REALISTIC)
     spec, tip = session.spec, session.truth.tip
-    ratio = _ratio(spec.camera, spec.target, session.frames, tip, (seed, "points"))
+    methods = args.methods
+    ratio = _ratio(spec.camera, spec.target, session.frames, tip, methods, (seed, "points"))
     out = {"points": (ratio, None)}
+    if args.exact:
+        exact = [m for m in methods if m not in ("ml", "refine")]
+        out[EXACT] = (_ratio(spec.camera, spec.target, _exact(session), tip, exact, (seed, EXACT)),
+                      None)  # fmt: skip
     target = rendered_target(spec.target, options)
     images = render_session(session, options, np.random.default_rng([seed, args.render_seed]))
     variants = [("pixels", target)]
@@ -158,35 +197,53 @@ def run_seed(seed: int, args, options) -> dict:
     centre = spec.real_camera.camera_matrix[:2, 2]
     for name, tgt in variants:
         rendered = detect_rendered(session, tgt, options, rendered=images)
-        ratio = _ratio(spec.camera, tgt, rendered.frames, tip, (seed, name))
+        ratio = _ratio(spec.camera, tgt, rendered.frames, tip, methods, (seed, name))
         out[name] = (ratio, _centres(rendered, centre))
         if name == "pixels":
             out[name] += ({"errors": rendered.errors},)
             if args.gaussian:
                 frames = _as_gaussian(rendered, np.random.default_rng([seed, args.render_seed, 3]))
-                ratio = _ratio(spec.camera, tgt, frames, tip, (seed, GAUSSIAN))
+                ratio = _ratio(spec.camera, tgt, frames, tip, methods, (seed, GAUSSIAN))
                 out[GAUSSIAN] = (ratio, None)
             if args.true_pose:
                 frames, errors, turns = _at_true_pose(session, rendered, tgt, options)
-                out[TRUE_POSE] = (_ratio(spec.camera, tgt, frames, tip, (seed, TRUE_POSE)), None)
+                ratio = _ratio(spec.camera, tgt, frames, tip, methods, (seed, TRUE_POSE))
+                out[TRUE_POSE] = (ratio, None)
                 out[name][2].update(true_errors=errors, turns=turns)
     return out
 
 
-def _table(results: list[dict]) -> None:
-    print(f"{'variant':<28} {'refused':>7}  {'mean error / total std':>22}  "
-          f"{'RMS error / total std':>21}  {'coverage %':>17}")  # fmt: skip
+def _z(results: list[dict], name: str, method: str) -> np.ndarray:
+    """Error / total std of ``method`` on variant ``name`` over the sessions, (sessions, 3)."""
+    return np.array([r[name][0][method] for r in results]).reshape(-1, 3)
+
+
+def _ratio_row(z: np.ndarray) -> str:
+    """Refused, flagged per axis, then the mean, RMS and coverage per axis over the sessions
+    the method calibrated (an axis it did not report: -)."""
+    refused = np.all(np.isnan(z), axis=1)
+    z = z[~refused]
+    ok = np.isfinite(z)
+    cells = []
+    for stat in (
+        lambda v: f"{v.mean():+6.2f}",
+        lambda v: f"{np.sqrt(np.mean(v**2)):6.2f}",
+        lambda v: f"{100 * np.mean(np.abs(v) <= Z95):5.1f}",
+    ):
+        cells.append(" ".join(stat(z[ok[:, k], k]) if ok[:, k].any() else "     -"[-6:]
+                              for k in range(3)))  # fmt: skip
+    flagged = ",".join(str(int(v)) for v in (~ok).sum(axis=0))
+    return f"{int(refused.sum()):>7} {flagged:>8}  " + "   ".join(cells)
+
+
+def _table(results: list[dict], first_seed: int) -> None:
+    print(f"{'variant':<28} {'method':<9}{'refused':>7} {'flagged':>8}  "
+          f"{'mean error / total std':>20}  {'RMS error / total std':>20}  "
+          f"{'coverage %':>17}")  # fmt: skip
     for name in results[0]:
-        z = np.array([r[name][0] for r in results])
-        ok = np.all(np.isfinite(z), axis=1)
-        z = z[ok]
-        mean, rms = z.mean(axis=0), np.sqrt(np.mean(z**2, axis=0))
-        cover = 100 * np.mean(np.abs(z) <= Z95, axis=0)
-        print(
-            f"{name:<28} {int((~ok).sum()):>7}  " + " ".join(f"{v:+6.2f}" for v in mean)
-            + "   " + " ".join(f"{v:6.2f}" for v in rms)
-            + "   " + " ".join(f"{v:5.1f}" for v in cover)
-        )  # fmt: skip
+        for m in results[0][name][0]:
+            print(f"{name:<28} {m:<9}{_ratio_row(_z(results, name, m))}")
+    _joint(results, first_seed)
     print()
     print(f"{'variant':<28} {'centres RMS px':>14}  {'tilted LEDs along px':>20}  "
           f"{'depth left mm':>14}")  # fmt: skip
@@ -200,6 +257,49 @@ def _table(results: list[dict]) -> None:
             f"{name:<28} {np.mean(c[:, 0]):>14.4f}  {np.mean(c[:, 1]):>+20.4f}  "
             f"{depth:>+8.4f} +- {depth_std:.4f}"
         )
+
+
+def _joint(results: list[dict], first_seed: int) -> None:
+    """Per variant of two or more methods: how many sessions have k methods out of their 95 %
+    interval on an axis together (over the sessions where every method reports that axis),
+    beside the count of all out if the methods erred independently, and the correlation of
+    the methods' error / total std over the sessions, per axis (a method that reports the
+    axis in no session, ref8's z, is left out of its counts)."""
+    for name in results[0]:
+        ms = list(results[0][name][0])
+        if len(ms) < 2:
+            continue
+        z = np.stack([_z(results, name, m) for m in ms], axis=1)  # (sessions, methods, 3)
+        print(f"\n{name}: methods out of their 95 % interval together ({', '.join(ms)})")
+        print(f"  {'axis':<5}{'sessions':>9}  " + " ".join(f"{f'{k} out':>6}" for k in
+              range(len(ms) + 1)) + "  all out if independent")  # fmt: skip
+        for k, axis in enumerate("xyz"):
+            some = np.any(np.isfinite(z[:, :, k]), axis=0)  # the methods that report the axis
+            seen = np.all(np.isfinite(z[:, some, k]), axis=1) & some.any()
+            if not seen.any():
+                continue
+            out = np.abs(z[seen][:, some, k]) > Z95
+            counts = np.bincount(out.sum(axis=1), minlength=len(ms) + 1)
+            independent = seen.sum() * np.prod(out.mean(axis=0))
+            seeds = first_seed + np.flatnonzero(seen)[np.all(out, axis=1)]
+            listed = ", ".join(map(str, seeds)) or "-"
+            print(f"  {axis:<5}{seen.sum():>9}  " + " ".join(f"{c:>6d}" for c in counts)
+                  + f"  {independent:>22.2f}   all out: seeds {listed}")  # fmt: skip
+        for k, axis in enumerate("xyz"):
+            print(f"  correlation of error / total std, {axis}: " + _correlation(z[:, :, k], ms))
+
+
+def _correlation(z: np.ndarray, ms: list) -> str:
+    """The pairwise correlations of the columns of ``z`` (sessions, methods) over the sessions
+    where both are finite, as "a/b r" pairs."""
+    pairs = []
+    for i in range(len(ms)):
+        for j in range(i + 1, len(ms)):
+            ok = np.isfinite(z[:, i]) & np.isfinite(z[:, j])
+            if ok.sum() > 2:
+                r = np.corrcoef(z[ok, i], z[ok, j])[0, 1]
+                pairs.append(f"{ms[i]}/{ms[j]} {r:+.2f}")
+    return ", ".join(pairs) or "-"
 
 
 BINS = (("view angle", 3, (0, 10, 20, 30, 90), "deg"),
@@ -336,6 +436,18 @@ def main(argv=None) -> int:
         "--render-seed", type=int, default=1, help="the renderer's second seed (default 1)"
     )
     parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=["ml"],
+        choices=(*METHOD_NAMES, "all"),
+        help="methods to run (default ml; refine: ml --refine-target; all: every one)",
+    )
+    parser.add_argument(
+        "--exact",
+        action="store_true",
+        help="also the exact image points (no noise): the files' errors alone (not ml's)",
+    )
+    parser.add_argument(
         "--undeclared", action="store_true", help="also detect with led_depth not declared"
     )
     parser.add_argument(
@@ -350,20 +462,26 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be at least 1, got {args.seeds}")
+    if "all" in args.methods:
+        args.methods = list(METHOD_NAMES)
+    args.methods = [m for m in METHOD_NAMES if m in args.methods]
     options = demo_render_options()
     t0 = time.perf_counter()
-    results = [run_seed(args.seed + k, args, options) for k in range(args.seeds)]
+    results = []
+    for k in range(args.seeds):
+        results.append(run_seed(args.seed + k, args, options))
+        print(f"seed {args.seed + k} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     print(
         f"lightpen demo's sessions, seeds {args.seed}..{args.seed + args.seeds - 1}, rendered "
-        f"with seeds [K, {args.render_seed}]: {DEFAULT_METHOD} per axis (x, y, z) of the target "
-        f"frame; the renderer's LED depth {options.led_depth_mm:g} mm"
+        f"with seeds [K, {args.render_seed}]: {', '.join(args.methods)} per axis (x, y, z) of the "
+        f"target frame; the renderer's LED depth {options.led_depth_mm:g} mm"
     )
-    _table(results)
+    _table(results, args.seed)
     _residuals(results)
     if args.structure:
         _structure(results)
-    for seed, name, why in REFUSALS:
-        print(f"\nrefused: seed {seed}, {name}: {why[:300]}")
+    for seed, name, method, why in REFUSALS:
+        print(f"\nrefused: seed {seed}, {name}, {method}: {why[:300]}")
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
