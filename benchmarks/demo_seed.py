@@ -148,9 +148,13 @@ def _vec(v, d) -> str:
 
 
 def _part_std(label: str, given) -> tuple[str, np.ndarray | None]:
-    """The source a part row puts in and its std in the method's budget as given (the total's
-    if the method has none)."""
+    """The source a part row puts in and its std in the method's budget as given; the total
+    for ml (which fits the layout and the intrinsics with the images: its budget's items are
+    what the images leave of them, not what the file's error moves) and for a method without
+    a budget."""
     budget = _budget(given)
+    if given.method == "ml" or not budget:
+        return "total", _std(given)
     if "camera" in label:
         source = "camera intrinsics"
     elif "pen" in label:
@@ -158,7 +162,7 @@ def _part_std(label: str, given) -> tuple[str, np.ndarray | None]:
         return "layout and intrinsics", np.sqrt(sum(v**2 for v in parts)) if parts else None
     else:
         source = "LED layout"
-    return source, budget.get(source, _std(given) if not budget else None)
+    return source, budget.get(source)
 
 
 def _part(label, r, tip, given, noise_alone) -> str:
