@@ -1,14 +1,21 @@
-"""Is ``lightpen demo``'s ml honest from the pixels as it is from the points? Error / total std.
+"""Is ``lightpen demo`` as honest from its pixels as from its points, per method? Error / total std.
 
 The demo's session (the paper's experiment on a real pen, seeded as ``lightpen demo --seed K``
-seeds it, K = ``--seed``, ``--seed`` + 1, ...) calibrated with the default method (ml, the
-files as given), side by side in one run on the same sessions:
+seeds it, K = ``--seed``, ``--seed`` + 1, ...) calibrated with the methods ``--methods`` names
+(default ml, the default method; ``refine``: ml with ``--refine-target``; two-step, ref8,
+pivot; ``all``: the five, as ``lightpen demo`` runs them), the files as given, side by side in
+one run on the same sessions:
 
 - **points**: the simulated image points (``lightpen demo --points``: no rendering);
 - **pixels**: the frames rendered as the demo renders them (a reflection, hot pixels, 1 % pixel
   non-uniformity, 0.04 px centring jitter, LED centres that move with the view), detected and
   identified, with the rendered LEDs' diameter and apparent depth in the target file
   (``lightpen demo``);
+- **exact points** (``--exact``; two-step, ref8 and pivot only): each LED the session saw at
+  its exact image point (the real layout and camera, no noise): what the files' errors alone
+  (the layout's, the intrinsics') make of the tip, against the method's total std (whose
+  image-noise part is then near 0: the declared inputs' part). ml's adequacy test refuses a
+  session without noise whose files are off, rightly, so ml is not run on it;
 - **pixels, depth not declared** (``--undeclared``): the same images detected with a target
   file that declares the LEDs' diameter but not their apparent depth (``led_depth``), as the
   demo did before the target file had it;
@@ -23,9 +30,13 @@ files as given), side by side in one run on the same sessions:
   with the files' (which a bar nearly on one line turns about its axis by degrees): what the
   offsets' pose costs.
 
-Per variant and axis of the target frame: the mean and the RMS of error / total std (0 and 1
-if honest; the total std is the uncertainty budget's: image noise, the declared layout and
-intrinsics) and the coverage of tip -/+ 1.96 total std (95 % if honest). For the rendered
+Per variant, method and axis of the target frame: the sessions refused, the axes not reported
+(ref8's z), the mean and the RMS of error / total std (0 and 1 if honest; the total std is the
+uncertainty budget's: image noise, the declared layout and intrinsics) and the coverage of
+tip -/+ 1.96 total std (95 % if honest). With two or more methods, per variant and axis: how
+many sessions have 0, 1, ... of the methods out of their 95 % interval together (and how many
+would have all out if the methods erred independently), the seeds where all are out, and the
+correlation of the methods' error / total std over the sessions. For the rendered
 variants also the detected LED centres against the renderer's truth: their RMS error (px), the
 mean error of the LEDs seen more than 20 deg off their axis along the image direction in which
 their emitting centre moves (px), and the apparent depth the centres still carry (mm, the
@@ -45,7 +56,8 @@ its RMS a relative one of about 1 / sqrt(2 N) (10 % at 50), a coverage sqrt(0.95
 Usage::
 
     .venv/bin/python benchmarks/demo_pixels.py [--seeds 13] [--seed 0] [--render-seed 1]
-        [--undeclared] [--gaussian] [--true-pose] [--structure]
+        [--methods ml|refine|two-step|ref8|pivot|all ...] [--exact] [--undeclared]
+        [--gaussian] [--true-pose] [--structure]
 
 ``--render-seed R`` renders session K with ``np.random.default_rng([K, R])`` (1: as
 ``lightpen demo``), another draw of the same sessions' image noise.
