@@ -104,16 +104,7 @@ def homography_pose(leds_xy: np.ndarray, xn: np.ndarray) -> Pose:
     return Pose(R, t, float(np.sqrt(np.mean(np.sum(d * d, axis=1)))))
 
 
-COLLINEAR_REL = 1e-2
-"""Distance from a line, relative to a point set's extent, within which a point counts as on
-it for :func:`in_general_position` (1.25 mm on the paper's bar, whose off-line LEDs are 5 mm
-off its line). A file's LEDs that are nominally on one line but micrometres off it (a measured
-or refined layout) would otherwise make a frame that sees them and one LED off their line look
-determined: its homography's roll about the line is then fixed by those micrometres, not by
-the image."""
-
-
-def in_general_position(xy: np.ndarray, tol: float = COLLINEAR_REL) -> bool:
+def in_general_position(xy: np.ndarray, tol: float = 1e-6) -> bool:
     """True if the 2D points include 4 with no 3 collinear (a homography is then determined).
 
     That fails exactly when all points but at most one lie on one line, as for the paper's bar
@@ -124,8 +115,7 @@ def in_general_position(xy: np.ndarray, tol: float = COLLINEAR_REL) -> bool:
     xy : ndarray of shape (N, 2)
         Points in the target plane, mm.
     tol : float
-        Distance from a line, relative to the point set's extent, counted as on it
-        (:data:`COLLINEAR_REL`).
+        Distance from a line, relative to the point set's extent, counted as on it.
     """
     xy = np.asarray(xy, dtype=np.float64)
     n = len(xy)
