@@ -11,7 +11,15 @@ from ..observations import Frame
 from ..pose import MIN_LEDS, in_general_position
 from ..target import Target
 
-__all__ = ["PreparedFrame", "prepare_frames"]
+__all__ = ["COLLINEAR_REL", "PreparedFrame", "prepare_frames"]
+
+COLLINEAR_REL = 1e-2
+"""Distance of an LED from a line, relative to the seen LEDs' extent in the target file,
+within which :func:`prepare_frames` counts it as on that line (1.25 mm on the paper's bar,
+whose off-line LEDs are 5 mm off it). A file's LEDs nominally on one line lie micrometres off
+it when the layout was measured or refined; a frame that sees them and one LED off their line
+would otherwise pass as determined, with its planar pose's roll about the line fixed by those
+micrometres, not by the image."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +67,7 @@ def prepare_frames(
         if (
             target is not None
             and target.is_planar
-            and not in_general_position(target.leds[idx, :2])
+            and not in_general_position(target.leds[idx, :2], COLLINEAR_REL)
         ):
             rejected[f.name] = (
                 "the LEDs seen are collinear but for at most one: the pose is not determined"
