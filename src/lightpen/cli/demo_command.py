@@ -138,6 +138,10 @@ def run(args) -> int:
     print(f"true tip             {fmt_vec(truth.tip)} mm")
     print(f"{'':<21}error / std per axis (std: the total of the uncertainty budget where the")
     print(f"{'':<21}method has one; OUT: the truth lies outside the 95 % interval)")
+    if not args.ideal:
+        print(f"{'':<21}two-step, ref8 and pivot take the LED layout from the target file: one")
+        print(f"{'':<21}error of it (declared, in their std) moves all three at once, so they")
+        print(f"{'':<21}tend to be in or OUT together; ml fits the layout with the images")
     results = {}
     order = [DEFAULT_METHOD] + [m for m in METHODS if m != DEFAULT_METHOD]
     runs = [(m, m + (" (default)" if m == DEFAULT_METHOD else "")) for m in order]
