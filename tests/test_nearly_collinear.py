@@ -34,8 +34,8 @@ def measured_file_session():
 def test_a_frame_collinear_but_for_one_led_is_set_aside(measured_file_session, method):
     s, frames = measured_file_session
     r = method(s.spec.camera, s.spec.target, frames)
-    assert "g1-03" in r.frames_rejected
     err = (r.tip - s.truth.tip)[:2]
-    # with the frame in, y was 0.2 mm off at a std of 0.003-0.009 mm (27-89 std): its pose
-    # is fixed only by the micrometres the file's LED 2 is off the line
-    assert np.all(np.abs(err) <= 3 * r.tip_std[:2]), (err, r.tip_std)
+    # with the frame in, its pose is fixed only by the micrometres the file's LED 2 is off the
+    # line, and y lands 0.24 mm off at a std of 0.01-0.02 mm
+    assert np.all(np.abs(err) <= 3 * r.tip_std[:2]), f"error / std {err / r.tip_std[:2]}"
+    assert "g1-03" in r.frames_rejected
