@@ -650,7 +650,8 @@ homography's position is linear in it to 1e-5 relative)."""
 
 
 def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_dz: bool,
-                     free=None, tol: float = 1e-7, max_iter: int = 20) -> np.ndarray:  # fmt: skip
+                     free=None, tol: float = 1e-7, max_iter: int = 20,
+                     weights=None) -> np.ndarray:  # fmt: skip
     """The position-invariance least squares (the paper's step 1, or ref8's) on many data sets
     at once, by Gauss-Newton to its minimum (the homography's poses batched).
 
@@ -672,6 +673,9 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
     tol, max_iter
         Stop when no unknown moves by more than ``tol`` (relative, at least 1 mm: the
         homographies' rounding moves them by 1e-8 mm).
+    weights : ndarray of shape (K, 3, 3), optional
+        Each frame's whitening A_k: its residual enters the sum of squares as A_k r_k
+        (default: the identity, the paper's unweighted least squares); the same for every set.
 
     Returns
     -------
@@ -702,8 +706,12 @@ def invariance_solve(datasets: list, leds_xy: np.ndarray, x0: np.ndarray, with_d
         if with_dz:
             J[..., 2] = cols[2]
         J[..., n - 3 :] = -np.eye(3)
+        r = T - X[:, None, n - 3 :]
+        if weights is not None:
+            J = np.einsum("kij,pkjn->pkin", weights, J)
+            r = np.einsum("kij,pkj->pki", weights, r)
         J = J.reshape(P, 3 * K, n)[..., free]
-        r = (T - X[:, None, n - 3 :]).reshape(P, 3 * K)
+        r = r.reshape(P, 3 * K)
         g = np.einsum("pmi,pm->pi", J, r)[..., None]
         step = np.zeros_like(X)
         step[:, free] = -np.linalg.solve(np.swapaxes(J, 1, 2) @ J, g)[..., 0]
