@@ -17,7 +17,13 @@ kept: its residuals stay), and prints for (dx, dy), the LEDs' shift, i.e. minus 
 - **Gauss-Newton at copies / full at copies**: the RMS of the same over the first ``--at``
   copies (each at its own data and estimate, as a user's session has them), over the spread;
 - per frame (``--frames``): its LEDs seen, and its own share of the spread (the noise on that
-  frame alone, the others exact) against the two propagations at the exact points.
+  frame alone, the others exact) against the two propagations at the exact points;
+- with ``--weighted``, the same least squares weighted by each frame's position covariance
+  (each residual whitened by the inverse of its Cholesky factor, the covariance propagated
+  from the noise through the frame's homography at the copy's own data and unweighted
+  estimate): its spread, its mean less its value at the exact points (the noise's bias), its
+  Gauss-Newton sandwich (J^T W J)^-1 at the copies over the spread, and the RMS and coverage
+  at -/+ 1.96 of each copy's error (about the exact points' value) over that sandwich.
 
 The noise is the setup's own (``--noise`` overrides it, px); the propagations use it too (not
 the pooled residuals: this is the propagation alone, not the noise's estimate). Over N copies a
@@ -26,7 +32,7 @@ std has a sampling error of about 1 / sqrt(2 N) (5 % at 200).
 Usage::
 
     .venv/bin/python benchmarks/invariance_linearisation.py [--setup far] [--seed 2]
-        [--method ref8] [--copies 200] [--at 20] [--frames]
+        [--method ref8] [--copies 200] [--at 20] [--frames] [--weighted]
 """
 
 from __future__ import annotations
@@ -103,6 +109,25 @@ def _std(B_list, H, sigma2, which=None) -> np.ndarray:
     return np.sqrt(np.abs(np.diag(Hi @ meat @ Hi))[:2])
 
 
+def _weighted(frames, leds_xy, x, with_dz, sd):
+    """The least squares weighted by each frame's position covariance at ``frames``' own data,
+    from the unweighted estimate ``x``: the estimate and its Gauss-Newton (dx, dy) std."""
+    x = ts.invariance_solve([frames], leds_xy, x, with_dz, tol=1e-12, max_iter=50)[0]
+    dz = x[2] if with_dz else 0.0
+    C = np.array([
+        sd**2 * G @ G.T
+        for G in (ts._frame_gradient(f, leds_xy + x[:2], "homography",
+                                     lambda p: p.t - dz * p.R[:, 2]) for f in frames)
+    ])  # fmt: skip
+    A = np.linalg.inv(np.linalg.cholesky(C))
+    xw = ts.invariance_solve([frames], leds_xy, x, with_dz, tol=1e-12, max_iter=50, weights=A)[0]
+    _, J = _gradients(frames, [f.xn for f in frames], leds_xy, xw, with_dz)
+    AJ = A @ J
+    H = np.einsum("kin,kil->nl", AJ, AJ)
+    cov = np.linalg.pinv(H, rcond=1e-12, hermitian=True)
+    return xw, np.sqrt(np.abs(np.diag(cov))[:2])
+
+
 def _copies(frames, sd, n, rng, only=None):
     return [
         [
@@ -124,6 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--at", type=int, default=20, help="copies the propagations are run at")
     ap.add_argument("--noise", type=float, default=None, help="centring noise, px")
     ap.add_argument("--frames", action="store_true", help="each frame's own share too")
+    ap.add_argument("--weighted", action="store_true",
+                    help="the least squares weighted by each frame's covariance too")  # fmt: skip
     a = ap.parse_args(argv)
     if a.copies < 2 or not 1 <= a.at <= a.copies:
         ap.error("--copies must be at least 2 and --at between 1 and --copies")
@@ -167,6 +194,21 @@ def main(argv=None) -> int:
         ("full at copies", rms[:2] / spread),
     ):
         print(f"{name + ' / spread':<28}{v[0]:>9.2f}{v[1]:>9.2f}")
+    if a.weighted:
+        xw0 = _weighted(g1, xy, x, with_dz, sd)[0]
+        W = [_weighted(d, xy, xk, with_dz, sd) for d, xk in zip(sets, X)]
+        XW, SW = np.array([w[0][:2] for w in W]), np.array([w[1] for w in W])
+        wspread = XW.std(axis=0, ddof=1)
+        z = (XW - xw0[:2]) / SW
+        rows = (
+            ("weighted: spread, mm", wspread, 4),
+            ("weighted: mean - exact, mm", XW.mean(axis=0) - xw0[:2], 4),
+            ("weighted GN / spread", np.sqrt(np.mean(SW**2, axis=0)) / wspread, 2),
+            ("weighted: RMS error/GN", np.sqrt(np.mean(z**2, axis=0)), 2),
+            ("weighted: covered, %", 100 * np.mean(np.abs(z) <= 1.959964, axis=0), 1),
+        )
+        for name, v, d in rows:
+            print(f"{name:<28}{v[0]:>9.{d}f}{v[1]:>9.{d}f}")
     if a.frames:
         print(f"{'frame':<10}{'LEDs':>5}{'own dy spread':>15}{'GN / it':>9}{'full / it':>10}")
         for k, f in enumerate(g1):
