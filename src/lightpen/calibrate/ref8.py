@@ -41,7 +41,6 @@ from .two_step import (
     _frame_gradient,
     check_planar,
     frame_pose_map,
-    frame_whitening,
     homography_residuals,
     image_noise_var,
     invariance_solve,
@@ -50,8 +49,6 @@ from .two_step import (
     planar_poses,
     poor_fit_note,
     propagated_cov_xyz,
-    whiten,
-    whitened_cov,
 )
 
 __all__ = [
@@ -210,23 +207,19 @@ def calibrate_ref8_with_raw(
     def positions(X, frames):
         return _positions(frames, leds_xy, X, opt.pose_method)
 
-    weights = None
-
     def residuals(X, frames):
-        return whiten(weights, positions(X, frames)[0] - X[3:])
+        return (positions(X, frames)[0] - X[3:]).ravel()
 
-    def solve(frames, X0):
+    def solve(frames):
+        T_first = positions(np.zeros(3), frames[:1])[0][0]
         return least_squares(
-            residuals, X0, args=(frames,), method="lm", x_scale="jac",
+            residuals, np.concatenate([np.zeros(3), T_first]), args=(frames,), method="lm",
+            x_scale="jac",
             xtol=1e-15, ftol=1e-15, gtol=1e-15,
         )  # fmt: skip
 
-    sol = solve(use, np.concatenate([np.zeros(3), positions(np.zeros(3), use[:1])[0][0]]))
-    if opt.weighting == "covariance":  # (each frame by its position's covariance)
-        weights = frame_whitening(use, leds_xy + sol.x[:2], opt.pose_method, sol.x[2])
-        if weights is not None:
-            sol = solve(use, sol.x)
-    cov = _noise_cov(use, leds_xy, sol, opt.pose_method, weights)
+    sol = solve(use)
+    cov = _noise_cov(use, leds_xy, sol, opt.pose_method)
     dx, dy, dz = sol.x[:3]
     tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
     normals = np.array([p.R[:, 2] for p in positions(sol.x, use)[1]])
@@ -256,7 +249,7 @@ def calibrate_ref8_with_raw(
     details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
     cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
     if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
-        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f, weights)
+        dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f)
         tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
         tip[~np.isfinite(std)] = np.nan
         fixed = np.array([dx, dy, -dz])
@@ -279,12 +272,11 @@ def calibrate_ref8_with_raw(
     return result, raw
 
 
-def _noise_cov(use, leds_xy, sol, pose_method: str, weights=None) -> np.ndarray:
+def _noise_cov(use, leds_xy, sol, pose_method: str) -> np.ndarray:
     """The image noise's covariance of (dx, dy, dz), mm^2: each frame's position through its
     pose from the image noise pooled over the pose fits (frames differ: one that misses an LED
-    off the bar's line turns about the bar far more freely), whitened as the fit's residuals
-    (``weights``), by the LM's sandwich; the positions' own scatter where no pose fit has a
-    residual to spare."""
+    off the bar's line turns about the bar far more freely), by the LM's sandwich; the
+    positions' own scatter where no pose fit has a residual to spare."""
     sigma2, dof = image_noise_var(use, leds_xy, sol.x[:2], pose_method)
     if dof <= 0:
         return lm_cov_xyz(sol)[:3, :3].copy()
@@ -294,10 +286,10 @@ def _noise_cov(use, leds_xy, sol, pose_method: str, weights=None) -> np.ndarray:
         return p.t - dz * p.R[:, 2]
 
     C = [sigma2 * G @ G.T for G in (_frame_gradient(f, xy, pose_method, position) for f in use)]
-    return propagated_cov_xyz(sol.jac, whitened_cov(weights, np.array(C)))[:3, :3].copy()
+    return propagated_cov_xyz(sol.jac, np.array(C))[:3, :3].copy()
 
 
-def _debiased(use, leds_xy, x, z_observed: bool, f: float, weights=None) -> np.ndarray:
+def _debiased(use, leds_xy, x, z_observed: bool, f: float) -> np.ndarray:
     """(dx, dy, dz) of the LM's estimate ``x`` less the image noise's bias of them
     (:func:`~lightpen.calibrate.two_step.noise_bias`, the pooled noise scaled by ``f``, net of
     the declared inputs); dz held where it is not observed."""
@@ -305,9 +297,7 @@ def _debiased(use, leds_xy, x, z_observed: bool, f: float, weights=None) -> np.n
     observed[2] = z_observed
     sigma2 = image_noise_var(use, leds_xy, x[:2], "homography")[0] * f
     raw, bias = noise_bias(
-        lambda sets: invariance_solve(sets, leds_xy, x, True, observed, weights=weights),
-        use,
-        sigma2,
+        lambda sets: invariance_solve(sets, leds_xy, x, True, observed), use, sigma2
     )
     return raw[:3] - bias[:3]
 

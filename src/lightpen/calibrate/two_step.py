@@ -80,11 +80,6 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
-    weighting : {"covariance", "none"}
-        Step 1's (and ref8's) least squares: each frame's position weighted by the inverse of
-        its covariance from the image noise (:func:`frame_whitening`), or unweighted as in the
-        paper (eq 6), whose depth, several times noisier than the lateral position, then
-        carries the tip's y on the paper's bar.
     """
 
     pose_method: str = "homography"
@@ -93,14 +88,11 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
-    weighting: str = "covariance"
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
-        if self.weighting not in ("covariance", "none"):
-            raise InputError(f"weighting must be 'covariance' or 'none', got {self.weighting!r}")
 
 
 def check_planar(target: Target, method: str) -> float:
@@ -424,50 +416,6 @@ def _frame_gradient(f: PreparedFrame, xy: np.ndarray, method: str, quantity) -> 
     return _numeric_jacobian(fun, f.xn.ravel())
 
 
-def frame_whitening(frames: list[PreparedFrame], xy: np.ndarray, method: str, dz: float = 0.0):
-    """Each frame's whitening A_k of its position T_k - dz n_k: A_k C_k A_k^T = I for C_k its
-    covariance from the image points (one common noise variance, which drops out), scaled by
-    one factor for the frames together (which does not move the estimate).
-
-    Parameters
-    ----------
-    frames : list of PreparedFrame
-    xy : ndarray of shape (N, 2)
-        The LEDs in the plane, the correction applied, mm.
-    method : {"homography", "pnp"}
-    dz : float
-        The tip's height (ref8's), mm; 0 for step 1's foot T_k.
-
-    Returns
-    -------
-    ndarray of shape (K, 3, 3) or None
-        None where a frame's covariance is singular (the fit is then unweighted).
-    """
-    G = [_frame_gradient(f, xy, method, lambda p: p.t - dz * p.R[:, 2]) for f in frames]
-    C = np.array([g @ g.T for g in G])
-    scale = np.mean(np.trace(C, axis1=1, axis2=2)) / 3.0
-    try:
-        L = np.linalg.cholesky(C / scale)
-    except np.linalg.LinAlgError:
-        return None
-    return np.linalg.inv(L)
-
-
-def whiten(weights, r: np.ndarray) -> np.ndarray:
-    """Residual triples ``r`` (K, 3) whitened by ``weights`` (K, 3, 3) (None: as they are),
-    flattened."""
-    if weights is None:
-        return r.ravel()
-    return np.einsum("kij,kj->ki", weights, r).ravel()
-
-
-def whitened_cov(weights, C: np.ndarray) -> np.ndarray:
-    """The frames' position covariances ``C`` (K, 3, 3) of their whitened residuals."""
-    if weights is None:
-        return C
-    return weights @ C @ np.swapaxes(weights, 1, 2)
-
-
 def _adequacy(chi2_value: float, dof: int) -> float:
     """Widening factor: sqrt(chi2 / dof) if the scatter is beyond the image noise, else 1."""
     if dof <= 0 or not np.isfinite(chi2_value) or chi2_value <= chi2_ppf(ADEQUACY_LEVEL, dof):
@@ -624,18 +572,13 @@ def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
             "observations",
         )
 
-    def solve(X0, weights=None):
-        return least_squares(
-            lambda X: _step1_residuals(g1, leds_xy, X, opt.pose_method, weights), X0,
-            method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-        )  # fmt: skip
+    def residuals(X):
+        return _step1_residuals(g1, leds_xy, X, opt.pose_method)
 
-    sol = solve(np.concatenate([[0.0, 0.0], T_before[0]]))
-    weights = None
-    if opt.weighting == "covariance":
-        weights = frame_whitening(g1, leds_xy + sol.x[:2], opt.pose_method)
-        if weights is not None:
-            sol = solve(sol.x, weights)
+    X0 = np.concatenate([[0.0, 0.0], T_before[0]])
+    sol = least_squares(
+        residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    )
     cov1 = lm_cov_xyz(sol)
     if not np.all(np.isfinite(cov1[:2, :2])):
         raise DegenerateError(
@@ -648,9 +591,8 @@ def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
     repeat = T1.std(axis=0, ddof=1)
 
     return SimpleNamespace(
-        T_before=T_before, sol=sol, cov1=cov1, dx=dx, dy=dy, poses1=poses1, T1=T1, repeat=repeat,
-        weights=weights,
-    )  # fmt: skip
+        T_before=T_before, sol=sol, cov1=cov1, dx=dx, dy=dy, poses1=poses1, T1=T1, repeat=repeat
+    )
 
 
 def _slope(g2, leds_xy, shift_xy, pose_method: str) -> tuple:
@@ -674,11 +616,10 @@ def _slope(g2, leds_xy, shift_xy, pose_method: str) -> tuple:
     return poses2, T2, sinb, u, Ty2, A, (float(dz), float(c0))
 
 
-def _step1_residuals(g1, leds_xy, X, pose_method: str, weights=None) -> np.ndarray:
-    """Step 1's residuals (eq 6): each frame's T_k(dx, dy) less (x0, y0, z0), whitened by
-    ``weights`` (:func:`frame_whitening`; None: unweighted, the paper's), flattened."""
+def _step1_residuals(g1, leds_xy, X, pose_method: str) -> np.ndarray:
+    """Step 1's residuals (eq 6): each frame's T_k(dx, dy) less (x0, y0, z0), flattened."""
     T = np.array([p.t for p in planar_poses(g1, leds_xy, X[:2], pose_method)])
-    return whiten(weights, T - X[2:])
+    return (T - X[2:]).ravel()
 
 
 def _response(g1, g2, leds_xy, opt, s1):
@@ -687,7 +628,7 @@ def _response(g1, g2, leds_xy, opt, s1):
     :mod:`.declared_inputs` once turned into the tip), and the frames' homography residuals."""
     names1, names2 = [f.name for f in g1], [f.name for f in g2]
     step1 = least_squares_response(
-        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method, s1.weights),
+        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method),
         s1.sol.x,
         g1,
         constant=np.array([False, False, True, True, True]),
@@ -789,11 +730,10 @@ def _corrections(g1, g2, leds_xy, opt, s1):
         split = [({f.name: f for f in d}) for d in datasets]
         m1 = [[by[n] for n in names1] for by in split]
         if opt.pose_method == "homography":
-            X = invariance_solve(m1, leds_xy, s1.sol.x, with_dz=False, weights=s1.weights)
+            X = invariance_solve(m1, leds_xy, s1.sol.x, with_dz=False)
         else:
             X = np.array([least_squares(
-                lambda X, m=m: _step1_residuals(m, leds_xy, X, opt.pose_method, s1.weights),
-                s1.sol.x,
+                lambda X, m=m: _step1_residuals(m, leds_xy, X, opt.pose_method), s1.sol.x,
                 method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
             ).x for m in m1])  # fmt: skip
         dz = [_slope([by[n] for n in names2], leds_xy, x[:2], opt.pose_method)[-1][0]
@@ -891,7 +831,7 @@ def _step1_covariance(g1, opt, s1, s2) -> np.ndarray:
         w_, V_ = np.linalg.eigh(tilt)
         tilt = (V_ * np.clip(w_, 0.0, None)) @ V_.T
         C1 = np.array([sigma2 * G @ G.T + dz**2 * tilt for G in G_t])
-        cov1 = propagated_cov_xyz(sol.jac, whitened_cov(s1.weights, C1))
+        cov1 = propagated_cov_xyz(sol.jac, C1)
 
     return cov1
 
