@@ -78,10 +78,9 @@ def test_the_weighted_solve_is_the_whitened_least_squares(far):
 
 def test_weighted_y_is_ten_times_as_precise_and_its_std_holds(far):
     """30 copies of the session's centring noise on its exact image points (the simulator's
-    truth): the weighted fit's y spreads a tenth of the unweighted fit's or less (0.019 against
-    0.31 mm over 200 copies at this session), and its Gauss-Newton std (J^T W J)^-1 at each
-    copy, the weights from the copy's own data, is its spread within 30 % (a 30-copy std has a
-    13 % sampling error)."""
+    truth): the weighted fit's y spreads a tenth of the unweighted fit's or less, and its
+    Gauss-Newton std (J^T W J)^-1 at each copy, the weights from the copy's own data, is its
+    spread within 30 % (a 30-copy std has a 13 % sampling error)."""
     g1, xy, sd = far
     x0 = _unweighted(g1, xy)
     rng = np.random.default_rng(5)
