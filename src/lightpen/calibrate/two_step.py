@@ -80,11 +80,6 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
-    weighting : {"covariance", "none"}
-        Step 1's (and ref8's) least squares: each frame's position weighted by the inverse of
-        its covariance from the image noise (:func:`frame_whitening`), or unweighted as in the
-        paper (eq 6), whose depth, several times noisier than the lateral position, then
-        carries the tip's y on the paper's bar.
     """
 
     pose_method: str = "homography"
@@ -93,14 +88,11 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
-    weighting: str = "covariance"
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
-        if self.weighting not in ("covariance", "none"):
-            raise InputError(f"weighting must be 'covariance' or 'none', got {self.weighting!r}")
 
 
 def check_planar(target: Target, method: str) -> float:
@@ -424,50 +416,6 @@ def _frame_gradient(f: PreparedFrame, xy: np.ndarray, method: str, quantity) -> 
     return _numeric_jacobian(fun, f.xn.ravel())
 
 
-def frame_whitening(frames: list[PreparedFrame], xy: np.ndarray, method: str, dz: float = 0.0):
-    """Each frame's whitening A_k of its position T_k - dz n_k: A_k C_k A_k^T = I for C_k its
-    covariance from the image points (one common noise variance, which drops out), scaled by
-    one factor for the frames together (which does not move the estimate).
-
-    Parameters
-    ----------
-    frames : list of PreparedFrame
-    xy : ndarray of shape (N, 2)
-        The LEDs in the plane, the correction applied, mm.
-    method : {"homography", "pnp"}
-    dz : float
-        The tip's height (ref8's), mm; 0 for step 1's foot T_k.
-
-    Returns
-    -------
-    ndarray of shape (K, 3, 3) or None
-        None where a frame's covariance is singular (the fit is then unweighted).
-    """
-    G = [_frame_gradient(f, xy, method, lambda p: p.t - dz * p.R[:, 2]) for f in frames]
-    C = np.array([g @ g.T for g in G])
-    scale = np.mean(np.trace(C, axis1=1, axis2=2)) / 3.0
-    try:
-        L = np.linalg.cholesky(C / scale)
-    except np.linalg.LinAlgError:
-        return None
-    return np.linalg.inv(L)
-
-
-def whiten(weights, r: np.ndarray) -> np.ndarray:
-    """Residual triples ``r`` (K, 3) whitened by ``weights`` (K, 3, 3) (None: as they are),
-    flattened."""
-    if weights is None:
-        return r.ravel()
-    return np.einsum("kij,kj->ki", weights, r).ravel()
-
-
-def whitened_cov(weights, C: np.ndarray) -> np.ndarray:
-    """The frames' position covariances ``C`` (K, 3, 3) of their whitened residuals."""
-    if weights is None:
-        return C
-    return weights @ C @ np.swapaxes(weights, 1, 2)
-
-
 def _adequacy(chi2_value: float, dof: int) -> float:
     """Widening factor: sqrt(chi2 / dof) if the scatter is beyond the image noise, else 1."""
     if dof <= 0 or not np.isfinite(chi2_value) or chi2_value <= chi2_ppf(ADEQUACY_LEVEL, dof):
@@ -612,9 +560,8 @@ def _split_groups(prepared, options, method):
     return g1, g2
 
 
-def _step1(camera, target, g1, g2, leds_xy, opt, dz: float = 0.0, start=None) -> SimpleNamespace:
-    """Step 1 (eqs 5-6): (dx, dy, x0, y0, z0) by LM from X0 = (0, 0, T_1) over group 1; the
-    tip taken at ``dz`` above each frame's foot (0: the paper's)."""
+def _step1(camera, target, g1, g2, leds_xy, opt) -> SimpleNamespace:
+    """Step 1 (eqs 5-6): (dx, dy, x0, y0, z0) by LM from X0 = (0, 0, T_1) over group 1."""
     T_before = np.array([p.t for p in planar_poses(g1, leds_xy, (0.0, 0.0), opt.pose_method)])
     span1 = np.ptp(in_plane_angles_deg(planar_poses(g1, leds_xy, (0, 0), opt.pose_method)))
     if span1 < opt.min_rotation_span_deg:
@@ -625,23 +572,13 @@ def _step1(camera, target, g1, g2, leds_xy, opt, dz: float = 0.0, start=None) ->
             "observations",
         )
 
-    def solve(X0, weights=None, dz=0.0):
-        return least_squares(
-            lambda X: _step1_residuals(g1, leds_xy, X, opt.pose_method, weights, dz), X0,
-            method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-        )  # fmt: skip
+    def residuals(X):
+        return _step1_residuals(g1, leds_xy, X, opt.pose_method)
 
-    sol = solve(np.concatenate([[0.0, 0.0], T_before[0]]) if start is None else start, None, dz)
-    weights = None
-    J_dz = np.zeros(2)
-    if opt.weighting == "covariance":
-        weights = frame_whitening(g1, leds_xy + sol.x[:2], opt.pose_method, -dz)
-        if weights is not None:
-            sol = solve(sol.x, weights, dz)
-            h = 0.01
-            J_dz = (solve(sol.x, weights, dz + h).x[:2] - solve(sol.x, weights, dz - h).x[:2]) / (
-                2 * h
-            )
+    X0 = np.concatenate([[0.0, 0.0], T_before[0]])
+    sol = least_squares(
+        residuals, X0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    )
     cov1 = lm_cov_xyz(sol)
     if not np.all(np.isfinite(cov1[:2, :2])):
         raise DegenerateError(
@@ -654,9 +591,8 @@ def _step1(camera, target, g1, g2, leds_xy, opt, dz: float = 0.0, start=None) ->
     repeat = T1.std(axis=0, ddof=1)
 
     return SimpleNamespace(
-        T_before=T_before, sol=sol, cov1=cov1, dx=dx, dy=dy, poses1=poses1, T1=T1, repeat=repeat,
-        weights=weights, dz=dz, J_dz=J_dz,
-    )  # fmt: skip
+        T_before=T_before, sol=sol, cov1=cov1, dx=dx, dy=dy, poses1=poses1, T1=T1, repeat=repeat
+    )
 
 
 def _slope(g2, leds_xy, shift_xy, pose_method: str) -> tuple:
@@ -680,11 +616,10 @@ def _slope(g2, leds_xy, shift_xy, pose_method: str) -> tuple:
     return poses2, T2, sinb, u, Ty2, A, (float(dz), float(c0))
 
 
-def _step1_residuals(g1, leds_xy, X, pose_method: str, weights=None, dz=0.0) -> np.ndarray:
-    """Step 1's residuals (eq 6): each frame's T_k(dx, dy) (+ dz n_k) less (x0, y0, z0),
-    whitened by ``weights`` (:func:`frame_whitening`; None: unweighted, the paper's), flattened."""
-    T = np.array([p.t + dz * p.R[:, 2] for p in planar_poses(g1, leds_xy, X[:2], pose_method)])
-    return whiten(weights, T - X[2:])
+def _step1_residuals(g1, leds_xy, X, pose_method: str) -> np.ndarray:
+    """Step 1's residuals (eq 6): each frame's T_k(dx, dy) less (x0, y0, z0), flattened."""
+    T = np.array([p.t for p in planar_poses(g1, leds_xy, X[:2], pose_method)])
+    return (T - X[2:]).ravel()
 
 
 def _response(g1, g2, leds_xy, opt, s1):
@@ -693,7 +628,7 @@ def _response(g1, g2, leds_xy, opt, s1):
     :mod:`.declared_inputs` once turned into the tip), and the frames' homography residuals."""
     names1, names2 = [f.name for f in g1], [f.name for f in g2]
     step1 = least_squares_response(
-        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method, s1.weights, s1.dz),
+        lambda X, frames: _step1_residuals(frames, leds_xy, X, opt.pose_method),
         s1.sol.x,
         g1,
         constant=np.array([False, False, True, True, True]),
@@ -704,7 +639,6 @@ def _response(g1, g2, leds_xy, opt, s1):
         m1, m2 = [by[n] for n in names1], [by[n] for n in names2]
         X = step1(m1)
         dz = _slope(m2, leds_xy, X[:2], opt.pose_method)[-1][0]
-        X[:2] += s1.J_dz * (dz - s1.dz)
         return np.array([X[0], X[1], dz]), homography_residuals(camera, leds_xy, m1 + m2)
 
     return response
@@ -796,15 +730,10 @@ def _corrections(g1, g2, leds_xy, opt, s1):
         split = [({f.name: f for f in d}) for d in datasets]
         m1 = [[by[n] for n in names1] for by in split]
         if opt.pose_method == "homography":
-            x0 = np.r_[s1.sol.x[:2], -s1.dz, s1.sol.x[2:]]
-            free = np.array([True, True, False, True, True, True])
-            X = invariance_solve(m1, leds_xy, x0, True, free, weights=s1.weights)[
-                :, [0, 1, 3, 4, 5]
-            ]
+            X = invariance_solve(m1, leds_xy, s1.sol.x, with_dz=False)
         else:
             X = np.array([least_squares(
-                lambda X, m=m: _step1_residuals(m, leds_xy, X, opt.pose_method, s1.weights),
-                s1.sol.x,
+                lambda X, m=m: _step1_residuals(m, leds_xy, X, opt.pose_method), s1.sol.x,
                 method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15,
             ).x for m in m1])  # fmt: skip
         dz = [_slope([by[n] for n in names2], leds_xy, x[:2], opt.pose_method)[-1][0]
@@ -895,21 +824,14 @@ def _step1_covariance(g1, opt, s1, s2) -> np.ndarray:
         def normal(p):
             return p.R[:, 2]
 
-        G_t = [
-            _frame_gradient(f, xy_c, opt.pose_method, lambda p: p.t + s1.dz * p.R[:, 2]) for f in g1
-        ]
+        G_t = [_frame_gradient(f, xy_c, opt.pose_method, lambda p: p.t) for f in g1]
         G_n = [_frame_gradient(f, xy_c, opt.pose_method, normal) for f in g1]
         normals = np.array([p.R[:, 2] for p in poses1])
         tilt = np.cov(normals.T) - sigma2 * np.mean([G @ G.T for G in G_n], axis=0)
         w_, V_ = np.linalg.eigh(tilt)
         tilt = (V_ * np.clip(w_, 0.0, None)) @ V_.T
-        if s1.weights is not None:
-            C1 = np.array([sigma2 * G @ G.T for G in G_t])
-            cov1 = propagated_cov_xyz(sol.jac, whitened_cov(s1.weights, C1))
-            cov1[:2, :2] += np.outer(s1.J_dz, s1.J_dz) * s2.var_dz
-        else:
-            C1 = np.array([sigma2 * G @ G.T + dz**2 * tilt for G in G_t])
-            cov1 = propagated_cov_xyz(sol.jac, C1)
+        C1 = np.array([sigma2 * G @ G.T + dz**2 * tilt for G in G_t])
+        cov1 = propagated_cov_xyz(sol.jac, C1)
 
     return cov1
 
@@ -983,9 +905,6 @@ def calibrate_two_step(
 
     s1 = _step1(camera, target, g1, g2, leds_xy, opt)
     s2 = _step2(camera, target, g1, g2, leds_xy, opt, s1)
-    if s1.weights is not None:  # step 1 again on the feet lifted by step 2's dz
-        s1 = _step1(camera, target, g1, g2, leds_xy, opt, s2.dz, s1.sol.x)
-        s2 = _step2(camera, target, g1, g2, leds_xy, opt, s1)
     cov1 = _step1_covariance(g1, opt, s1, s2)
     poses1, poses2 = s1.poses1, s2.poses2
     cov = np.zeros((3, 3))
