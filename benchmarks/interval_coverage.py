@@ -31,7 +31,7 @@ import time
 import numpy as np
 
 from lightpen.calibrate import calibrate_ml
-from lightpen.calibrate.ml.intervals import NONLINEARITY
+from lightpen.calibrate.ml.intervals import NONLINEARITY, NOT_OPTIMAL
 from lightpen.errors import LightpenError
 from lightpen.planning import BIAS_LIMIT, plan_poses
 from lightpen.simulate import preset, simulate_session
@@ -183,8 +183,11 @@ def run_setup(make, n: int, seed: int):
         )
         linear = np.sqrt(total**2 - extra)
         ends = np.asarray(d.tip_interval95) - s.truth.tip[:, None]
-        rows.append(np.concatenate([r.tip - s.truth.tip, linear, ends.ravel(), total, [flagged]]))
-    return np.array(rows).reshape(-1, 16), refused
+        several = NOT_OPTIMAL in r.warnings
+        rows.append(
+            np.concatenate([r.tip - s.truth.tip, linear, ends.ravel(), total, [flagged, several]])
+        )
+    return np.array(rows).reshape(-1, 17), refused
 
 
 def _fmt(v, d=1):
@@ -198,6 +201,7 @@ def report(name: str, n: int, seed: int) -> None:
     e, lin, ends, tot = a[:, :3], a[:, 3:6], a[:, 6:12].reshape(-1, 3, 2), a[:, 12:15]
     ok = np.all(np.isfinite(lin), axis=1)
     e, lin, ends, tot, flag = e[ok], lin[ok], ends[ok], tot[ok], a[ok, 15] > 0
+    several = a[ok, 16] > 0
     m = len(e)
     old = 100 * np.mean(np.abs(e) <= Z95 * lin, axis=0)
     new = 100 * np.mean((ends[..., 0] <= 0) & (ends[..., 1] >= 0), axis=0)
@@ -215,6 +219,8 @@ def report(name: str, n: int, seed: int) -> None:
     print(f"  mean error / total std (+-{1 / np.sqrt(max(m, 1)):.2f}):  "
           f"{_fmt(np.mean(e / lin, 0), 2)}")  # fmt: skip
     inside = (ends[..., 0] <= 0) & (ends[..., 1] >= 0)
+    print(f"  warned of several optima (the linearised interval): {int(several.sum())} of {m}, "
+          f"{int(np.sum(several & ~np.all(inside, axis=1)))} of them missing an axis")  # fmt: skip
     print(f"  plan's advice (bias over {BIAS_LIMIT:g} std) flags {int(flag.sum())} of {m} "
           f"({100 * np.mean(flag):.1f} %)")  # fmt: skip
     for label, sel in (("passed", ~flag), ("flagged", flag)):
