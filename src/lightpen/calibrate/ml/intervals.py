@@ -64,11 +64,12 @@ def _problem_of(camera, fit_st, prior, sigma: float, opt, led_std, weights, intr
     return pb, (st.p.copy(), st.q.copy(), st.R[idx].copy(), z, k), T
 
 
-def _linear_tip_std(pb: _Problem, state, T) -> np.ndarray:
-    """The tip's std of the linearised objective (image noise and the priors), mm."""
+def _shared_covariance(pb: _Problem, state, T) -> np.ndarray:
+    """The covariance of the shared unknowns (tip, pivot, layout shape, intrinsics) of the
+    linearised objective (image noise and the priors), in their units squared."""
     blk = normal_blocks(pb.linearize(*state), pb.weights)
     _, P, _ = _frame_covariances(blk, T, pb.prior())
-    return pb.sigma * np.sqrt(np.clip(np.diag(P)[:3], 0.0, None))
+    return pb.sigma**2 * P
 
 
 def tip_interval(
@@ -117,12 +118,13 @@ def tip_interval(
     # weighed their prior by the images' own noise, and a lower objective found on a profile
     # must be another optimum, not the same one polished
     state, _ = _refit(pb, state, T)
-    std = _linear_tip_std(pb, state, T)
+    cov = _shared_covariance(pb, state, T)
+    std = np.sqrt(np.clip(np.diag(cov)[:3], 0.0, None))
     free = np.linalg.norm(T[:3], axis=1) > 1e-9
     std = np.where(free, std, np.inf)
     ends, better = profile_interval(pb, state, T, std, level)
     if better is None:
-        ends, better = marginal_ends(pb, state, T, ends, level)
+        ends, better = marginal_ends(pb, state, T, cov, ends, level)
     half = np.sqrt(level) * std
     with np.errstate(invalid="ignore", divide="ignore"):
         factor = np.stack([(state[0] - ends[:, 0]) / half, (ends[:, 1] - state[0]) / half], axis=1)

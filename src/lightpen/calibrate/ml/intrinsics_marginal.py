@@ -7,8 +7,8 @@ response to them is smooth. It is not on the paper's nearly collinear bar at 190
 frame's rotation about the bar's axis is weakly seen, and the pixels' aspect (fx against fy)
 turns several frames by degrees together, between two optima of the rotations that exist side
 by side over a range of the aspect (a fold). The tip's x jumps there by several of its std
-(0.2 mm on session 9 of the far sessions of ``benchmarks/interval_coverage.py``, the camera
-exact and its std declared), and its posterior has two modes; the profile follows one. The
+(0.2 mm on the far session 9 of ``tests/test_intervals.py``: the camera exactly its file's,
+its std declared), and its posterior has two modes; the profile follows one. The
 likelihood-ratio interval then misses far more often than 5 %: the data may prefer the wrong
 mode by a few chi-square units, as noise does, and the interval about that mode excludes the
 other.
@@ -34,8 +34,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize, special
 
-from ...model.bundle import normal_blocks
-from .profile import _BETTER, _EXACT_PX, _frame_covariances, _objective, _Problem, _refit
+from .profile import (
+    _BETTER,
+    _EXACT_PX,
+    _objective,
+    _Problem,
+    _refit,
+    _without,
+)
 
 __all__ = ["marginal_ends"]
 
@@ -46,21 +52,13 @@ _SAME_X = 0.1  # ... and in the coordinate (share of its conditional std) are on
 _SMOOTH = 0.15  # the least conditional std, in the line's std (the grid is 0.5 apart)
 
 
-def _holding(T: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """An orthonormal basis of the directions of span(T) that keep the coordinates ``rows``."""
-    Tk = T.copy()
-    Tk[rows] = 0.0
-    U, sv, _ = np.linalg.svd(Tk, full_matrices=False)
-    return U[:, sv > 1e-9 * max(sv.max(initial=0.0), 1e-300)]
-
-
 def _scan(pb: _Problem, state, T: np.ndarray, rows: np.ndarray, v: np.ndarray):
     """The optima along the intrinsics k0 + t v: a list of (t, objective, state).
 
     Outward from the fit on each side, then back inward from that side's end: where two optima
     of the other unknowns coexist at one t, the two passes hold one each.
     """
-    Tk = _holding(T, rows)
+    Tk = _without(T, rows)
     k0 = state[4]
     out = []
     for sign in (-1.0, 1.0):
@@ -109,7 +107,9 @@ def _mixture_ends(m, w, s_lo, s_hi, p_lo: float) -> tuple[float, float]:
     return lo, hi
 
 
-def marginal_ends(pb: _Problem, state, T: np.ndarray, ends: np.ndarray, level: float):
+def marginal_ends(
+    pb: _Problem, state, T: np.ndarray, cov: np.ndarray, ends: np.ndarray, level: float
+):
     """The profile interval ``ends`` widened to the tip's marginal over the intrinsics.
 
     Parameters
@@ -120,6 +120,8 @@ def marginal_ends(pb: _Problem, state, T: np.ndarray, ends: np.ndarray, level: f
         (p, q, R, z, k) at the objective's optimum.
     T : ndarray of shape (6 + nz + nk, m)
         The free directions.
+    cov : ndarray of shape (6 + nz + nk, 6 + nz + nk)
+        The shared unknowns' covariance of the linearised objective at ``state``.
     ends : ndarray of shape (3, 2)
         The profile interval, mm.
     level : float
@@ -137,9 +139,7 @@ def marginal_ends(pb: _Problem, state, T: np.ndarray, ends: np.ndarray, level: f
         return ends, None
     nz = pb.basis.shape[1]
     rows = np.arange(6 + nz, 6 + nz + pb.nk)
-    blk = normal_blocks(pb.linearize(*state), pb.weights)
-    _, P, _ = _frame_covariances(blk, T, pb.prior())
-    P = pb.sigma**2 * P
+    P = cov
     Pkk = P[np.ix_(rows, rows)]
     if not np.all(np.isfinite(Pkk)) or np.trace(Pkk) <= 0:
         return ends, None

@@ -190,8 +190,9 @@ def _refit(pb: _Problem, state, T: np.ndarray):
     return s[:5], c / pb.sigma**2
 
 
-def _without(T: np.ndarray, j: int) -> np.ndarray:
-    """An orthonormal basis of the directions of span(T) that keep coordinate j."""
+def _without(T: np.ndarray, j) -> np.ndarray:
+    """An orthonormal basis of the directions of span(T) that keep coordinate(s) j (an index
+    or an array of them)."""
     Tj = T.copy()
     Tj[j] = 0.0
     U, sv, _ = np.linalg.svd(Tj, full_matrices=False)
