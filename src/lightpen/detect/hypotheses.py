@@ -776,10 +776,7 @@ def _bar_map(Q, row, bar_s, out):
             continue
         t = (Q[row[a], 0] - cx) * ux + (Q[row[a], 1] - cy) * uy
         x[0], x[1], x[2] = bar_s[a], 1.0, -bar_s[a] * t
-        for i in range(3):
-            g[i] += x[i] * t
-            for j in range(3):
-                M[i, j] += x[i] * x[j]
+        _add_row(M, g, x, t)
     sol = np.empty(3)
     if not _solve3(M, g, sol):
         return False
@@ -811,16 +808,23 @@ def _off_column(Q, p, q, sw, bar, Hb):
             else:
                 x[0], x[1], x[2] = w, 0.0, -w * u
                 rhs = u * gz - gx
-            for i in range(3):
-                g[i] += x[i] * rhs
-                for j in range(3):
-                    M[i, j] += x[i] * x[j]
+            _add_row(M, g, x, rhs)
     sol = np.empty(3)
     if not _solve3(M, g, sol):
         return False
     for i in range(3):
         Hb[i, 1] = sol[i]
     return True
+
+
+@jit
+def _add_row(M, g, x, rhs):
+    """Add one equation x . sol = rhs to the normal equations M sol = g (in place)."""
+    n = len(x)
+    for i in range(n):
+        g[i] += x[i] * rhs
+        for j in range(n):
+            M[i, j] += x[i] * x[j]
 
 
 @jit
