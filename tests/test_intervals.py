@@ -24,7 +24,13 @@ from lightpen.calibrate.ml.options import MLOptions
 from lightpen.calibrate.result import CalibrationResult
 from lightpen.geometry import matrix_to_rotvec, rotvec_to_matrix
 from lightpen.report.calibration_page import _numbers
-from lightpen.simulate.imperfect import REALISTIC, imperfect_spec, perturbed_layout
+from lightpen.simulate.imperfect import (
+    REALISTIC,
+    Imperfections,
+    imperfect_files,
+    imperfect_spec,
+    perturbed_layout,
+)
 from lightpen.simulate.scene import PoseSpec, preset, simulate_session
 
 
@@ -282,3 +288,36 @@ def test_the_mixture_s_ends_are_a_component_s_and_span_two_apart():
     m, s = np.array([0.0, 10.0]), np.full(2, 1.0)
     lo, hi = _mixture_ends(m, np.full(2, 0.5), s, s, p_lo)
     assert lo < -1.5 and hi > 11.5  # each component's own 2.5 % (-2.24, 12.24) tail or so
+
+
+def _far_real_session(index: int):
+    """Session ``index`` of ``benchmarks/interval_coverage.py --setup far-real``: the paper's bar
+    at 1900 mm, 0.15 px, 8 % of the LEDs missing, the layout 0.02 mm off and the camera a
+    calibration's error off its file (0.03 % in fx and fy, 1 px in cx and cy), both declared."""
+    rng = np.random.default_rng(np.random.SeedSequence(0).spawn(index + 1)[index])
+    spec = preset("paper-experiment", rng)
+    spec = dataclasses.replace(spec, pixel_noise=0.15, drop_prob=0.08)
+    true_leds = perturbed_layout(spec.target.leds, 0.02, rng=rng)
+    spec = dataclasses.replace(
+        spec, true_leds=true_leds, target=dataclasses.replace(spec.target, led_std=0.02)
+    )
+    error = Imperfections(focal_error=3e-4, centre_error_px=1.0)
+    _, camera, _, true_camera = imperfect_files(spec.target, spec.camera, error, rng)
+    spec = dataclasses.replace(spec, camera=camera, true_camera=true_camera)
+    return spec, simulate_session(spec, rng)
+
+
+def test_the_tip_is_the_optimum_the_interval_is_centred_on():
+    """With the intrinsics declared, the fit reaches them and the layout's shape one after the
+    other and stops short of their joint optimum, which the interval profiles. Session 123 of
+    the far-real setup: the fit's x was 0.26 mm low (2.0 total std) and the interval, centred on
+    it, ended 0.04 mm short of the truth; the joint optimum's x is 0.13 mm low (1.0 total std),
+    and the interval about it holds the truth."""
+    spec, s = _far_real_session(123)
+    r = calibrate_ml(spec.camera, spec.target, s.frames)
+    err = (r.tip - s.truth.tip) / np.asarray(r.details.tip_std_total)
+    assert abs(err[0]) < 1.5, err  # 2.0 before
+    lo, hi = np.asarray(r.details.tip_interval95).T
+    assert np.all((lo < s.truth.tip) & (s.truth.tip < hi)), (lo - s.truth.tip, hi - s.truth.tip)
+    # the interval is about the reported tip (its ends on either side of it)
+    assert np.all((lo < r.tip) & (r.tip < hi))

@@ -75,7 +75,7 @@ def _shared_covariance(pb: _Problem, state, T) -> np.ndarray:
 def tip_interval(
     camera, fit_st, prior, sigma: float, dof: int, opt, led_std=None, weights=None,
     intrinsics=None,
-) -> tuple[np.ndarray, np.ndarray, tuple | None]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray, tuple | None, tuple]:  # fmt: skip
     """The profile likelihood's 95 % interval of each tip coordinate, against the linearised one.
 
     Parameters
@@ -111,6 +111,10 @@ def tip_interval(
     better : tuple or None
         A state (p, q, R, z, k) of lower objective than the fit's, found on a profile: the fit
         is not at its optimum, and ``factor`` and ``ends`` are not to be used.
+    optimum : tuple
+        (tip, pivot) at the objective's optimum, the interval's centre, mm: the fit's, or with
+        the intrinsics among the unknowns the joint optimum of every unknown under both priors
+        (the fit reaches the intrinsics and the layout's shape one after the other).
     """
     level = float(special.stdtrit(max(dof, 1), 0.975)) ** 2
     pb, state, T = _problem_of(camera, fit_st, prior, sigma, opt, led_std, weights, intrinsics)
@@ -129,7 +133,7 @@ def tip_interval(
     with np.errstate(invalid="ignore", divide="ignore"):
         factor = np.stack([(state[0] - ends[:, 0]) / half, (ends[:, 1] - state[0]) / half], axis=1)
     factor[~free] = np.inf
-    return factor, ends, better
+    return factor, ends, better, (state[0].copy(), state[1].copy())
 
 
 NONLINEARITY = "nonlinearity of the fit"
@@ -156,7 +160,9 @@ def with_tip_interval(
     linearised one on average (by more than 2 %), the budget gets one more source,
     ``nonlinearity of the fit``,
     whose variance brings the total std to the interval's mean half-width over t (the total std
-    is never narrowed).
+    is never narrowed). The result's tip and pivot are the interval's centre, the optimum of the
+    objective it profiles (:func:`tip_interval`); with the intrinsics among the unknowns that is
+    where the fit's one-after-the-other steps stopped short of, by up to one std.
 
     Parameters
     ----------
@@ -176,7 +182,7 @@ def with_tip_interval(
         The state (p, q, R, z, k) of lower objective, where one was found and not ``last``.
     """
     d = result.details
-    factor, _, better = tip_interval(
+    factor, _, better, (tip, pivot) = tip_interval(
         camera, fit_st, prior, sigma, dof, opt, led_std, weights, intrinsics
     )
     warnings = tuple(result.warnings)
@@ -185,9 +191,9 @@ def with_tip_interval(
             return result, better
         factor = np.where(np.isinf(factor), factor, 1.0)  # (inf: not free; NaN: not profiled)
         warnings += (NOT_OPTIMAL,)
+        tip, pivot = np.asarray(result.tip), np.asarray(result.pivot)
     t = float(special.stdtrit(max(dof, 1), 0.975))
     total = np.asarray(d.tip_std_total, dtype=np.float64)
-    tip = np.asarray(result.tip, dtype=np.float64)
     ok = np.isfinite(total) & np.all(np.isfinite(factor), axis=1)
     f = np.where(ok[:, None], factor, 1.0)
     s = np.where(ok, total, 0.0)
@@ -207,4 +213,6 @@ def with_tip_interval(
         d, tip_interval95=ends, tip_interval_factor=np.where(ok[:, None], factor, np.inf),
         tip_cov_total=cov, tip_std_total=np.sqrt(np.diag(cov)), budget=budget,
     )  # fmt: skip
-    return dataclasses.replace(result, details=details, warnings=warnings), None
+    return dataclasses.replace(
+        result, tip=tip, pivot=pivot, details=details, warnings=warnings
+    ), None

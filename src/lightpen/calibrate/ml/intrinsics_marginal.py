@@ -22,8 +22,18 @@ posterior std; the other directions do not move it, linearly) is scanned: the in
 at k0 + t v for t on a grid out to 4, everything else refitted, outward from the fit and back
 inward from the ends (which finds the second optimum of a fold). The tip's marginal is the
 mixture, over the grid's optima, of the coordinate given the intrinsics (the profile
-interval's shape, less the intrinsics' share), weighted by exp(-rise / 2). For a linear model
-it is the profile interval; the result's interval is the hull of the two.
+interval's shape, less the intrinsics' share), weighted by the posterior of the intrinsics at
+that point of the line. For a linear model it is the profile interval; the result's interval
+is the hull of the two.
+
+That weight integrates out every other unknown (each frame's rotation, the tip, the pivot, the
+layout's shape), as the marginal must; the refit only maximises over them. Laplace's method
+gives the integral about the refit: exp(-rise / 2) times det(H)^(-1/2), H the information of
+those unknowns there. On the far bar the second factor is not a constant: how well each
+frame's rotation about the bar is seen changes with the aspect, and log det H with it by
+several units along the line. The profile's weight, exp(-rise / 2) alone, leans to the
+aspects where the rotations are pinned down hardest (the coverage this costs:
+``docs/benchmarks/coverage.md``).
 
 Written by hand: the refits are the profile's own (:func:`.profile._refit`); the mixture's
 quantiles are SciPy's root finding on its distribution function.
@@ -34,6 +44,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize, special
 
+from ...model.bundle import normal_blocks
 from .profile import (
     _BETTER,
     _EXACT_PX,
@@ -73,16 +84,48 @@ def _scan(pb: _Problem, state, T: np.ndarray, rows: np.ndarray, v: np.ndarray):
 
 
 def _distinct(points, j: int, scale: float):
-    """The points of ``points`` that are distinct optima, per t: (t, objective, coordinate j)."""
-    kept: list[tuple[float, float, float]] = []
+    """The points of ``points`` that are distinct optima, per t: (t, objective, coordinate j,
+    state)."""
+    kept: list[tuple[float, float, float, tuple]] = []
     for t, F, s in points:
         x = float(s[0][j])
         if not any(
             abs(t - t1) < 1e-9 and abs(F - F1) < _SAME_F and abs(x - x1) < _SAME_X * scale
-            for t1, F1, x1 in kept
+            for t1, F1, x1, _ in kept
         ):
-            kept.append((float(t), float(F), x))
+            kept.append((float(t), float(F), x, s))
     return kept
+
+
+def _log_det_rest(pb: _Problem, state, Tk: np.ndarray) -> float:
+    """log det of the information (unit noise) of every unknown but the intrinsics at ``state``:
+    each frame's rotation, and the shared unknowns' free directions ``Tk`` under their priors
+    (NaN where it is singular).
+
+    Parameters
+    ----------
+    Tk : ndarray of shape (6 + nz + nk, m)
+        The free directions with the intrinsics held.
+    """
+    blk = normal_blocks(pb.linearize(*state), pb.weights)
+    ev = np.linalg.eigvalsh(blk.A)  # (K, 3): the rotations' blocks
+    if not np.all(ev > 1e-12 * max(float(ev.max(initial=0.0)), 1e-300)):
+        return float("nan")
+    Ainv = np.linalg.inv(blk.A)
+    S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B) + pb.prior()
+    sign, logdet = np.linalg.slogdet(Tk.T @ S @ Tk)
+    return float(np.sum(np.log(ev)) + logdet) if sign > 0 else float("nan")
+
+
+def _weights(pb: _Problem, points, Tk: np.ndarray) -> np.ndarray:
+    """The posterior weight of each distinct optimum (t, F, x, state) of the line: Laplace's
+    integral over the other unknowns, exp(-F / 2) det(H)^(-1/2), summing to 1 (the profile's
+    exp(-F / 2) alone where an H is singular)."""
+    F = np.array([e[1] for e in points])
+    logdet = np.array([_log_det_rest(pb, e[3], Tk) for e in points])
+    G = F + logdet if np.all(np.isfinite(logdet)) else F
+    w = np.exp(-0.5 * (G - G.min()))
+    return w / w.sum()
 
 
 def _mixture_ends(m, w, s_lo, s_hi, p_lo: float) -> tuple[float, float]:
@@ -164,10 +207,9 @@ def marginal_ends(
         h = np.array([x0 - ends[j, 0], ends[j, 1] - x0]) / np.sqrt(level)  # profile's std
         cond = np.sqrt(np.maximum(h**2 - s_int2, (_SMOOTH * s_int) ** 2))
         pts = _distinct([(0.0, F0, state), *points], j, float(cond.min()))
-        F = np.array([e[1] for e in pts])
-        w = np.exp(-0.5 * (F - F.min()))
+        w = _weights(pb, pts, _without(T, rows))
         m = np.array([e[2] for e in pts])
         s_lo, s_hi = np.full(m.size, cond[0]), np.full(m.size, cond[1])
-        lo, hi = _mixture_ends(m, w / w.sum(), s_lo, s_hi, p_lo)
+        lo, hi = _mixture_ends(m, w, s_lo, s_hi, p_lo)
         out[j] = (min(ends[j, 0], lo), max(ends[j, 1], hi))
     return out, None
