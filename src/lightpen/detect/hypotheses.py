@@ -39,6 +39,8 @@ __all__ = [
     "bar_hypotheses",
     "bar_line_assignments",
     "basis_hypotheses",
+    "line_misfits",
+    "line_search_tolerances",
 ]
 
 
@@ -487,6 +489,7 @@ def bar_hypotheses(
     facing: str,
     whole_lines: bool = False,
     sig: float = 0.0,
+    line_sig: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[list[tuple[int, np.ndarray]], int, bool]:
     """Starting assignments for a bar target (see the module notes), best first.
 
@@ -498,7 +501,8 @@ def bar_hypotheses(
     Q : ndarray of shape (M, 2)
         Spots (identification coordinates).
     line_tol, match_tol : float
-        In the units of Q.
+        In the units of Q; the line search widens them by the layout's error
+        (:func:`line_search_tolerances`).
     facing : str
     whole_lines : bool
         A line of exactly as many spots as the bar has LEDs, fitted by them all in order or
@@ -508,6 +512,9 @@ def bar_hypotheses(
     sig : float
         The part of the layout's error, mm, the homographies' predictions allow for
         (:func:`score_homographies`).
+    line_sig : (float, float)
+        The parts, mm, the line search allows for across the line and along it
+        (:func:`line_search_tolerances`).
 
     Returns
     -------
@@ -519,12 +526,13 @@ def bar_hypotheses(
     """
     xy = leds[:, :2]
     maps, shortcut = [], False
-    for members in line_sets(Q, line_tol, 4)[:6]:
+    across, along = line_search_tolerances(Q, xy, line_tol, match_tol, line_sig)
+    for members in line_sets(Q, across, 4)[:6]:
         whole = None
         if whole_lines and len(members) == len(layout.s):
-            whole = whole_line(Q, members, layout.s, match_tol)
+            whole = whole_line(Q, members, layout.s, along)
         shortcut |= whole is not None
-        maps.append(whole if whole is not None else line_maps(Q, members, layout.s, match_tol, 12))
+        maps.append(whole if whole is not None else line_maps(Q, members, layout.s, along, 12))
     if len(maps) > 1:
         counts, on_line = np.concatenate([c for c, _ in maps]), np.vstack([a for _, a in maps])
     elif maps:
@@ -543,11 +551,49 @@ def bar_hypotheses(
     return _best(counts, D2, match_tol, 5, 24), best_line, shortcut
 
 
+def line_search_tolerances(
+    Q: np.ndarray,
+    xy: np.ndarray,
+    line_tol: float,
+    match_tol: float,
+    line_sig: tuple[float, float] = (0.0, 0.0),
+) -> tuple[float, float]:
+    """The line search's tolerances, across the line and along it, for the spots Q (M, 2)
+    of a target whose LEDs are at ``xy`` (N, 2): ``line_tol`` and ``match_tol`` (the units of
+    Q: the centring's part) each with the layout's part added in quadrature, ``line_sig``
+    (mm, across and along: multiples of the declared layout std) times the spots' scale (the
+    RMS distance of the spots from their centroid over that of the LEDs: the image's scale per
+    mm at the spots' depth; distractors can only raise it); ``line_tol`` and ``match_tol``
+    themselves where ``line_sig`` is 0.
+
+    Before any pose, the spots' scale is what tells the depth: an LED's image moves by its
+    displacement's part across the line of sight times f / Z, in any image direction, so
+    across the bar's image line and along it alike; the spots' scale is f / Z foreshortened
+    by the view (cos of the bar's angle to the image plane), which the multiples cover. Not
+    the larger bound of the hypotheses' scores (:func:`_layout_cap`, twice the spots' scale):
+    the LEDs off the bar (5 mm on the paper's bar) must stay off its line, or their lines
+    crowd out the rivals of the one-off search."""
+    across, along = line_sig
+    if across == 0.0 and along == 0.0:
+        return line_tol, match_tol
+    image = np.sqrt(np.mean(np.sum((Q - Q.mean(axis=0)) ** 2, axis=1)))
+    target = np.sqrt(np.mean(np.sum((xy - xy.mean(axis=0)) ** 2, axis=1)))
+    scale = float(image / target) if target > 0 else 0.0
+    return math.hypot(line_tol, across * scale), math.hypot(match_tol, along * scale)
+
+
 def bar_line_assignments(
     layout: TargetLayout, Q: np.ndarray, line_tol: float, match_tol: float, keep: int = 12
 ) -> tuple[np.ndarray, np.ndarray]:
     """The bar's LEDs matched on image lines by cross-ratios alone (:func:`line_maps` on every
-    line of at least 4 spots), most LEDs first.
+    line of at least 4 spots), most LEDs first, then the best fit (:func:`line_misfits`); the
+    tolerances as given (the caller widens them by the layout's error:
+    :func:`line_search_tolerances`).
+
+    Among as many LEDs, the best fit first: a wide tolerance takes spots near the bar's line
+    (an LED off the bar seen nearly edge-on, a reflection) into it, and their assignments
+    must not come before the bar's own, nor before a rival of it (the bar shifted by one LED),
+    where the caller takes only the first few.
 
     Returns
     -------
@@ -560,8 +606,42 @@ def bar_line_assignments(
     if not maps:
         return np.zeros(0, int), np.zeros((0, len(layout.s)), int)
     counts, assign = np.concatenate([c for c, _ in maps]), np.vstack([a for _, a in maps])
-    order = np.argsort(-counts, kind="stable")
+    order = np.lexsort((line_misfits(Q, assign, layout.s), -counts))
     return counts[order], assign[order]
+
+
+def line_misfits(Q: np.ndarray, assign: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Mean squared distance of each assignment's spots from the bar it fits: the total
+    least-squares line through them and the 1D projective map t = (a s + b) / (c s + 1) of
+    the bar coordinates ``s`` (L,) along it, by linear least squares (as :func:`_bar_map`).
+
+    Parameters
+    ----------
+    Q : ndarray of shape (M, 2)
+    assign : ndarray of shape (n, L)
+        The spot of each bar LED or -1; at least 3 in a row.
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        In the units of Q, squared.
+    """
+    found = assign >= 0
+    w = found.astype(np.float64)
+    k = w.sum(axis=1)
+    P = Q[np.where(found, assign, 0)]  # (n, L, 2)
+    C = np.einsum("nl,nld->nd", w, P) / k[:, None]
+    D = (P - C[:, None, :]) * w[..., None]
+    sxx, syy = np.sum(D[..., 0] ** 2, axis=1), np.sum(D[..., 1] ** 2, axis=1)
+    ang = 0.5 * np.arctan2(2.0 * np.sum(D[..., 0] * D[..., 1], axis=1), sxx - syy)
+    c, sn = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    t = D[..., 0] * c + D[..., 1] * sn  # (n, L), 0 where not found
+    across = D[..., 1] * c - D[..., 0] * sn
+    X = np.stack([np.broadcast_to(s, t.shape), np.ones_like(t), -s * t], axis=-1) * w[..., None]
+    sol = np.einsum("nij,nj->ni", np.linalg.pinv(X), t)  # (n, 3): a, b, c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        along = t - (sol[:, :1] * s + sol[:, 1:2]) / (sol[:, 2:] * s + 1.0)
+    return np.sum(w * (across**2 + along**2), axis=1) / k
 
 
 _FACING = {"any": 0, "+z": 1, "-z": -1}

@@ -15,8 +15,9 @@ LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of it
 refit; drop the largest residual while it exceeds ``max_residual_px``; repeat until stable.
 Where the target file declares its layout's error (``led_std``), each tolerance also holds
 what that error does to an LED's image at the fitted pose's depth (added in quadrature: 5
-std for a residual, 5 sqrt(2) for a prediction, and so for the hypotheses' scores): a real
-target is off its file by that much, and its images with it.
+std for a residual, 5 sqrt(2) for a prediction, and so for the hypotheses' scores and the
+line search's ``line_tol_px`` and ``match_tol_px``, there at the depth the spots' scale gives):
+a real target is off its file by that much, and its images with it.
 
 **Acceptance**: the best verified assignment (most LEDs, then smallest RMS) is reported only if
 
@@ -61,6 +62,7 @@ from .hypotheses import (
     basis_hypotheses,
     facing_sign,
     greedy_assign,
+    line_search_tolerances,
     target_layout,
 )
 from .one_off import MIN_BAR_LEDS, bar_lines_3d, rotation_angle_deg, start_poses
@@ -142,6 +144,7 @@ class _Geometry:
         self._facing = _FACING[options.facing]
         self.layout_std = layout_std_mm(target)
         self.hyp_sig = _PREDICTION_K * self.layout_std
+        self.line_sig = (_RESIDUAL_K * self.layout_std, _PREDICTION_K * self.layout_std)
 
     def layout_part(self, idx, pts, pose: Pose | None) -> float:
         """The image displacement std, in identification units, that the target file's
@@ -343,7 +346,10 @@ _DETERMINED: dict = {}
 # hypotheses' own error). An LED predicted from a fit of the others is off its spot by at most
 # sqrt(1 + h) <= sqrt(2) of that std (h <= 1 its leverage in the fit); a fitted LED's residual
 # by sqrt(1 - h) <= 1 of it, and the largest of 8 LEDs' 2D residuals exceeds 5 std with a
-# chance of 8 exp(-25 / 2) = 3e-5 a frame.
+# chance of 8 exp(-25 / 2) = 3e-5 a frame. The line search, before any pose
+# (:func:`lightpen.detect.hypotheses.line_search_tolerances`), takes a bar LED's distance
+# across the line fitted to the bar's spots as a residual (5 std) and its place along the line
+# from the 1D map through three others as a prediction (5 sqrt(2) std).
 _PREDICTION_K = 5.0 * math.sqrt(2.0)
 _RESIDUAL_K = 5.0
 
@@ -630,12 +636,14 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
             geo.facing,
             whole_lines=True,
             sig=geo.hyp_sig,
+            line_sig=geo.line_sig,
         )
         verified = _search(geo, hyps, Q)
         if shortcut and not any(v.count == target.n_leds for v in verified.values()):
             hyps, bar, _ = bar_hypotheses(
-                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing, sig=geo.hyp_sig
-            )
+                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing,
+                sig=geo.hyp_sig, line_sig=geo.line_sig,
+            )  # fmt: skip
             verified = _search(geo, hyps, Q)
         if bar:
             none = (
@@ -782,7 +790,10 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
     over-determined) that the usual search did not propose: the best of all is ``found``."""
     min_bar = 4
     layout = geo.layout
-    counts, on_line = bar_line_assignments(layout, Q, geo.line_tol, geo.match_tol)
+    across, along = line_search_tolerances(
+        Q, geo.leds[:, :2], geo.line_tol, geo.match_tol, geo.line_sig
+    )
+    counts, on_line = bar_line_assignments(layout, Q, across, along)
     fits: dict[bytes, tuple[_Verified, list]] = {}
     if len(counts) == 0:
         return None, None
