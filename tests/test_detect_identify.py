@@ -833,3 +833,74 @@ def test_a_wrong_pose_with_an_led_next_to_the_camera_does_not_widen_the_toleranc
     r = identify(spots, s.spec.target, s.spec.camera)
     assert r.ok and r.n_found == 6 and r.max_px < 0.5, r.reason
     assert np.nanmax(np.hypot(*(r.points - truth).T)) < 0.2
+
+
+def _across_bar_px(s, pts, leds):
+    """Distances, px, of the image points ``pts`` (K, 2) of ``leds`` from the total
+    least-squares line through the bar's image points (every bar LED seen)."""
+    line = target_layout(s.spec.target).line
+    c = pts[line].mean(axis=0)
+    u = np.linalg.svd(pts[line] - c)[2][0]
+    return np.abs((pts[leds] - c) @ np.array([-u[1], u[0]]))
+
+
+def test_a_bar_whose_leds_lie_off_its_line_by_the_declared_error_is_found():
+    # A target file 0.3 mm off per coordinate (declared: led_std 0.3) at 1900 mm, 1.6 px std
+    # in the image: this session's bar LEDs alternate 0.35-0.63 mm across the bar, and every
+    # frame has a bar LED 3.1-3.4 px from the line fitted to the bar's images, beyond the line
+    # search's 2 px (line_tol_px): no 4 spots were collinear enough, and before none of the
+    # 22 frames was identified ("no line of at least 4 spots matches the spacing of the
+    # target's bar"). Widened by the declared std at the spots' scale (5 std: 7-8 px here),
+    # the line holds the bar, and not the LEDs off it (5 mm off the bar, 25 px or more).
+    s = _real_pen(17, led_error=0.3)
+    layout = target_layout(s.spec.target)
+    for k, pts in enumerate(s.truth.points):
+        assert _across_bar_px(s, pts, layout.line).max() > DetectOptions().line_tol_px
+        r = identify(pts[np.isfinite(pts[:, 0])], s.spec.target, s.spec.camera)
+        assert r.ok, (k, r.reason)
+        assert r.n_found == 8 and _wrong(r, pts) == 0
+
+
+def test_the_line_search_tolerances_hold_the_bar_and_not_the_leds_off_it():
+    from lightpen.detect.hypotheses import line_search_tolerances
+
+    ident_module = importlib.import_module("lightpen.detect.identify")
+    s = _real_pen(17, led_error=0.3)
+    tgt, cam, options = s.spec.target, s.spec.camera, DetectOptions()
+    geo = ident_module._geometry(tgt, cam, options)
+    layout = target_layout(tgt)
+    undeclared = ident_module._geometry(dataclasses.replace(tgt, led_std=None), cam, options)
+    for pts in s.truth.points:
+        Q = geo.normalize(pts)
+        across, along = line_search_tolerances(
+            Q, tgt.leds[:, :2], geo.line_tol, geo.match_tol, geo.line_sig
+        )
+        # Undeclared: the options' tolerances themselves.
+        assert line_search_tolerances(
+            Q, tgt.leds[:, :2], geo.line_tol, geo.match_tol, undeclared.line_sig
+        ) == (geo.line_tol, geo.match_tol)
+        across_px, along_px = across * geo.scale, along * geo.scale
+        assert along_px > across_px > 1.5 * _across_bar_px(s, pts, layout.line).max()
+        assert across_px < 0.5 * _across_bar_px(s, pts, layout.off).min()
+
+
+def test_a_shifted_bar_with_a_reflection_never_wins_at_a_large_layout_error():
+    # At 0.3 and 0.5 mm declared (7-14 px across the line at 1900 mm), a nearly edge-on LED 7
+    # and a reflection where the bar shifted by one LED puts it both fall within the line's
+    # tolerance: the line through them matches 5 bar LEDs as well, and those assignments had
+    # crowded the shifted bar out of the first 8 lines the search for one LED off the bar
+    # tries. With LEDs 3 and 8 hidden the truth and the shifted bar fit 6 LEDs each: the frame
+    # must be refused as ambiguous, not given to whichever came first (before: the truth,
+    # by the order of the lines; before the line search was widened: refused for want of a
+    # line).
+    for led_error in (0.3, 0.5):
+        s = _real_pen(136, led_error=led_error)
+        for k in (0, 5, 13, 17):
+            pts, ghost = _shifted_reflection(s, k)
+            r = identify(np.vstack([pts, ghost]), s.spec.target, s.spec.camera)
+            assert r.ok and r.n_found == 8 and _wrong(r, pts) == 0, (led_error, k, r.reason)
+            hidden = pts.copy()
+            hidden[[2, 7]] = np.nan
+            spots = np.vstack([hidden[np.isfinite(hidden[:, 0])], ghost])
+            r = identify(spots, s.spec.target, s.spec.camera)
+            assert not r.ok and r.reason.startswith("ambiguous"), (led_error, k, r.reason)
