@@ -33,7 +33,7 @@ rendered frames, where a cut spot's centre moves by up to 1.1 px while LEDs are 
 more) and the first words of the commonest reason for the others.
 
 A third table (``--layout-error``; run last by default) takes a real pen: pivot sessions whose
-LEDs are off the target file by 0.02-0.3 mm per coordinate (declared in the file as
+LEDs are off the target file by 0.02-0.5 mm per coordinate (declared in the file as
 ``led_std``, as ``lightpen demo``'s pen is), the camera off by a calibration's error (0.03 % in
 focal length, 1 px in the principal point), at 1500, 1900 and 2500 mm; each frame's spots are
 the exact image points of the real layout, those with the demo's 0.04 px centring noise, and
@@ -352,7 +352,9 @@ def _row(kind, name, st, why):
 # -- a real layout's error, and lightpen demo's frames -------------------------------------------
 
 # (name, preset, LED error std mm (declared as led_std), distance of the pivot mm or None: the
-# preset's). The paper's experiment at 1900 mm with the demo's 0.02 mm is the case of issue 23.
+# preset's). The paper's experiment at 1900 mm with the demo's 0.02 mm is the case of issue 23;
+# 0.5 mm, last (each row's seed is its place), where refusing is right and identifying wrongly
+# is not.
 LAYOUT_CASES = (
     ("file layout exact", "paper-experiment", 0.0, None),
     ("0.02 mm off, 1900 mm", "paper-experiment", 0.02, None),
@@ -363,6 +365,7 @@ LAYOUT_CASES = (
     ("0.02 mm off, 1500 mm", "paper-simulation", 0.02, None),
     ("0.05 mm off, 1500 mm", "paper-simulation", 0.05, None),
     ("0.02 mm off, 2500 mm", "paper-experiment", 0.02, 2500.0),
+    ("0.5 mm off, 1900 mm", "paper-experiment", 0.5, None),
 )
 LAYOUT_NOISE_PX = 0.04  # the demo's centring jitter
 MISIDENTIFIED_PX = 2.0  # a reported point this far from its LED's truth is another spot
