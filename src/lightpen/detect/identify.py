@@ -418,17 +418,27 @@ def _verify(
         else:
             _, pred, pose = fit
         fit = None
-        worst, r2, total, k = _residuals(pred, Q, assign)
-        cap = geo.max_res**2 + (_RESIDUAL_K * geo.layout_part(idx, Q[assign[idx]], pose)) ** 2
-        if r2 <= cap:
-            r = math.sqrt(r2)
-            rms = math.sqrt(total / k)
-            if pose is not None:
-                pose = Pose(pose.R, pose.t, rms)
-            return _Verified(assign, rms * geo.scale, r * geo.scale, pose)
+        passed, worst = _capped(geo, assign, Q, idx, pred, pose)
+        if passed is not None:
+            return passed
         assign = assign.copy()
         assign[worst] = -1
     return None
+
+
+def _capped(geo: _Geometry, assign, Q, idx, pred, pose) -> tuple[_Verified | None, int]:
+    """The fit of the LEDs ``idx`` assigned (``assign``) whose predictions are ``pred``
+    (N, 2): (verified if every residual is within the cap, else None; the LED of the
+    largest)."""
+    worst, r2, total, k = _residuals(pred, Q, assign)
+    cap = geo.max_res**2 + (_RESIDUAL_K * geo.layout_part(idx, Q[assign[idx]], pose)) ** 2
+    if not r2 <= cap:
+        return None, worst
+    r = math.sqrt(r2)
+    rms = math.sqrt(total / k)
+    if pose is not None:
+        pose = Pose(pose.R, pose.t, rms)
+    return _Verified(assign, rms * geo.scale, r * geo.scale, pose), worst
 
 
 def _conflict(a: np.ndarray, b: np.ndarray) -> bool:
@@ -669,7 +679,52 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
         )
         none = "no arrangement of the spots fits the target's geometry"
         verified = _search(geo, hyps, Q)
-    return bar_target, hyps, verified, none
+    return bar_target, hyps, _with_near_rivals(geo, verified, Q), none
+
+
+def _with_near_rivals(geo: _Geometry, verified: dict, Q: np.ndarray) -> dict:
+    """``verified`` (assignment bytes: :class:`_Verified`) and the assignments that give one
+    LED of a best one (the most LEDs) a free spot within that LED's re-assignment tolerance
+    of its prediction instead, where their fit (started from the best one's pose) passes the
+    residual cap as it is.
+
+    A reflection beside an LED, within what the layout's error lets a prediction be off: the
+    hypotheses (a whole line's, above all) are each re-assigned to the spots nearest their
+    predictions, and the nearest of two spots within the tolerance is chance there (at a
+    0.5 mm layout error on the paper's bar at 1900 mm, a reflection 2.4 px beside LED 3 was
+    taken for it); where both fit, the frame is ambiguous."""
+    if not verified:
+        return verified
+    top = max(v.count for v in verified.values())
+    out = dict(verified)
+    for v in [v for v in verified.values() if v.count == top]:
+        idx = (v.assign >= 0).nonzero()[0]
+        free = np.setdiff1d(np.arange(len(Q)), v.assign[idx])
+        if len(free) == 0:
+            continue
+        if v.pose is not None:
+            pred, _ = _projected(
+                geo._leds, np.ascontiguousarray(v.pose.R, dtype=np.float64),
+                np.ascontiguousarray(v.pose.t, dtype=np.float64).reshape(3), 0,
+            )  # fmt: skip
+        else:
+            pred, _ = geo.predict(idx, Q[v.assign[idx]])
+            if pred is None:
+                continue
+        tol = math.hypot(
+            geo.match_tol, _PREDICTION_K * geo.layout_part(idx, Q[v.assign[idx]], v.pose)
+        )
+        d = np.hypot(*(pred[idx, None, :] - Q[None, free, :]).transpose(2, 0, 1))  # (K, F)
+        for a, f in zip(*np.nonzero(d <= tol)):
+            swapped = v.assign.copy()
+            swapped[idx[a]] = free[f]
+            fit, pose = geo.predict(idx, Q[swapped[idx]], refine=True, start=v.pose)
+            if fit is None:
+                continue
+            w, _ = _capped(geo, swapped, Q, idx, fit, pose)
+            if w is not None:
+                out.setdefault(swapped.tobytes(), w)
+    return out
 
 
 def _explained(
