@@ -904,3 +904,21 @@ def test_a_shifted_bar_with_a_reflection_never_wins_at_a_large_layout_error():
             spots = np.vstack([hidden[np.isfinite(hidden[:, 0])], ghost])
             r = identify(spots, s.spec.target, s.spec.camera)
             assert not r.ok and r.reason.startswith("ambiguous"), (led_error, k, r.reason)
+
+
+def test_a_reflection_beside_an_led_within_the_layout_error_is_never_taken_for_it():
+    # A 0.3 mm layout error (declared) puts an LED's prediction about 2 px off its spot at
+    # 1900 mm: a reflection 2.5 px beside the LED can be the nearer of the two. Every
+    # hypothesis re-assigns the LEDs to the spots nearest their predictions, so all of them
+    # had proposed the reflection, and the truth was never a rival: before, 31 of these 88
+    # frames were identified with the reflection for the LED (29 with the widened line
+    # search alone; at 0.5 mm, benchmarks/identify_stress.py --layout-error had one such
+    # frame). The fit with the other spot passes the residual cap as well: ambiguous.
+    s = _real_pen(136, led_error=0.3)
+    for k, pts in enumerate(s.truth.points):
+        for i in (0, 2, 4, 6):
+            ang = 0.7 * k + 1.3 * i
+            reflection = pts[i] + 2.5 * np.array([np.cos(ang), np.sin(ang)])
+            r = identify(np.vstack([pts, reflection]), s.spec.target, s.spec.camera)
+            assert not r.ok, (k, i, _wrong(r, pts))
+            assert f"LED {i + 1} could be either of two spots 2.5 px apart" in r.reason, r.reason
