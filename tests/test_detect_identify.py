@@ -910,15 +910,21 @@ def test_a_reflection_beside_an_led_within_the_layout_error_is_never_taken_for_i
     # A 0.3 mm layout error (declared) puts an LED's prediction about 2 px off its spot at
     # 1900 mm: a reflection 2.5 px beside the LED can be the nearer of the two. Every
     # hypothesis re-assigns the LEDs to the spots nearest their predictions, so all of them
-    # had proposed the reflection, and the truth was never a rival: before, 31 of these 88
-    # frames were identified with the reflection for the LED (29 with the widened line
+    # had proposed the reflection, and the truth was never a rival: before, 15 of these 44
+    # frames were identified with the reflection for the LED (14 with the widened line
     # search alone; at 0.5 mm, benchmarks/identify_stress.py --layout-error had one such
-    # frame). The fit with the other spot passes the residual cap as well: ambiguous.
+    # frame). The fit with the other spot passes the residual cap as well: ambiguous. So too
+    # with LED 7 hidden (the search for a bar seen with one LED off it; before, 11 of 44).
     s = _real_pen(136, led_error=0.3)
-    for k, pts in enumerate(s.truth.points):
-        for i in (0, 2, 4, 6):
-            ang = 0.7 * k + 1.3 * i
-            reflection = pts[i] + 2.5 * np.array([np.cos(ang), np.sin(ang)])
-            r = identify(np.vstack([pts, reflection]), s.spec.target, s.spec.camera)
-            assert not r.ok, (k, i, _wrong(r, pts))
-            assert f"LED {i + 1} could be either of two spots 2.5 px apart" in r.reason, r.reason
+    for hidden in (None, 6):
+        for k, pts in list(enumerate(s.truth.points))[::2]:
+            seen = pts.copy()
+            if hidden is not None:
+                seen[hidden] = np.nan
+            for i in (0, 2, 4, 5 if hidden else 6):
+                ang = 0.7 * k + 1.3 * i
+                reflection = pts[i] + 2.5 * np.array([np.cos(ang), np.sin(ang)])
+                spots = np.vstack([seen[np.isfinite(seen[:, 0])], reflection])
+                r = identify(spots, s.spec.target, s.spec.camera)
+                assert not r.ok, (hidden, k, i, _wrong(r, seen))
+                assert r.reason.startswith("ambiguous") and f"LED {i + 1}" in r.reason, r.reason

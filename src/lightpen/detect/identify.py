@@ -26,7 +26,10 @@ a real target is off its file by that much, and its images with it.
   and checked. A bar seen with a single LED off it fails this (a spot anywhere on the right
   perpendicular would fit that LED); so does the paper's bar without a camera (a homography has
   two more degrees of freedom than a pose);
-* no other verified assignment with as many LEDs disagrees with it (else "ambiguous").
+* no other verified assignment with as many LEDs disagrees with it (else "ambiguous"); a
+  free spot within an LED's re-assignment tolerance of its prediction whose fit in that LED's
+  place passes the residual cap counts as one (a reflection beside an LED, within what the
+  layout's error lets a prediction be off: the nearer of the two spots is chance there).
 
 Otherwise the frame is rejected with the reason. A seeded assignment that passes both the
 verification and the over-determination test is accepted without the search for rivals.
@@ -889,20 +892,44 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
     if not enough:
         ranked = sorted(fits.values(), key=lambda e: (-e[0].count, e[0].rms))
         return None, (ranked[0][0] if ranked else None)
-    ranked = sorted(enough.values(), key=lambda e: (-e[0].count, e[0].rms))
+    return _one_off_best(geo, Q, list(enough.values()), seed_pose), None
+
+
+def _one_off_ambiguous(geo: _Geometry, Q: np.ndarray, best: _Verified, other: _Verified) -> str:
+    """Why two fits of a bar seen with one LED off it, ``best`` and ``other``, leave the
+    frame ambiguous: the LED of two spots where that is all they differ in, else the LEDs off
+    the bar that either takes."""
+    head = "ambiguous: with one LED off the bar seen, "
+    rms = f"rms {best.rms:.2f} and {other.rms:.2f} px"
+    moved = np.flatnonzero(best.assign != other.assign)
+    if len(moved) == 1 and best.assign[moved[0]] >= 0 and other.assign[moved[0]] >= 0:
+        i = int(moved[0])
+        gap = float(np.hypot(*(Q[best.assign[i]] - Q[other.assign[i]]))) * geo.scale
+        return (
+            head + f"LED {i + 1} could be either of two spots {gap:.1f} px apart (a reflection "
+            f"beside it?; {rms})"
+        )
+    off = geo.layout.off
+    names = sorted({int(i) + 1 for i in off if best.assign[i] >= 0}
+                   | {int(i) + 1 for i in off if other.assign[i] >= 0})  # fmt: skip
+    return head + "two assignments fit (LED " + " or ".join(str(k) for k in names) + f"; {rms})"
+
+
+def _one_off_best(geo: _Geometry, Q: np.ndarray, fits: list, seed_pose: Pose | None):
+    """The best of the one-off search's ``fits`` ((verified, poses) each, as
+    :func:`_one_off`'s ``found``), or the reason it is ambiguous: a rival of as many LEDs
+    among them, or a free spot that fits in place of one of its LEDs
+    (:func:`_with_near_rivals`)."""
+    ranked = sorted(fits, key=lambda e: (-e[0].count, e[0].rms))
     best, poses = ranked[0]
-    for other, _ in ranked[1:]:
-        if other.count == best.count and _conflict(best.assign, other.assign):
-            names = sorted({int(i) + 1 for i in layout.off if best.assign[i] >= 0}
-                           | {int(i) + 1 for i in layout.off if other.assign[i] >= 0})  # fmt: skip
-            return (
-                "ambiguous: with one LED off the bar seen, two assignments fit (LED "
-                + " or ".join(str(k) for k in names)
-                + f"; rms {best.rms:.2f} and {other.rms:.2f} px)"
-            ), None
+    rivals = [other for other, _ in ranked[1:] if other.count == best.count]
+    rivals += list(_with_near_rivals(geo, {best.assign.tobytes(): best}, Q).values())
+    for other in rivals:
+        if _conflict(best.assign, other.assign):
+            return _one_off_ambiguous(geo, Q, best, other)
     if seed_pose is not None:
         poses.sort(key=lambda q: rotation_angle_deg(q, seed_pose))
     else:
         poses.sort(key=lambda q: q.rms)
     best = _Verified(best.assign, best.rms, best.max, poses[0])
-    return (best, poses), None
+    return best, poses
