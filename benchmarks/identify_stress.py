@@ -53,20 +53,27 @@ table, ``--layout-error`` only the third).
 
 from __future__ import annotations
 
-import argparse
-import collections
-import dataclasses
-import time
+import os
 
-import cv2
-import numpy as np
+# The compiled loops (as benchmarks/detect_throughput.py; the baseline's subprocess inherits it):
+# the plain ones, which detection runs while a background compile is under way after a
+# change to their source, take 50-100 times longer a frame.
+os.environ.setdefault("LIGHTPEN_JIT", "compile")
 
-from lightpen.camera import Camera
-from lightpen.detect import DetectOptions, detect_frame, identify
-from lightpen.simulate import PoseSpec, SceneSpec, preset, simulate_session
-from lightpen.simulate.detections import detected_spots
-from lightpen.simulate.render import RenderOptions, render_frame
-from lightpen.target import Target, builtin_target
+import argparse  # noqa: E402
+import collections  # noqa: E402
+import dataclasses  # noqa: E402
+import time  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lightpen.camera import Camera  # noqa: E402
+from lightpen.detect import DetectOptions, detect_frame, identify  # noqa: E402
+from lightpen.simulate import PoseSpec, SceneSpec, preset, simulate_session  # noqa: E402
+from lightpen.simulate.detections import detected_spots  # noqa: E402
+from lightpen.simulate.render import RenderOptions, render_frame  # noqa: E402
+from lightpen.target import Target, builtin_target  # noqa: E402
 
 NOISE_PX = 0.02
 SAME_SPOT_PX = 0.2
@@ -450,7 +457,6 @@ def side_by_side(args) -> None:
     """The real layout's table and lightpen demo's (with --demo-seeds), for this checkout and,
     with --baseline-src, beside the same tables of the baseline, run in a subprocess."""
     import json
-    import os
     import subprocess
     import sys
 
