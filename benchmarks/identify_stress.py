@@ -57,7 +57,7 @@ import os
 
 # The compiled loops (as benchmarks/detect_throughput.py; the baseline's subprocess inherits it):
 # the plain ones, which detection runs while a background compile is under way after a
-# change to their source, take 50-100 times longer a frame.
+# change to their source, took 20-60 times longer a frame with distractors.
 os.environ.setdefault("LIGHTPEN_JIT", "compile")
 
 import argparse  # noqa: E402
