@@ -701,10 +701,9 @@ def _with_near_rivals(geo: _Geometry, verified: dict, Q: np.ndarray) -> dict:
     top = max(v.count for v in verified.values())
     out = dict(verified)
     for v in [v for v in verified.values() if v.count == top]:
+        if v.count == len(Q):
+            continue  # no free spot
         idx = (v.assign >= 0).nonzero()[0]
-        free = np.setdiff1d(np.arange(len(Q)), v.assign[idx])
-        if len(free) == 0:
-            continue
         if v.pose is not None:
             pred, _ = _projected(
                 geo._leds, np.ascontiguousarray(v.pose.R, dtype=np.float64),
@@ -717,10 +716,9 @@ def _with_near_rivals(geo: _Geometry, verified: dict, Q: np.ndarray) -> dict:
         tol = math.hypot(
             geo.match_tol, _PREDICTION_K * geo.layout_part(idx, Q[v.assign[idx]], v.pose)
         )
-        d = np.hypot(*(pred[idx, None, :] - Q[None, free, :]).transpose(2, 0, 1))  # (K, F)
-        for a, f in zip(*np.nonzero(d <= tol)):
+        for i, j in _near_pairs(pred, Q, v.assign, tol * tol).tolist():
             swapped = v.assign.copy()
-            swapped[idx[a]] = free[f]
+            swapped[i] = j
             fit, pose = geo.predict(idx, Q[swapped[idx]], refine=True, start=v.pose)
             if fit is None:
                 continue
@@ -728,6 +726,32 @@ def _with_near_rivals(geo: _Geometry, verified: dict, Q: np.ndarray) -> dict:
             if w is not None:
                 out.setdefault(swapped.tobytes(), w)
     return out
+
+
+@jit
+def _near_pairs(pred, Q, assign, tol2):
+    """The pairs (K, 2) of an LED assigned (``assign`` (N,): its spot, or -1) and a free spot
+    of Q (M, 2) (no LED's) within sqrt(``tol2``) of the LED's prediction pred (N, 2),
+    compiled: once per frame with a spot left over (a reflection), as NumPy steps its few
+    dozen distances cost more to set up than to compute."""
+    n, m = assign.shape[0], Q.shape[0]
+    used = np.zeros(m, np.bool_)
+    for i in range(n):
+        if assign[i] >= 0:
+            used[assign[i]] = True
+    out = np.empty((n * m, 2), np.int64)
+    k = 0
+    for j in range(m):
+        if used[j]:
+            continue
+        for i in range(n):
+            if assign[i] < 0:
+                continue
+            du, dv = pred[i, 0] - Q[j, 0], pred[i, 1] - Q[j, 1]
+            if du * du + dv * dv <= tol2:
+                out[k, 0], out[k, 1] = i, j
+                k += 1
+    return out[:k]
 
 
 def _explained(
