@@ -40,6 +40,11 @@ the exact image points of the real layout, those with the demo's 0.04 px centrin
 those with a reflection 30-75 px beside a random LED. Printed per row: frames identified and
 misidentified (a frame with a point more than 2 px from its LED's truth).
 
+``--why`` prints, for the layout table's frames that are rejected, what the simulator's
+truth says of them: how far a bar LED's image lies off the bar's line, and which tolerance
+raised alone (``line_tol_px``, ``match_tol_px``) would identify each right (run it on a
+baseline with ``PYTHONPATH=DIR/src``).
+
 ``--demo-seeds N`` prints ``lightpen demo``'s detection over N seeds from ``--seed`` (its
 rendering, reflection and hot pixels; frames identified, and misidentified against the
 renderer's truth). ``--baseline-src DIR`` runs the layout table (or the demo's) also on another
@@ -47,8 +52,8 @@ commit's library, in a subprocess, and prints both side by side: ``mkdir -p /tmp
 archive COMMIT src | tar -x -C /tmp/base``, then ``--baseline-src /tmp/base/src``.
 
 Run: ``.venv/bin/python benchmarks/identify_stress.py [--sessions 12] [--seed 0] [--conditions |
---layout-error | --demo-seeds N] [--baseline-src DIR]`` (``--conditions`` prints only the second
-table, ``--layout-error`` only the third).
+--layout-error | --why | --demo-seeds N] [--baseline-src DIR]`` (``--conditions`` prints only
+the second table, ``--layout-error`` only the third).
 """
 
 from __future__ import annotations
@@ -104,8 +109,15 @@ def main() -> None:
         "give DIR/src): the --layout-error and --demo-seeds tables are also run on it, in a "
         "subprocess, and printed beside this checkout's",
     )  # fmt: skip
+    ap.add_argument(
+        "--why", action="store_true",
+        help="only the layout table's rejected frames, on the truth: which tolerance drops them",
+    )  # fmt: skip
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.why:
+        why_table(args)
+        return
     if args.layout_error or args.demo_seeds:
         side_by_side(args)
         return
@@ -390,15 +402,13 @@ def _layout_session(rng, preset_name, led_error, distance):
     return simulate_session(spec, rng)
 
 
-def layout_rows(args) -> list:
-    """Per case and spot kind (exact points, centring noise, noise and a reflection): frames,
-    identified, misidentified (a frame with any point more than MISIDENTIFIED_PX from its
-    LED's truth), and the commonest reason of the others."""
-    rows = []
+def _layout_frames(args):
+    """The layout table's frames, row by row: (row index, case, spot kind, spots as identified
+    (M, 2), the LEDs' true image points (N, 2), target, camera)."""
+    row = 0
     for name, preset_name, led_error, distance in LAYOUT_CASES:
         for kind in ("exact points", f"{LAYOUT_NOISE_PX} px noise", "noise + reflection"):
-            rng = np.random.default_rng([args.seed, len(rows)])
-            st, why = collections.Counter(), collections.Counter()
+            rng = np.random.default_rng([args.seed, row])
             for _ in range(args.sessions):
                 s = _layout_session(rng, preset_name, led_error, distance)
                 cam, tgt = s.spec.camera, s.spec.target
@@ -408,17 +418,117 @@ def layout_rows(args) -> list:
                         P = P + LAYOUT_NOISE_PX * rng.standard_normal(P.shape)
                     if kind == "noise + reflection":
                         P = np.vstack([P, _reflection(rng, P)])
-                    r = identify(P[rng.permutation(len(P))], tgt, cam)
-                    st["frames"] += 1
-                    if r.ok:
-                        st["ok"] += 1
-                        err = np.hypot(*(r.points - pts).T)
-                        st["wrong"] += int(np.any((r.index >= 0) & ~(err < MISIDENTIFIED_PX)))
-                    else:
-                        why[r.reason.split(":")[0].split("(")[0].strip()[:50]] += 1
-            common = why.most_common(1)[0][0] if why else ""
-            rows.append([name, kind, st["frames"], st["ok"], st["wrong"], common])
+                    yield row, name, kind, P[rng.permutation(len(P))], pts, tgt, cam
+            row += 1
+
+
+def _misidentified(r, pts) -> bool:
+    """An identified frame with a point more than MISIDENTIFIED_PX from its LED's truth."""
+    err = np.hypot(*(r.points - pts).T)
+    return bool(np.any((r.index >= 0) & ~(err < MISIDENTIFIED_PX)))
+
+
+def layout_rows(args) -> list:
+    """Per case and spot kind (exact points, centring noise, noise and a reflection): frames,
+    identified, misidentified (a frame with any point more than MISIDENTIFIED_PX from its
+    LED's truth), and the commonest reason of the others."""
+    stats: dict = {}
+    for row, name, kind, P, pts, tgt, cam in _layout_frames(args):
+        st, why = stats.setdefault(row, (collections.Counter(name=name, kind=kind),
+                                         collections.Counter()))  # fmt: skip
+        r = identify(P, tgt, cam)
+        st["frames"] += 1
+        if r.ok:
+            st["ok"] += 1
+            st["wrong"] += _misidentified(r, pts)
+        else:
+            why[r.reason.split(":")[0].split("(")[0].strip()[:50]] += 1
+    rows = []
+    for st, why in stats.values():
+        common = why.most_common(1)[0][0] if why else ""
+        rows.append([st["name"], st["kind"], st["frames"], st["ok"], st["wrong"], common])
     return rows
+
+
+WHY_STEPS_PX = (2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 10.0)
+
+
+def why_table(args) -> None:
+    """For every frame of the layout table this library rejects, on the simulator's truth:
+    the largest distance, px, of a bar LED's true image from the line fitted to the bar's
+    true images (all 6 seen), and which tolerance raised alone identifies it right, at the
+    smallest of WHY_STEPS_PX above its default (a frame may count for both): ``line_tol_px``
+    (across the line), ``match_tol_px`` (along it and the re-assignment), or neither (the
+    reason then counted)."""
+    layout_line = np.array([0, 1, 3, 4, 5, 7])  # the paper's bar
+    base = DetectOptions()
+    print(f"\nrejected frames of the layout table ({args.sessions} sessions a row), on the truth:"
+          f" the tolerance that identifies each right raised alone (default line_tol_px "
+          f"{base.line_tol_px:g}, match_tol_px {base.match_tol_px:g})")  # fmt: skip
+    rows: dict = {}
+    tols: dict = {}
+    for row, name, kind, P, pts, tgt, cam in _layout_frames(args):
+        tol = _line_search_px(P, tgt, cam, base)
+        if tol is not None:
+            lo, hi = tols.get(name, (tol, tol))
+            tols[name] = (np.minimum(lo, tol), np.maximum(hi, tol))
+        r = identify(P, tgt, cam)
+        if r.ok:
+            continue
+        st = rows.setdefault(row, collections.Counter(name=name, kind=kind))
+        st["rejected"] += 1
+        bar = pts[layout_line]
+        if np.isfinite(bar).all():
+            c = bar.mean(axis=0)
+            u = np.linalg.svd(bar - c)[2][0]
+            across = float(np.abs((bar - c) @ np.array([-u[1], u[0]])).max())
+            st["across_min"] = min(st.get("across_min", np.inf), across)
+            st["across_max"] = max(st.get("across_max", 0.0), across)
+        recovered = False
+        for field in ("line_tol_px", "match_tol_px"):
+            for tol in [t for t in WHY_STEPS_PX if t > getattr(base, field)]:
+                got = identify(P, tgt, cam, dataclasses.replace(base, **{field: tol}))
+                if got.ok and not _misidentified(got, pts):
+                    st[field, tol] += 1
+                    recovered = True
+                    break
+        if not recovered:
+            st["neither: " + r.reason.split(":")[0].split("(")[0].strip()[:40]] += 1
+    for st in rows.values():
+        parts = [f"{k[0]} {k[1]:g}: {n}" for k, n in sorted(st.items(), key=str)
+                 if isinstance(k, tuple)]  # fmt: skip
+        parts += [
+            f"{k}: {n}" for k, n in st.items() if isinstance(k, str) and k.startswith("neither")
+        ]
+        span = (f"a bar LED {st['across_min']:.1f}-{st['across_max']:.1f} px off the bar's line"
+                if "across_max" in st else "")  # fmt: skip
+        print(
+            f"{st['name']:<22} {st['kind']:<20} {st['rejected']:>4} rejected; {span}; "
+            + "; ".join(parts)
+        )
+    if not rows:
+        print("none rejected")
+    if tols:
+        print("the line search's tolerances, px, across the line and along it (min-max a case):")
+        for name, (lo, hi) in tols.items():
+            print(f"  {name:<22} {lo[0]:.2f}-{hi[0]:.2f} across, {lo[1]:.2f}-{hi[1]:.2f} along")
+
+
+def _line_search_px(P, tgt, cam, options):
+    """The line search's tolerances (across, along), px, for the spots P (M, 2) of a frame
+    (``lightpen.detect.hypotheses.line_search_tolerances``), or None where the library has
+    none (a baseline before it)."""
+    import importlib
+
+    hyp = importlib.import_module("lightpen.detect.hypotheses")
+    ident = importlib.import_module("lightpen.detect.identify")
+    if not hasattr(hyp, "line_search_tolerances"):
+        return None
+    geo = ident._geometry(tgt, cam, options)
+    tol = hyp.line_search_tolerances(
+        geo.normalize(P), tgt.leds[:, :2], geo.line_tol, geo.match_tol, geo.line_sig
+    )
+    return np.array(tol) * geo.scale
 
 
 def _reflection(rng, P):
