@@ -15,8 +15,9 @@ LEDs face; re-assign every LED to the nearest spot within ``match_tol_px`` of it
 refit; drop the largest residual while it exceeds ``max_residual_px``; repeat until stable.
 Where the target file declares its layout's error (``led_std``), each tolerance also holds
 what that error does to an LED's image at the fitted pose's depth (added in quadrature: 5
-std for a residual, 5 sqrt(2) for a prediction, and so for the hypotheses' scores): a real
-target is off its file by that much, and its images with it.
+std for a residual, 5 sqrt(2) for a prediction, and so for the hypotheses' scores and the
+line search's ``line_tol_px`` and ``match_tol_px``, there at the depth the spots' scale gives):
+a real target is off its file by that much, and its images with it.
 
 **Acceptance**: the best verified assignment (most LEDs, then smallest RMS) is reported only if
 
@@ -25,7 +26,10 @@ target is off its file by that much, and its images with it.
   and checked. A bar seen with a single LED off it fails this (a spot anywhere on the right
   perpendicular would fit that LED); so does the paper's bar without a camera (a homography has
   two more degrees of freedom than a pose);
-* no other verified assignment with as many LEDs disagrees with it (else "ambiguous").
+* no other verified assignment with as many LEDs disagrees with it (else "ambiguous"); a
+  free spot within an LED's re-assignment tolerance of its prediction whose fit in that LED's
+  place passes the residual cap counts as one (a reflection beside an LED, within what the
+  layout's error lets a prediction be off: the nearer of the two spots is chance there).
 
 Otherwise the frame is rejected with the reason. A seeded assignment that passes both the
 verification and the over-determination test is accepted without the search for rivals.
@@ -61,6 +65,7 @@ from .hypotheses import (
     basis_hypotheses,
     facing_sign,
     greedy_assign,
+    line_search_tolerances,
     target_layout,
 )
 from .one_off import MIN_BAR_LEDS, bar_lines_3d, rotation_angle_deg, start_poses
@@ -142,6 +147,7 @@ class _Geometry:
         self._facing = _FACING[options.facing]
         self.layout_std = layout_std_mm(target)
         self.hyp_sig = _PREDICTION_K * self.layout_std
+        self.line_sig = (_RESIDUAL_K * self.layout_std, _PREDICTION_K * self.layout_std)
 
     def layout_part(self, idx, pts, pose: Pose | None) -> float:
         """The image displacement std, in identification units, that the target file's
@@ -343,7 +349,10 @@ _DETERMINED: dict = {}
 # hypotheses' own error). An LED predicted from a fit of the others is off its spot by at most
 # sqrt(1 + h) <= sqrt(2) of that std (h <= 1 its leverage in the fit); a fitted LED's residual
 # by sqrt(1 - h) <= 1 of it, and the largest of 8 LEDs' 2D residuals exceeds 5 std with a
-# chance of 8 exp(-25 / 2) = 3e-5 a frame.
+# chance of 8 exp(-25 / 2) = 3e-5 a frame. The line search, before any pose
+# (:func:`lightpen.detect.hypotheses.line_search_tolerances`), takes a bar LED's distance
+# across the line fitted to the bar's spots as a residual (5 std) and its place along the line
+# from the 1D map through three others as a prediction (5 sqrt(2) std).
 _PREDICTION_K = 5.0 * math.sqrt(2.0)
 _RESIDUAL_K = 5.0
 
@@ -412,17 +421,27 @@ def _verify(
         else:
             _, pred, pose = fit
         fit = None
-        worst, r2, total, k = _residuals(pred, Q, assign)
-        cap = geo.max_res**2 + (_RESIDUAL_K * geo.layout_part(idx, Q[assign[idx]], pose)) ** 2
-        if r2 <= cap:
-            r = math.sqrt(r2)
-            rms = math.sqrt(total / k)
-            if pose is not None:
-                pose = Pose(pose.R, pose.t, rms)
-            return _Verified(assign, rms * geo.scale, r * geo.scale, pose)
+        passed, worst = _capped(geo, assign, Q, idx, pred, pose)
+        if passed is not None:
+            return passed
         assign = assign.copy()
         assign[worst] = -1
     return None
+
+
+def _capped(geo: _Geometry, assign, Q, idx, pred, pose) -> tuple[_Verified | None, int]:
+    """The fit of the LEDs ``idx`` assigned (``assign``) whose predictions are ``pred``
+    (N, 2): (verified if every residual is within the cap, else None; the LED of the
+    largest)."""
+    worst, r2, total, k = _residuals(pred, Q, assign)
+    cap = geo.max_res**2 + (_RESIDUAL_K * geo.layout_part(idx, Q[assign[idx]], pose)) ** 2
+    if not r2 <= cap:
+        return None, worst
+    r = math.sqrt(r2)
+    rms = math.sqrt(total / k)
+    if pose is not None:
+        pose = Pose(pose.R, pose.t, rms)
+    return _Verified(assign, rms * geo.scale, r * geo.scale, pose), worst
 
 
 def _conflict(a: np.ndarray, b: np.ndarray) -> bool:
@@ -630,12 +649,14 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
             geo.facing,
             whole_lines=True,
             sig=geo.hyp_sig,
+            line_sig=geo.line_sig,
         )
         verified = _search(geo, hyps, Q)
         if shortcut and not any(v.count == target.n_leds for v in verified.values()):
             hyps, bar, _ = bar_hypotheses(
-                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing, sig=geo.hyp_sig
-            )
+                target.leds, layout, Q, geo.line_tol, geo.match_tol, geo.facing,
+                sig=geo.hyp_sig, line_sig=geo.line_sig,
+            )  # fmt: skip
             verified = _search(geo, hyps, Q)
         if bar:
             none = (
@@ -661,7 +682,76 @@ def _searched(geo: _Geometry, target: Target, Q: np.ndarray, camera: Camera | No
         )
         none = "no arrangement of the spots fits the target's geometry"
         verified = _search(geo, hyps, Q)
-    return bar_target, hyps, verified, none
+    return bar_target, hyps, _with_near_rivals(geo, verified, Q), none
+
+
+def _with_near_rivals(geo: _Geometry, verified: dict, Q: np.ndarray) -> dict:
+    """``verified`` (assignment bytes: :class:`_Verified`) and the assignments that give one
+    LED of a best one (the most LEDs) a free spot within that LED's re-assignment tolerance
+    of its prediction instead, where their fit (started from the best one's pose) passes the
+    residual cap as it is.
+
+    A reflection beside an LED, within what the layout's error lets a prediction be off: the
+    hypotheses (a whole line's, above all) are each re-assigned to the spots nearest their
+    predictions, and the nearest of two spots within the tolerance is chance there (at a
+    0.5 mm layout error on the paper's bar at 1900 mm, a reflection 2.4 px beside LED 3 was
+    taken for it); where both fit, the frame is ambiguous."""
+    if not verified:
+        return verified
+    top = max(v.count for v in verified.values())
+    out = dict(verified)
+    for v in [v for v in verified.values() if v.count == top]:
+        if v.count == len(Q):
+            continue  # no free spot
+        idx = (v.assign >= 0).nonzero()[0]
+        if v.pose is not None:
+            pred, _ = _projected(
+                geo._leds, np.ascontiguousarray(v.pose.R, dtype=np.float64),
+                np.ascontiguousarray(v.pose.t, dtype=np.float64).reshape(3), 0,
+            )  # fmt: skip
+        else:
+            pred, _ = geo.predict(idx, Q[v.assign[idx]])
+            if pred is None:
+                continue
+        tol = math.hypot(
+            geo.match_tol, _PREDICTION_K * geo.layout_part(idx, Q[v.assign[idx]], v.pose)
+        )
+        for i, j in _near_pairs(pred, Q, v.assign, tol * tol).tolist():
+            swapped = v.assign.copy()
+            swapped[i] = j
+            fit, pose = geo.predict(idx, Q[swapped[idx]], refine=True, start=v.pose)
+            if fit is None:
+                continue
+            w, _ = _capped(geo, swapped, Q, idx, fit, pose)
+            if w is not None:
+                out.setdefault(swapped.tobytes(), w)
+    return out
+
+
+@jit
+def _near_pairs(pred, Q, assign, tol2):
+    """The pairs (K, 2) of an LED assigned (``assign`` (N,): its spot, or -1) and a free spot
+    of Q (M, 2) (no LED's) within sqrt(``tol2``) of the LED's prediction pred (N, 2),
+    compiled: once per frame with a spot left over (a reflection), as NumPy steps its few
+    dozen distances cost more to set up than to compute."""
+    n, m = assign.shape[0], Q.shape[0]
+    used = np.zeros(m, np.bool_)
+    for i in range(n):
+        if assign[i] >= 0:
+            used[assign[i]] = True
+    out = np.empty((n * m, 2), np.int64)
+    k = 0
+    for j in range(m):
+        if used[j]:
+            continue
+        for i in range(n):
+            if assign[i] < 0:
+                continue
+            du, dv = pred[i, 0] - Q[j, 0], pred[i, 1] - Q[j, 1]
+            if du * du + dv * dv <= tol2:
+                out[k, 0], out[k, 1] = i, j
+                k += 1
+    return out[:k]
 
 
 def _explained(
@@ -782,7 +872,10 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
     over-determined) that the usual search did not propose: the best of all is ``found``."""
     min_bar = 4
     layout = geo.layout
-    counts, on_line = bar_line_assignments(layout, Q, geo.line_tol, geo.match_tol)
+    across, along = line_search_tolerances(
+        Q, geo.leds[:, :2], geo.line_tol, geo.match_tol, geo.line_sig
+    )
+    counts, on_line = bar_line_assignments(layout, Q, across, along)
     fits: dict[bytes, tuple[_Verified, list]] = {}
     if len(counts) == 0:
         return None, None
@@ -823,20 +916,44 @@ def _one_off(geo: _Geometry, Q: np.ndarray, seed_pose: Pose | None):
     if not enough:
         ranked = sorted(fits.values(), key=lambda e: (-e[0].count, e[0].rms))
         return None, (ranked[0][0] if ranked else None)
-    ranked = sorted(enough.values(), key=lambda e: (-e[0].count, e[0].rms))
+    return _one_off_best(geo, Q, list(enough.values()), seed_pose), None
+
+
+def _one_off_ambiguous(geo: _Geometry, Q: np.ndarray, best: _Verified, other: _Verified) -> str:
+    """Why two fits of a bar seen with one LED off it, ``best`` and ``other``, leave the
+    frame ambiguous: the LED of two spots where that is all they differ in, else the LEDs off
+    the bar that either takes."""
+    head = "ambiguous: with one LED off the bar seen, "
+    rms = f"rms {best.rms:.2f} and {other.rms:.2f} px"
+    moved = np.flatnonzero(best.assign != other.assign)
+    if len(moved) == 1 and best.assign[moved[0]] >= 0 and other.assign[moved[0]] >= 0:
+        i = int(moved[0])
+        gap = float(np.hypot(*(Q[best.assign[i]] - Q[other.assign[i]]))) * geo.scale
+        return (
+            head + f"LED {i + 1} could be either of two spots {gap:.1f} px apart (a reflection "
+            f"beside it?; {rms})"
+        )
+    off = geo.layout.off
+    names = sorted({int(i) + 1 for i in off if best.assign[i] >= 0}
+                   | {int(i) + 1 for i in off if other.assign[i] >= 0})  # fmt: skip
+    return head + "two assignments fit (LED " + " or ".join(str(k) for k in names) + f"; {rms})"
+
+
+def _one_off_best(geo: _Geometry, Q: np.ndarray, fits: list, seed_pose: Pose | None):
+    """The best of the one-off search's ``fits`` ((verified, poses) each, as
+    :func:`_one_off`'s ``found``), or the reason it is ambiguous: a rival of as many LEDs
+    among them, or a free spot that fits in place of one of its LEDs
+    (:func:`_with_near_rivals`)."""
+    ranked = sorted(fits, key=lambda e: (-e[0].count, e[0].rms))
     best, poses = ranked[0]
-    for other, _ in ranked[1:]:
-        if other.count == best.count and _conflict(best.assign, other.assign):
-            names = sorted({int(i) + 1 for i in layout.off if best.assign[i] >= 0}
-                           | {int(i) + 1 for i in layout.off if other.assign[i] >= 0})  # fmt: skip
-            return (
-                "ambiguous: with one LED off the bar seen, two assignments fit (LED "
-                + " or ".join(str(k) for k in names)
-                + f"; rms {best.rms:.2f} and {other.rms:.2f} px)"
-            ), None
+    rivals = [other for other, _ in ranked[1:] if other.count == best.count]
+    rivals += list(_with_near_rivals(geo, {best.assign.tobytes(): best}, Q).values())
+    for other in rivals:
+        if _conflict(best.assign, other.assign):
+            return _one_off_ambiguous(geo, Q, best, other)
     if seed_pose is not None:
         poses.sort(key=lambda q: rotation_angle_deg(q, seed_pose))
     else:
         poses.sort(key=lambda q: q.rms)
     best = _Verified(best.assign, best.rms, best.max, poses[0])
-    return (best, poses), None
+    return best, poses
