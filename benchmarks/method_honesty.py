@@ -36,6 +36,7 @@ Usage::
 
     .venv/bin/python benchmarks/method_honesty.py [--sessions 200] [--seed 0]
         [--setup experiment --setup cross --setup far] [--methods ml two-step ref8 pivot]
+        [--mc-draws 0 100]
 """
 
 from __future__ import annotations
@@ -133,11 +134,29 @@ def _judged_once():
     return check
 
 
-def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=False) -> dict:
+def _variants(methods, mc_draws) -> dict:
+    """Row label -> (method, options): each of two-step and ref8 once per ``mc_draws`` value
+    (the draws of :mod:`lightpen.calibrate.monte_carlo`; 0: the linear law), "m (B=k)"; the
+    others (and two-step, ref8 without ``mc_draws``) as ``calibrate`` runs them."""
+    out: dict = {}
+    for m in methods:
+        if mc_draws and m in ("two-step", "ref8"):
+            for b in mc_draws:
+                out[f"{m} (B={b})"] = (m, two_step.TwoStepOptions(mc_draws=b))
+        else:
+            out[m] = (m, None)
+    return out
+
+
+def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=False,
+              mc_draws=None) -> dict:  # fmt: skip
     """Per method: error / total std and error / image-noise std per session (NaN where an axis
     is not reported), and the sessions refused. The methods run as ``calibrate`` runs them, but
-    for the session's Cramer-Rao bound, which is not used here."""
-    out = {m: {"z": [], "z_noise": [], "inside": [], "refused": 0} for m in methods}
+    for the session's Cramer-Rao bound, which is not used here; ``mc_draws`` (a list) runs
+    two-step and ref8 once per number of Monte-Carlo draws (:func:`_variants`)."""
+    variants = _variants(methods, mc_draws)
+    out = {m: {"z": [], "z_noise": [], "inside": [], "refused": 0, "seconds": 0.0}
+           for m in variants}  # fmt: skip
     check = _judged_once()
     for module in (pnp_pivot, ref8, two_step):
         module.check_session = check  # type: ignore[attr-defined]
@@ -148,13 +167,19 @@ def run_setup(make, methods, n: int, seed, every: int = 0, show=None, by_seed=Fa
         rng = np.random.default_rng(seed[0] + k if by_seed else child)
         spec = make(rng)
         s = simulate_session(spec, rng)
-        for m in methods:
+        for m, (method, options) in variants.items():
             rec = out[m]
+            t0 = time.perf_counter()
             try:
-                r = METHODS[m](spec.camera, spec.target, s.frames)
+                if options is None:
+                    r = METHODS[method](spec.camera, spec.target, s.frames)
+                else:
+                    r = METHODS[method](spec.camera, spec.target, s.frames, options)
             except LightpenError:  # degenerate, or a misfit (issue 23)
                 rec["refused"] += 1
                 continue
+            finally:
+                rec["seconds"] += time.perf_counter() - t0
             total = getattr(r.details, "tip_std_total", None)
             total = np.asarray(r.tip_std if total is None else total, dtype=float)
             ok = np.asarray(r.observable) & np.isfinite(total) & (total > 0)
@@ -187,9 +212,10 @@ def _fmt(v, d=2) -> str:
 
 def report(name: str, title: str, res: dict, n: int) -> None:
     print(f"\n## {name}: {title}, {n} sessions", flush=True)
-    print(f"{'method':<10}{'RMS error/total std':<22}{'covered 95 %':<20}"
+    w = max(10, *(len(m) + 2 for m in res))
+    print(f"{'method':<{w}}{'RMS error/total std':<22}{'covered 95 %':<20}"
           f"{'image noise only':<19}{'flagged':<9}{'worst':<7}{'>3 std':<8}{'refused':<9}"
-          "tip_interval95 covered")  # fmt: skip
+          "tip_interval95 covered  s/session")  # fmt: skip
     for m, rec in res.items():
         z = np.array(rec["z"]).reshape(-1, 3)
         zn = np.array(rec["z_noise"]).reshape(-1, 3)
@@ -203,8 +229,9 @@ def report(name: str, title: str, res: dict, n: int) -> None:
         iv = [100 * np.nanmean(inside[:, k]) if np.isfinite(inside[:, k]).any() else np.nan
               for k in range(3)]  # fmt: skip
         print(
-            f"{m:<10}{_fmt(_rms(z)):<22}{_fmt(cover, 1):<20}{_fmt(_rms(zn)):<19}{flagged:<9}"
-            f"{worst:<7.1f}{beyond:<5.1f} % {rec['refused']:<7d}{_fmt(iv, 1)}"
+            f"{m:<{w}}{_fmt(_rms(z)):<22}{_fmt(cover, 1):<20}{_fmt(_rms(zn)):<19}{flagged:<9}"
+            f"{worst:<7.1f}{beyond:<5.1f} % {rec['refused']:<7d}{_fmt(iv, 1):<23}"
+            f"{rec['seconds'] / max(n, 1):.2f}"
         )
 
 
@@ -216,6 +243,9 @@ def main(argv=None) -> int:
                     help=f"default: {', '.join(DEFAULT_SETUPS)}")  # fmt: skip
     ap.add_argument("--methods", nargs="+", default=["ml", "two-step", "ref8", "pivot"],
                     choices=sorted(METHODS))  # fmt: skip
+    ap.add_argument("--mc-draws", type=int, nargs="+", metavar="B",
+                    help="run two-step and ref8 once per B, with TwoStepOptions(mc_draws=B) "
+                    "(0: the linear law; default: as calibrate runs them)")  # fmt: skip
     ap.add_argument("--every", type=int, default=0,
                     help="also print the tables every N sessions (0: at the end only)")  # fmt: skip
     a = ap.parse_args(argv)
@@ -231,7 +261,8 @@ def main(argv=None) -> int:
             report(name, f"{title} (the first {k}: partial)", res, k)
             print(f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
-        res = run_setup(make, methods, a.sessions, seed, a.every, show, name in BY_SEED)
+        res = run_setup(make, methods, a.sessions, seed, a.every, show, name in BY_SEED,
+                        a.mc_draws)  # fmt: skip
         report(name, title, res, a.sessions)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0

@@ -35,6 +35,7 @@ from .declared_inputs import (
 )
 from .details import Ref8Details
 from .ml.adequacy import check_session
+from .monte_carlo import model_points, monte_carlo_budget
 from .result import CalibrationResult
 from .two_step import (
     TwoStepOptions,
@@ -246,8 +247,11 @@ def calibrate_ref8_with_raw(
         tilt_span_deg=span,
         tilt_noise_share=ratio,
     )
-    details, f = _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy)
-    cov, std = cov * f, std * np.sqrt(f)  # the image noise's part, net of the declared inputs
+    details, f, mc = _with_budget(
+        details, camera, target, frames, use, sol, residuals, cov, leds_xy, opt
+    )
+    cov = mc if mc is not None else cov * f  # the image noise's part
+    std = np.sqrt(np.abs(np.diag(cov))) if mc is not None else std * np.sqrt(f)  # net of inputs
     if opt.pose_method == "homography":  # the image noise's own bias (two-step's, the same LM)
         dx, dy, dz = _debiased(use, leds_xy, sol.x, np.isfinite(cov[2, 2]), f)
         tip = np.array([target.tip[0] - dx, target.tip[1] - dy, plane_z - dz])
@@ -314,11 +318,12 @@ REF8_NOISE = (
 )
 
 
-def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy):
+def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds_xy, opt):
     """The details with the declared inputs' budget (:mod:`.declared_inputs`): the tip's
-    response is one Newton step of the LM from its estimate; and the factor on the image
-    noise's variance (pooled over the pose fits: ``cov``'s and the bias correction's) that
-    leaves out their residuals."""
+    response is one Newton step of the LM from its estimate; the factor on the image noise's
+    variance (pooled over the pose fits: ``cov``'s and the bias correction's) that leaves out
+    their residuals; and the image noise's covariance (``cov`` times it, or the Monte-Carlo
+    spread of :mod:`.monte_carlo` where ``opt.mc_draws`` asks for it)."""
     names = [f.name for f in use]
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -337,7 +342,29 @@ def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds
 
     dof = sum(2 * f.index.size - 8 for f in use)
     budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
-    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
+    shown, noise = np.isfinite(np.diag(cov)), None
+    if opt.mc_draws > 0 and opt.pose_method == "homography":
+        budget = _monte_carlo(budget, camera, target, use, sol, leds_xy, observed, shown, f, opt)
+        noise = np.where(shown[:, None] & shown[None, :], budget.items[0].cov, cov)
+    return with_declared_inputs(details, budget, shown), f, noise
+
+
+def _monte_carlo(budget, camera, target, use, sol, leds_xy, observed, shown, f, opt):
+    """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: the LM rerun to its
+    minimum (dz held where it is not observed) on draws at its estimate."""
+    poses = planar_poses(use, leds_xy, sol.x[:2], "homography")
+    model = model_points(
+        use, leds_xy, sol.x[:2], -sol.x[2], sol.x[3:], np.array([p.R for p in poses])
+    )
+
+    def solve_many(sets):
+        X = invariance_solve(sets, leds_xy, sol.x, True, observed)
+        return -X[:, :3]  # the tip less its nominal: (-dx, -dy, -dz)
+
+    sigma2 = image_noise_var(use, leds_xy, sol.x[:2], "homography")[0] * f
+    return monte_carlo_budget(
+        budget, solve_many, model, camera, target, sigma2, shown, opt.mc_draws, opt.mc_rng
+    )[0]
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:

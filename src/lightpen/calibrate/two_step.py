@@ -46,6 +46,7 @@ from .declared_inputs import (
 )
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
+from .monte_carlo import MC_DRAWS, model_points, monte_carlo_budget
 from .result import CalibrationResult
 
 __all__ = [
@@ -80,6 +81,11 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
+    mc_draws : int
+        Draws per budget item of the Monte-Carlo propagation (:mod:`.monte_carlo`; the
+        homography's poses only); 0: the linear law alone.
+    mc_rng : int or None
+        Seed of those draws (fixed by default: the std is a function of the files).
     """
 
     pose_method: str = "homography"
@@ -88,9 +94,13 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
+    mc_draws: int = MC_DRAWS
+    mc_rng: int | None = 0
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
+        if not isinstance(self.mc_draws, int) or self.mc_draws < 0 or self.mc_draws == 1:
+            raise InputError(f"mc_draws must be 0 or an integer >= 2, got {self.mc_draws!r}")
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
 
@@ -950,8 +960,9 @@ def calibrate_two_step(
             "direction_y": s2.u,
         },
     )
-    details, f = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
-    cov = cov * f  # the image noise's part, net of the declared inputs
+    details, f, mc = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov,
+                                  s2)  # fmt: skip
+    cov = mc if mc is not None else cov * f  # the image noise's part, net of the declared inputs
     fitted = homography_fitted(leds_xy + np.array([s1.dx, s1.dy]), g1 + g2)
     raw, bias = noise_bias(
         _corrections(g1, g2, leds_xy, opt, s1), g1 + g2, s2.sigma2 * f, fitted=fitted
@@ -996,9 +1007,11 @@ def frame_pose_map(camera: Camera, target: Target, frames: list[Frame], names) -
     return {n: (R, t) for n, R, t in zip(found, Rs, ts)}
 
 
-def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov):
-    """The details with the declared inputs' budget (:mod:`.declared_inputs`), and the factor
-    on the image noise's variance that leaves out their residuals."""
+def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov, s2):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`), the factor on
+    the image noise's variance that leaves out their residuals, and the image noise's
+    covariance from the Monte-Carlo propagation where ``opt.mc_draws`` asks for it (else
+    None: ``cov`` times the factor)."""
     used = g1 + g2
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -1013,4 +1026,44 @@ def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
     budget, f = declared_budget(
         response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step", dof
     )
-    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
+    shown, noise = np.isfinite(np.diag(cov)), None
+    if opt.mc_draws > 0 and opt.pose_method == "homography":
+        budget = _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
+        noise = budget.items[0].cov
+    return with_declared_inputs(details, budget, shown), f, noise
+
+
+MC_AXES = np.array([True, True, True])
+"""The axes of two-step's tip whose budget the Monte-Carlo propagation gives."""
+
+
+def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f):
+    """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: both steps rerun
+    (step 1 to its minimum) on draws at the estimate (the tip at dz above the foot of
+    (dx, dy), the pivot, each frame's rotation)."""
+    used = g1 + g2
+    poses = s1.poses1 + s2.poses2
+    height = s2.dz
+    pivot = np.array([p.t + height * p.R[:, 2] for p in poses]).mean(axis=0)
+    model = model_points(
+        used, leds_xy, (s1.dx, s1.dy), height, pivot, np.array([p.R for p in poses])
+    )
+    corrections = _corrections(g1, g2, leds_xy, opt, s1)
+
+    def solve_many(sets):
+        X = corrections(sets)
+        return np.column_stack([-X[:, 0], -X[:, 1], X[:, 2]])  # the tip less its nominal
+
+    sigma2 = s2.sigma2 * f
+    out = monte_carlo_budget(
+        budget, solve_many, model, camera, target, sigma2, shown & MC_AXES, opt.mc_draws,
+        opt.mc_rng,
+    )[0]  # fmt: skip
+    if s2.widen > 1.0:  # group 2 scatters beyond the image noise: z widened, as the linear law
+        items = list(out.items)
+        C = items[0].cov.copy()
+        C[2, :] *= s2.widen
+        C[:, 2] *= s2.widen
+        items[0] = dataclasses.replace(items[0], cov=C)
+        out = dataclasses.replace(out, items=tuple(items))
+    return out
