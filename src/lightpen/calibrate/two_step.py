@@ -46,7 +46,7 @@ from .declared_inputs import (
 )
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
-from .monte_carlo import MC_DRAWS, model_points, monte_carlo_budget
+from .monte_carlo import MC_LEVELS, model_points, monte_carlo_budget
 from .result import CalibrationResult
 
 __all__ = [
@@ -81,11 +81,16 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
-    mc_draws : int
+    mc_draws : int or None
         Draws per budget item of the Monte-Carlo propagation (:mod:`.monte_carlo`; the
-        homography's poses only); 0: the linear law alone.
+        homography's poses only); 0: the linear law alone; None: the method's default (ref8
+        :data:`~.monte_carlo.MC_DRAWS`, two-step 0: its linear law holds on the benchmarks'
+        setups where the draws do not, ``docs/benchmarks/method-honesty.md``).
     mc_rng : int or None
         Seed of those draws (fixed by default: the std is a function of the files).
+    mc_levels : int
+        Second-level points of the image noise's draws (:func:`.monte_carlo._noise_cov`);
+        0: the spread at the estimate alone.
     """
 
     pose_method: str = "homography"
@@ -94,13 +99,21 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
-    mc_draws: int = MC_DRAWS
+    mc_draws: int | None = None
     mc_rng: int | None = 0
+    mc_levels: int = MC_LEVELS
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
-        if not isinstance(self.mc_draws, int) or self.mc_draws < 0 or self.mc_draws == 1:
-            raise InputError(f"mc_draws must be 0 or an integer >= 2, got {self.mc_draws!r}")
+        b = self.mc_draws
+        if b is not None and (not isinstance(b, int) or isinstance(b, bool) or b < 0 or b == 1):
+            raise InputError(f"mc_draws must be None, 0 or an integer >= 2, got {b!r}")
+        if not isinstance(self.mc_levels, int) or self.mc_levels < 0:
+            raise InputError(f"mc_levels must be an integer >= 0, got {self.mc_levels!r}")
+
+    def draws(self, default: int) -> int:
+        """Monte-Carlo draws per budget item: ``mc_draws``, or ``default`` where it is None."""
+        return default if self.mc_draws is None else self.mc_draws
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
 
@@ -1027,7 +1040,7 @@ def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov,
         response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step", dof
     )
     shown, noise = np.isfinite(np.diag(cov)), None
-    if opt.mc_draws > 0 and opt.pose_method == "homography":
+    if opt.draws(TWO_STEP_MC_DRAWS) > 0 and opt.pose_method == "homography":
         budget = _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
         noise = budget.items[0].cov
     return with_declared_inputs(details, budget, shown), f, noise
@@ -1036,29 +1049,31 @@ def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov,
 MC_AXES = np.array([True, True, True])
 """The axes of two-step's tip whose budget the Monte-Carlo propagation gives."""
 
+TWO_STEP_MC_DRAWS = 0
+"""two-step's default draws (``TwoStepOptions.mc_draws`` None): the linear law."""
+
 
 def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f):
     """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: both steps rerun
     (step 1 to its minimum) on draws at the estimate (the tip at dz above the foot of
     (dx, dy), the pivot, each frame's rotation)."""
-    used = g1 + g2
-    poses = s1.poses1 + s2.poses2
-    height = s2.dz
-    pivot = np.array([p.t + height * p.R[:, 2] for p in poses]).mean(axis=0)
-    model = model_points(
-        used, leds_xy, (s1.dx, s1.dy), height, pivot, np.array([p.R for p in poses])
-    )
+    def model_at(frames, shift, dz):
+        poses = planar_poses(frames, leds_xy, shift, "homography")
+        pivot = np.array([p.t + dz * p.R[:, 2] for p in poses]).mean(axis=0)
+        return model_points(frames, leds_xy, shift, dz, pivot, np.array([p.R for p in poses]))
+
     corrections = _corrections(g1, g2, leds_xy, opt, s1)
 
     def solve_many(sets):
         X = corrections(sets)
         return np.column_stack([-X[:, 0], -X[:, 1], X[:, 2]])  # the tip less its nominal
 
-    sigma2 = s2.sigma2 * f
     out = monte_carlo_budget(
-        budget, solve_many, model, camera, target, sigma2, shown & MC_AXES, opt.mc_draws,
-        opt.mc_rng,
-    )[0]  # fmt: skip
+        budget, solve_many, model_at(g1 + g2, (s1.dx, s1.dy), s2.dz), camera, target,
+        s2.sigma2 * f, shown & MC_AXES, np.array([-s1.dx, -s1.dy, s2.dz]),
+        opt.draws(TWO_STEP_MC_DRAWS),
+        opt.mc_rng, None, opt.mc_levels,
+    ).budget  # fmt: skip
     if s2.widen > 1.0:  # group 2 scatters beyond the image noise: z widened, as the linear law
         items = list(out.items)
         C = items[0].cov.copy()
@@ -1067,3 +1082,5 @@ def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
         items[0] = dataclasses.replace(items[0], cov=C)
         out = dataclasses.replace(out, items=tuple(items))
     return out
+
+
