@@ -28,7 +28,7 @@ from ..model.budget import Budget
 from ..target import Target
 from .declared_inputs import _shape_directions
 
-__all__ = ["MC_DRAWS", "MC_LEVELS", "ModelFrames", "MonteCarlo", "model_points", "monte_carlo_budget"]
+__all__ = ["MC_DRAWS", "ModelFrames", "MonteCarlo", "model_points", "monte_carlo_budget"]
 
 MC_DRAWS = 100
 """Draws per budget item: a std's sampling error of about 7 % (1 / sqrt(2 B))."""
@@ -173,10 +173,6 @@ def _rescaled(sensitivity, cov_old: np.ndarray, cov_new: np.ndarray):
     return root(cov_new, 0.5) @ root(cov_old, -0.5) @ sensitivity
 
 
-MC_LEVELS = 20
-"""Draws at which the image noise's linear covariance is taken (:func:`_noise_cov`)."""
-
-
 @dataclasses.dataclass(frozen=True)
 class MonteCarlo:
     """What the draws say at the method's estimate.
@@ -197,33 +193,9 @@ class MonteCarlo:
     draw_bias: np.ndarray
 
 
-def _noise_cov(solve_many, model, linear, at_data, sigma2, draws, levels, rng) -> tuple:
-    """The image noise's covariance (3, 3) and mean tip (3,) from ``draws`` draws at the model.
-
-    The model's frames carry the session's noise once (each frame's roll and depth), the draws
-    add it again: where the tip is of second order in the noise the spread at the estimate
-    holds that product twice, the truth's spread once. With ``linear`` (the method's linear
-    covariance at a data set's own estimate) the spread is scaled, per axis, by the linear
-    covariance at the session's data (``at_data``) over its mean at the first ``levels``
-    draws: what one more dose of the noise adds to it."""
-    sd = float(np.sqrt(sigma2))
-    sets = [[dataclasses.replace(f, xn=f.xn + sd * rng.standard_normal(f.xn.shape))
-             for f in model.frames] for _ in range(draws)]  # fmt: skip
-    tips = np.asarray(solve_many(sets), dtype=np.float64)
-    V1, mean = np.cov(tips.T), tips.mean(axis=0)
-    if linear is None or levels < 1:
-        return V1, mean
-    G2 = np.mean([np.diag(linear(d)) for d in sets[:levels]], axis=0)
-    G1 = np.diag(at_data)
-    ok = np.isfinite(G1) & np.isfinite(G2) & (G2 > 0)
-    r = np.where(ok, np.sqrt(np.where(ok, G1, 1.0) / np.where(ok, G2, 1.0)), 1.0)
-    return V1 * np.outer(r, r), mean
-
-
 def monte_carlo_budget(
     budget: Budget, solve_many: Callable, model: ModelFrames, camera: Camera, target: Target,
     sigma2: float, observed: np.ndarray, truth: np.ndarray, draws: int = MC_DRAWS, rng=0,
-    linear: Callable | None = None, levels: int = MC_LEVELS,
 ) -> MonteCarlo:  # fmt: skip
     """The budget with each item's covariance replaced by the method's Monte-Carlo spread.
 
@@ -250,11 +222,6 @@ def monte_carlo_budget(
         Draws per item (:data:`MC_DRAWS`).
     rng : int, Generator or None
         Of the draws (fixed by default).
-    linear : callable, optional
-        ``linear(frames) -> ndarray of shape (3, 3)``: the method's linear image-noise
-        covariance at a data set's own estimate (at ``sigma2``); with it the image noise's
-        spread is scaled as :func:`_noise_cov` says, from ``levels`` draws.
-    levels : int
 
     Returns
     -------
@@ -267,16 +234,15 @@ def monte_carlo_budget(
     for it in budget.items:
         sets = None
         if it.source == "image noise" and sigma2 > 0:
-            cov, mean = _noise_cov(solve_many, model, linear, it.cov, sigma2, draws, levels, rng)
-        else:
-            if it.source == "LED layout":
-                sets = _layout_sets(model, target, draws, rng)
-            elif it.source == "camera intrinsics" and camera.intrinsics_std is not None:
-                sets = _intrinsics_sets(model, camera, draws, rng)
-            if sets is None:
-                items.append(it)
-                continue
-            cov, mean = _spread(solve_many, sets)
+            sets = _noise_sets(model, sigma2, draws, rng)
+        elif it.source == "LED layout":
+            sets = _layout_sets(model, target, draws, rng)
+        elif it.source == "camera intrinsics" and camera.intrinsics_std is not None:
+            sets = _intrinsics_sets(model, camera, draws, rng)
+        if sets is None:
+            items.append(it)
+            continue
+        cov, mean = _spread(solve_many, sets)
         bias += mean - base
         new = it.cov.copy()
         block = np.ix_(obs, obs)

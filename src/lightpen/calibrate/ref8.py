@@ -35,7 +35,7 @@ from .declared_inputs import (
 )
 from .details import Ref8Details
 from .ml.adequacy import check_session
-from .monte_carlo import MC_DRAWS, model_points, monte_carlo_budget
+from .monte_carlo import model_points, monte_carlo_budget
 from .result import CalibrationResult
 from .two_step import (
     TwoStepOptions,
@@ -343,52 +343,29 @@ def _with_budget(details, camera, target, frames, use, sol, residuals, cov, leds
     dof = sum(2 * f.index.size - 8 for f in use)
     budget, f = declared_budget(response, camera, target, use, poses, cov, REF8_NOISE, "ref8", dof)
     shown, noise = np.isfinite(np.diag(cov)), None
-    if opt.draws(MC_DRAWS) > 0 and opt.pose_method == "homography":
-        budget = _monte_carlo(budget, camera, target, use, sol, leds_xy, observed, shown, f, opt)
+    if opt.mc_draws > 0 and opt.pose_method == "homography":
+        budget = _monte_carlo(budget, camera, target, use, sol, leds_xy, shown, f, opt)
         noise = np.where(shown[:, None] & shown[None, :], budget.items[0].cov, cov)
     return with_declared_inputs(details, budget, shown), f, noise
 
 
-def _monte_carlo(budget, camera, target, use, sol, leds_xy, observed, shown, f, opt):
+def _monte_carlo(budget, camera, target, use, sol, leds_xy, shown, f, opt):
     """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: the LM rerun to its
-    minimum (dz held where it is not observed) on draws at its estimate."""
+    minimum on draws at its estimate."""
 
     def model_at(frames, X):
         poses = planar_poses(frames, leds_xy, X[:2], "homography")
         return model_points(frames, leds_xy, X[:2], -X[2], X[3:], np.array([p.R for p in poses]))
 
-    def solve_many(sets):
-        X = invariance_solve(sets, leds_xy, sol.x, True, observed)
+    def solve_many(sets):  # dz free, as the LM's (x and y follow its flat direction)
+        X = invariance_solve(sets, leds_xy, sol.x, True)
         return -X[:, :3]  # the tip less its nominal: (-dx, -dy, -dz)
 
     sigma2 = image_noise_var(use, leds_xy, sol.x[:2], "homography")[0] * f
-
-    def linear(frames):
-        X = invariance_solve([frames], leds_xy, sol.x, True, observed)[0]
-        return _gn_cov(frames, leds_xy, X, sigma2)
-
     return monte_carlo_budget(
         budget, solve_many, model_at(use, sol.x), camera, target, sigma2, shown, -sol.x[:3],
-        opt.draws(MC_DRAWS), opt.mc_rng, linear, opt.mc_levels,
+        opt.mc_draws, opt.mc_rng,
     ).budget  # fmt: skip
-
-
-def _gn_cov(frames, leds_xy, X, sigma2) -> np.ndarray:
-    """:func:`_noise_cov`'s Gauss-Newton sandwich at ``X`` on ``frames``, for the noise variance
-    ``sigma2`` (normalized units)."""
-    xy, dz = leds_xy + X[:2], X[2]
-
-    def position(p):
-        return p.t - dz * p.R[:, 2]
-
-    def residuals(x):
-        return (_positions(frames, leds_xy, x, "homography")[0] - x[3:]).ravel()
-
-    h = 1e-4 * np.maximum(1.0, np.abs(X))
-    r0 = residuals(X)
-    J = np.column_stack([(residuals(X + h[j] * np.eye(6)[j]) - r0) / h[j] for j in range(6)])
-    C = [sigma2 * G @ G.T for G in (_frame_gradient(f, xy, "homography", position) for f in frames)]
-    return propagated_cov_xyz(J, np.array(C))[:3, :3]
 
 
 def _axis_warnings(camera, target, use, std, span, ratio, opt) -> list[str]:

@@ -46,7 +46,7 @@ from .declared_inputs import (
 )
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
-from .monte_carlo import MC_LEVELS, model_points, monte_carlo_budget
+from .monte_carlo import model_points, monte_carlo_budget
 from .result import CalibrationResult
 
 __all__ = [
@@ -81,16 +81,13 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
-    mc_draws : int or None
-        Draws per budget item of the Monte-Carlo propagation (:mod:`.monte_carlo`; the
-        homography's poses only); 0: the linear law alone; None: the method's default (ref8
-        :data:`~.monte_carlo.MC_DRAWS`, two-step 0: its linear law holds on the benchmarks'
-        setups where the draws do not, ``docs/benchmarks/method-honesty.md``).
+    mc_draws : int
+        Draws per budget item of a Monte-Carlo propagation of the std instead of the linear
+        law (:mod:`.monte_carlo`; the homography's poses only), for studies: 0 (the default)
+        keeps the linear law, which is the more honest of the two on the benchmarks' setups
+        (``docs/benchmarks/method-honesty.md``).
     mc_rng : int or None
         Seed of those draws (fixed by default: the std is a function of the files).
-    mc_levels : int
-        Second-level points of the image noise's draws (:func:`.monte_carlo._noise_cov`);
-        0: the spread at the estimate alone.
     """
 
     pose_method: str = "homography"
@@ -99,21 +96,14 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
-    mc_draws: int | None = None
+    mc_draws: int = 0
     mc_rng: int | None = 0
-    mc_levels: int = MC_LEVELS
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
         b = self.mc_draws
-        if b is not None and (not isinstance(b, int) or isinstance(b, bool) or b < 0 or b == 1):
-            raise InputError(f"mc_draws must be None, 0 or an integer >= 2, got {b!r}")
-        if not isinstance(self.mc_levels, int) or self.mc_levels < 0:
-            raise InputError(f"mc_levels must be an integer >= 0, got {self.mc_levels!r}")
-
-    def draws(self, default: int) -> int:
-        """Monte-Carlo draws per budget item: ``mc_draws``, or ``default`` where it is None."""
-        return default if self.mc_draws is None else self.mc_draws
+        if not isinstance(b, int) or isinstance(b, bool) or b < 0 or b == 1:
+            raise InputError(f"mc_draws must be 0 or an integer >= 2, got {b!r}")
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
 
@@ -1040,23 +1030,17 @@ def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov,
         response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step", dof
     )
     shown, noise = np.isfinite(np.diag(cov)), None
-    if opt.draws(TWO_STEP_MC_DRAWS) > 0 and opt.pose_method == "homography":
+    if opt.mc_draws > 0 and opt.pose_method == "homography":
         budget = _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
         noise = budget.items[0].cov
     return with_declared_inputs(details, budget, shown), f, noise
-
-
-MC_AXES = np.array([True, True, True])
-"""The axes of two-step's tip whose budget the Monte-Carlo propagation gives."""
-
-TWO_STEP_MC_DRAWS = 0
-"""two-step's default draws (``TwoStepOptions.mc_draws`` None): the linear law."""
 
 
 def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f):
     """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: both steps rerun
     (step 1 to its minimum) on draws at the estimate (the tip at dz above the foot of
     (dx, dy), the pivot, each frame's rotation)."""
+
     def model_at(frames, shift, dz):
         poses = planar_poses(frames, leds_xy, shift, "homography")
         pivot = np.array([p.t + dz * p.R[:, 2] for p in poses]).mean(axis=0)
@@ -1070,9 +1054,7 @@ def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
 
     out = monte_carlo_budget(
         budget, solve_many, model_at(g1 + g2, (s1.dx, s1.dy), s2.dz), camera, target,
-        s2.sigma2 * f, shown & MC_AXES, np.array([-s1.dx, -s1.dy, s2.dz]),
-        opt.draws(TWO_STEP_MC_DRAWS),
-        opt.mc_rng, None, opt.mc_levels,
+        s2.sigma2 * f, shown, np.array([-s1.dx, -s1.dy, s2.dz]), opt.mc_draws, opt.mc_rng,
     ).budget  # fmt: skip
     if s2.widen > 1.0:  # group 2 scatters beyond the image noise: z widened, as the linear law
         items = list(out.items)
@@ -1082,5 +1064,3 @@ def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
         items[0] = dataclasses.replace(items[0], cov=C)
         out = dataclasses.replace(out, items=tuple(items))
     return out
-
-
