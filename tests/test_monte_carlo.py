@@ -37,22 +37,22 @@ def _spread_at_truth(spec, session, names, copies: int = 100) -> np.ndarray:
     g1 = [f for f in prepared if f.name in names]
     xy = spec.target.leds[:, :2] - spec.target.tip[:2]
     x0 = np.r_[0.0, 0.0, 0.0, ts.planar_poses(g1[:1], xy, (0, 0), "homography")[0].t]
-    x = ts.invariance_solve([g1], xy, x0, True, tol=1e-12, max_iter=50)[0]
+    x = ts.invariance_solve([g1], xy, x0, True, max_iter=50)[0]
     sd = spec.pixel_noise / spec.camera.pixel_scale()
     rng = np.random.default_rng(7)
     sets = [
         [dataclasses.replace(f, xn=f.xn + sd * rng.standard_normal(f.xn.shape)) for f in g1]
         for _ in range(copies)
     ]
-    return ts.invariance_solve(sets, xy, x, True, tol=1e-12, max_iter=50)[:, :2].std(axis=0)
+    return ts.invariance_solve(sets, xy, x, True)[:, :2].std(axis=0)
 
 
 def test_the_draws_spread_against_the_truth(experiment):
     """With ``mc_draws`` ref8's image-noise std is the spread of its own LM rerun on draws at
     its estimate. Against the same LM's spread over 100 draws of the simulator's noise at the
-    truth on this session: x within 25 % (0.84 here), as the linear law's x and y (a 100-draw
-    std has a 7 % sampling error); y over-stated, 1.27 (the reason the draws are not the
-    default): the estimate's frames carry the session's noise once, each draw adds it again,
+    truth on this session: x within 25 % (0.96 here), as the linear law's x and y (1.02, 0.90;
+    a 100-draw std has a 7 % sampling error); y over-stated, 1.23 (the reason the draws are not
+    the default): the estimate's frames carry the session's noise once, each draw adds it again,
     and y, in part a product of a frame's roll and depth noise, takes it twice."""
     spec, s = experiment
     mc = METHODS["ref8"](spec.camera, spec.target, s.frames, TwoStepOptions(mc_draws=100))
