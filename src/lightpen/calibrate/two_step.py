@@ -46,6 +46,7 @@ from .declared_inputs import (
 )
 from .details import TwoStepDetails
 from .ml.adequacy import check_session
+from .monte_carlo import model_points, monte_carlo_budget
 from .result import CalibrationResult
 
 __all__ = [
@@ -80,6 +81,13 @@ class TwoStepOptions:
     max_noise_px : float
         The largest image noise LED centring can give, px: a session the frames' own poses fit
         worse is refused (:mod:`lightpen.calibrate.adequacy`).
+    mc_draws : int
+        Draws per budget item of a Monte-Carlo propagation of the std instead of the linear
+        law (:mod:`.monte_carlo`; the homography's poses only), for studies: 0 (the default)
+        keeps the linear law, which is the more honest of the two on the benchmarks' setups
+        (``docs/benchmarks/method-honesty.md``).
+    mc_rng : int or None
+        Seed of those draws (fixed by default: the std is a function of the files).
     """
 
     pose_method: str = "homography"
@@ -88,9 +96,14 @@ class TwoStepOptions:
     min_rotation_span_deg: float = 5.0
     min_tilt_span_deg: float = 10.0
     max_noise_px: float = MAX_NOISE_PX
+    mc_draws: int = 0
+    mc_rng: int | None = 0
 
     def __post_init__(self):
         check_max_noise(self.max_noise_px)
+        b = self.mc_draws
+        if not isinstance(b, int) or isinstance(b, bool) or b < 0 or b == 1:
+            raise InputError(f"mc_draws must be 0 or an integer >= 2, got {b!r}")
         if self.pose_method not in ("homography", "pnp"):
             raise InputError(f"pose_method must be 'homography' or 'pnp', got {self.pose_method!r}")
 
@@ -950,8 +963,9 @@ def calibrate_two_step(
             "direction_y": s2.u,
         },
     )
-    details, f = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
-    cov = cov * f  # the image noise's part, net of the declared inputs
+    details, f, mc = _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov,
+                                  s2)  # fmt: skip
+    cov = mc if mc is not None else cov * f  # the image noise's part, net of the declared inputs
     fitted = homography_fitted(leds_xy + np.array([s1.dx, s1.dy]), g1 + g2)
     raw, bias = noise_bias(
         _corrections(g1, g2, leds_xy, opt, s1), g1 + g2, s2.sigma2 * f, fitted=fitted
@@ -996,9 +1010,11 @@ def frame_pose_map(camera: Camera, target: Target, frames: list[Frame], names) -
     return {n: (R, t) for n, R, t in zip(found, Rs, ts)}
 
 
-def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov):
-    """The details with the declared inputs' budget (:mod:`.declared_inputs`), and the factor
-    on the image noise's variance that leaves out their residuals."""
+def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov, s2):
+    """The details with the declared inputs' budget (:mod:`.declared_inputs`), the factor on
+    the image noise's variance that leaves out their residuals, and the image noise's
+    covariance from the Monte-Carlo propagation where ``opt.mc_draws`` asks for it (else
+    None: ``cov`` times the factor)."""
     used = g1 + g2
     poses = {}
     if declares_inputs(camera, target):  # (else the budget is the image noise alone)
@@ -1013,4 +1029,38 @@ def _with_budget(details, camera, target, frames, g1, g2, leds_xy, opt, s1, cov)
     budget, f = declared_budget(
         response, camera, target, used, poses, cov, TWO_STEP_NOISE, "two-step", dof
     )
-    return with_declared_inputs(details, budget, np.isfinite(np.diag(cov))), f
+    shown, noise = np.isfinite(np.diag(cov)), None
+    if opt.mc_draws > 0 and opt.pose_method == "homography":
+        budget = _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f)
+        noise = budget.items[0].cov
+    return with_declared_inputs(details, budget, shown), f, noise
+
+
+def _monte_carlo(budget, camera, target, g1, g2, leds_xy, opt, s1, s2, shown, f):
+    """The budget's items from :func:`~.monte_carlo.monte_carlo_budget`: both steps rerun
+    (step 1 to its minimum) on draws at the estimate (the tip at dz above the foot of
+    (dx, dy), the pivot, each frame's rotation)."""
+
+    def model_at(frames, shift, dz):
+        poses = planar_poses(frames, leds_xy, shift, "homography")
+        pivot = np.array([p.t + dz * p.R[:, 2] for p in poses]).mean(axis=0)
+        return model_points(frames, leds_xy, shift, dz, pivot, np.array([p.R for p in poses]))
+
+    corrections = _corrections(g1, g2, leds_xy, opt, s1)
+
+    def solve_many(sets):
+        X = corrections(sets)
+        return np.column_stack([-X[:, 0], -X[:, 1], X[:, 2]])  # the tip less its nominal
+
+    out = monte_carlo_budget(
+        budget, solve_many, model_at(g1 + g2, (s1.dx, s1.dy), s2.dz), camera, target,
+        s2.sigma2 * f, shown, np.array([-s1.dx, -s1.dy, s2.dz]), opt.mc_draws, opt.mc_rng,
+    ).budget  # fmt: skip
+    if s2.widen > 1.0:  # group 2 scatters beyond the image noise: z widened, as the linear law
+        items = list(out.items)
+        C = items[0].cov.copy()
+        C[2, :] *= s2.widen
+        C[:, 2] *= s2.widen
+        items[0] = dataclasses.replace(items[0], cov=C)
+        out = dataclasses.replace(out, items=tuple(items))
+    return out
