@@ -27,6 +27,7 @@ from ..camera import Camera
 from ..model.budget import Budget
 from ..target import Target
 from .declared_inputs import _shape_directions
+from .ml.intrinsics_prior import camera_at
 
 __all__ = ["MC_DRAWS", "ModelFrames", "MonteCarlo", "model_points", "monte_carlo_budget"]
 
@@ -123,20 +124,6 @@ def _layout_sets(model: ModelFrames, target: Target, draws: int, rng) -> list | 
     return sets
 
 
-def _drawn_camera(camera: Camera, e: np.ndarray) -> Camera:
-    """The camera with its intrinsics (fx, fy, cx, cy, distortion) moved by ``e``."""
-    K = camera.camera_matrix.copy()
-    n_d = max(e.size - 4, 0)
-    d = np.zeros(max(camera.dist_coeffs.size, n_d, 5))
-    d[: camera.dist_coeffs.size] = camera.dist_coeffs
-    K[0, 0] += e[0]
-    K[1, 1] += e[1]
-    K[0, 2] += e[2]
-    K[1, 2] += e[3]
-    d[:n_d] += e[4:]
-    return Camera(K, d, camera.width, camera.height)
-
-
 def _intrinsics_sets(model: ModelFrames, camera: Camera, draws: int, rng) -> list | None:
     """Data sets whose images a camera drawn from ``intrinsics_std`` made and the file's read
     (None: nothing declared, or an intrinsic declared unknown)."""
@@ -146,9 +133,11 @@ def _intrinsics_sets(model: ModelFrames, camera: Camera, draws: int, rng) -> lis
     if not np.all(np.isfinite(std)):
         return None
     X = _images(model)
+    index = np.arange(min(n, 4 + camera.dist_coeffs.size))  # (one the file lacks is not drawn)
     sets = []
     for _ in range(draws):
-        real = _drawn_camera(camera, std * rng.standard_normal(n))
+        e = std * rng.standard_normal(n)
+        real = camera_at(camera, index, e[index])
         sets.append([dataclasses.replace(f, xn=camera.normalize(real.project(x)))
                      for f, x in zip(model.frames, X)])  # fmt: skip
     return sets

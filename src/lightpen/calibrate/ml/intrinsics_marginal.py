@@ -50,6 +50,7 @@ from .profile import (
     _EXACT_PX,
     _objective,
     _Problem,
+    _reduced,
     _refit,
     _without,
 )
@@ -111,8 +112,7 @@ def _log_det_rest(pb: _Problem, state, Tk: np.ndarray) -> float:
     ev = np.linalg.eigvalsh(blk.A)  # (K, 3): the rotations' blocks
     if not np.all(ev > 1e-12 * max(float(ev.max(initial=0.0)), 1e-300)):
         return float("nan")
-    Ainv = np.linalg.inv(blk.A)
-    S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B) + pb.prior()
+    S, _ = _reduced(blk, pb.prior())
     sign, logdet = np.linalg.slogdet(Tk.T @ S @ Tk)
     return float(np.sum(np.log(ev)) + logdet) if sign > 0 else float("nan")
 

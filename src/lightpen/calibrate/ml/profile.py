@@ -50,6 +50,14 @@ def _pinv_gauge(S: np.ndarray, T: np.ndarray) -> np.ndarray:
     )
 
 
+def _reduced(blk: NormalBlocks, prior: np.ndarray | None = None):
+    """The shared unknowns' information with every frame's rotation reduced out (the Schur
+    complement, unit noise, plus ``prior``), and the rotations' inverse blocks (K, 3, 3)."""
+    Ainv = np.linalg.pinv(blk.A, hermitian=True)
+    S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B)
+    return (S if prior is None else S + prior), Ainv
+
+
 def _frame_covariances(blk: NormalBlocks, T: np.ndarray, prior: np.ndarray | None):
     """Per frame, the covariance (unit noise) of (its rotation, the shared unknowns).
 
@@ -60,10 +68,7 @@ def _frame_covariances(blk: NormalBlocks, T: np.ndarray, prior: np.ndarray | Non
         The shared unknowns' covariance.
     Ainv : ndarray of shape (K, 3, 3)
     """
-    Ainv = np.linalg.pinv(blk.A, hermitian=True)
-    S = blk.C.sum(axis=0) - np.einsum("kai,kab,kbj->ij", blk.B, Ainv, blk.B)
-    if prior is not None:
-        S = S + prior
+    S, Ainv = _reduced(blk, prior)
     P = _pinv_gauge(S, T)
     AB = Ainv @ blk.B  # (K, 3, n)
     K, n = blk.B.shape[0], P.shape[0]
